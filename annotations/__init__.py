@@ -1,0 +1,1 @@
+"""Annotation store and file formats (built on rowdetr.geometry)."""

@@ -1,0 +1,1 @@
+"""The FastAPI labeling server."""

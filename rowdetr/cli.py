@@ -1,0 +1,92 @@
+"""The `rowdetr` command line: one sub-command per job, each a thin layer over the library.
+
+Heavy modules (torch, the model) are imported inside the commands that need them, so
+`rowdetr eval` starts in a fraction of a second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+
+class CliError(Exception):
+    """A problem with the user's input: printed as one line naming the file, exit status 2."""
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must look like 640x384, got {text!r}") from None
+    if width < 32 or height < 32:
+        raise argparse.ArgumentTypeError(f"size must be at least 32x32, got {text!r}")
+    return width, height
+
+
+def run_eval(args: argparse.Namespace) -> None:
+    from rowdetr.evaluation import evaluate_folders
+
+    report = evaluate_folders(
+        args.gt, args.pred, score_threshold=args.threshold, allow_missing=args.allow_missing
+    )
+    print(report.format_table())
+    if args.json:
+        Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
+        print(f"wrote {args.json}")
+
+
+def run_synth(args: argparse.Namespace) -> None:
+    from rowdetr.data.synthetic import PRESETS, write_dataset
+
+    if args.preset not in PRESETS:
+        raise CliError(f"unknown preset {args.preset!r}; choose one of {', '.join(sorted(PRESETS))}")
+    if args.count < 1:
+        raise CliError("--count must be at least 1")
+    paths = write_dataset(args.preset, args.count, args.seed, args.size, Path(args.out), progress=True)
+    print(f"wrote {len(paths)} images and labels to {args.out}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rowdetr", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    evaluate = commands.add_parser("eval", help="score predictions against ground truth")
+    evaluate.add_argument("--gt", required=True, help="folder of ground-truth JSON (reference format)")
+    evaluate.add_argument("--pred", required=True, help="folder of prediction JSON (reference format)")
+    evaluate.add_argument("--json", help="also write the metrics to this JSON file")
+    evaluate.add_argument("--threshold", type=float, help="ignore predicted rows scoring below this")
+    evaluate.add_argument(
+        "--allow-missing", action="store_true", help="score images without a prediction file as empty"
+    )
+    evaluate.set_defaults(handler=run_eval)
+
+    synth = commands.add_parser("synth", help="generate synthetic field images with exact rows")
+    synth.add_argument("--preset", default="mixed")
+    synth.add_argument("--count", type=int, default=100)
+    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--size", type=_size, default=(640, 384), help="WIDTHxHEIGHT, e.g. 640x384")
+    synth.add_argument("--out", required=True)
+    synth.set_defaults(handler=run_synth)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from rowdetr.data.labels import LabelFileError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler: Callable[[argparse.Namespace], None] = args.handler
+    try:
+        handler(args)
+    except (CliError, LabelFileError) as error:
+        print(f"rowdetr {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

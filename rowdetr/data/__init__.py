@@ -1,0 +1,1 @@
+"""Data: label files, synthetic field images, training data sets."""

@@ -1,0 +1,335 @@
+"""Row geometry shared by the model, the metrics and the labeling server.
+
+A crop row is a polyline of pixels. RowDetr describes it as two polynomials of degree k,
+u = U(λ) and v = V(λ), in normalized image coordinates (u = x / W, v = y / H), where λ ∈ [0, 1]
+is the normalized chord length along the row:
+
+- the points are first put in order along the row (labelers click in any order; the spec's
+  "sort by v" breaks rows that run sideways or curl back), then the row is oriented so that
+  λ = 0 is the camera end: the end with the larger v (ties: the smaller u);
+- λ_i is the cumulative chord length up to point i divided by the total length, measured in
+  *normalized* coordinates (as the reference code does), so a wide image does not weight
+  horizontal segments more than vertical ones;
+- U and V are least-squares fits in λ; coefficients are stored highest power first (numpy's
+  `polyval` order) in an array of shape (2, k + 1): row 0 is u, row 1 is v.
+
+Only numpy is imported here: the server and the metrics use this module without torch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+DEFAULT_DEGREE = 2
+# A point may lie this far outside the image (in image sizes) before it is refused: predicted
+# curves and clicks at the border overshoot a little, points far away are a unit mistake.
+OUTSIDE_MARGIN = 0.25
+# Points closer than this (normalized units) are the same point: a double click, not a vertex.
+DUPLICATE_TOLERANCE = 1e-9
+# Two roots in λ closer than this are one tangent touch of the image row.
+ROOT_MERGE_TOLERANCE = 1e-5
+
+
+class RowGeometryError(ValueError):
+    """The points cannot describe a row: too few, degenerate, non-finite or far off the image.
+
+    The only exception this module raises for bad input; its message names the problem so the
+    server can return it as-is to the labeler.
+    """
+
+
+def polyval(coeffs: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """Evaluate polynomials (..., k+1), highest power first, at λ (n,) → (..., n)."""
+    coeffs = np.asarray(coeffs, dtype=np.float64)
+    lam = np.asarray(lam, dtype=np.float64)
+    result = np.zeros(coeffs.shape[:-1] + lam.shape)
+    for c in np.moveaxis(coeffs, -1, 0):
+        result = result * lam + c[..., None]
+    return result
+
+
+def _validate(points_px: np.ndarray, width: int, height: int) -> np.ndarray:
+    if not (isinstance(width, int | np.integer) and isinstance(height, int | np.integer)):
+        raise RowGeometryError(f"width and height must be integers, got {width!r} and {height!r}")
+    if width <= 0 or height <= 0:
+        raise RowGeometryError(f"image size must be positive, got {width}x{height}")
+    try:
+        points = np.asarray(points_px, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise RowGeometryError(f"points must be numbers: {error}") from error
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise RowGeometryError(f"points must have shape (n, 2), got {points.shape}")
+    if not np.all(np.isfinite(points)):
+        raise RowGeometryError("points contain NaN or infinite coordinates")
+    normalized = points / np.array([width, height], dtype=np.float64)
+    outside = np.any((normalized < -OUTSIDE_MARGIN) | (normalized > 1 + OUTSIDE_MARGIN), axis=1)
+    if np.any(outside):
+        first = int(np.argmax(outside))
+        raise RowGeometryError(
+            f"point {first} ({points[first, 0]:g}, {points[first, 1]:g}) lies far outside the "
+            f"{width}x{height} image"
+        )
+    return normalized
+
+
+def _unique_points(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct points in a canonical (lexicographic) order, and each input's index among them."""
+    keys = np.round(normalized / DUPLICATE_TOLERANCE) * DUPLICATE_TOLERANCE
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    return normalized[first], inverse.reshape(-1)
+
+
+def _path_length(points: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+
+def _greedy_path(points: np.ndarray) -> np.ndarray:
+    """Order points into a path by nearest neighbours, starting at one end of the diameter.
+
+    For points along a row the two points farthest apart are its ends; walking to the nearest
+    unvisited point from there recovers the row's order. Deterministic for a given point set.
+    """
+    n = len(points)
+    distances = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+    start = int(np.unravel_index(np.argmax(distances), distances.shape)[0])
+    order = [start]
+    visited = np.zeros(n, dtype=bool)
+    visited[start] = True
+    for _ in range(n - 1):
+        row = np.where(visited, np.inf, distances[order[-1]])
+        nxt = int(np.argmin(row))
+        order.append(nxt)
+        visited[nxt] = True
+    return np.asarray(order)
+
+
+def order_along_row(normalized: np.ndarray) -> np.ndarray:
+    """Indices that put distinct points in order along the row, camera end first.
+
+    The given order is kept when it is already as short a path as the greedy ordering (a
+    labeler's polyline, however it bends); a shuffled set of points is put in path order.
+    The result is oriented so that the first point has the larger v (ties: smaller u).
+    """
+    given = np.arange(len(normalized))
+    greedy = _greedy_path(normalized)
+    order = given if _path_length(normalized) <= _path_length(normalized[greedy]) * (1 + 1e-9) else greedy
+    first, last = normalized[order[0]], normalized[order[-1]]
+    if (last[1], -last[0]) > (first[1], -first[0]):
+        order = order[::-1]
+    return order
+
+
+def chord_lambdas(ordered: np.ndarray) -> np.ndarray:
+    """Normalized cumulative chord length of ordered points: 0 at the first, 1 at the last."""
+    steps = np.linalg.norm(np.diff(ordered, axis=0), axis=1)
+    total = float(np.sum(steps))
+    if total <= 0:
+        raise RowGeometryError("the row has zero length")
+    return np.concatenate([[0.0], np.cumsum(steps) / total])
+
+
+def vandermonde(lam: np.ndarray, degree: int) -> np.ndarray:
+    """(n, k+1) design matrix, highest power first."""
+    return np.vander(np.asarray(lam, dtype=np.float64), degree + 1)
+
+
+@dataclass(frozen=True)
+class RowCurve:
+    """A row as U(λ), V(λ) in normalized coordinates of a width × height image."""
+
+    coeffs: np.ndarray  # (2, k+1), highest power first; row 0 = u, row 1 = v
+    width: int
+    height: int
+
+    @property
+    def degree(self) -> int:
+        return self.coeffs.shape[1] - 1
+
+    @property
+    def scale(self) -> np.ndarray:
+        return np.array([self.width, self.height], dtype=np.float64)
+
+    def evaluate(self, lam: np.ndarray) -> np.ndarray:
+        """Normalized points (n, 2) at λ (n,)."""
+        return polyval(self.coeffs, np.atleast_1d(lam)).T
+
+    def points_px(self, lam: np.ndarray) -> np.ndarray:
+        """Pixel points (n, 2) at λ (n,)."""
+        return self.evaluate(lam) * self.scale
+
+    def sample_px(self, count: int = 50) -> np.ndarray:
+        """`count` pixel points at equidistant λ from the camera end (λ = 0) to the far end."""
+        if count < 2:
+            raise ValueError("count must be at least 2")
+        return self.points_px(np.linspace(0.0, 1.0, count))
+
+    def resample_px(self, step_px: float = 10.0, max_points: int = 200) -> np.ndarray:
+        """Pixel points about `step_px` apart along the curve (for drawing and editing).
+
+        The curve is sampled densely in λ, then re-sampled at equal arc length in pixels, so a
+        curve whose speed varies along λ still gets evenly spaced vertices.
+        """
+        dense = self.sample_px(512)
+        steps = np.linalg.norm(np.diff(dense, axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(steps)])
+        count = int(np.clip(np.ceil(arc[-1] / max(step_px, 1e-6)) + 1, 2, max_points))
+        targets = np.linspace(0.0, arc[-1], count)
+        return np.column_stack([np.interp(targets, arc, dense[:, 0]), np.interp(targets, arc, dense[:, 1])])
+
+    def lambdas_at_y(self, ys_px: np.ndarray) -> np.ndarray:
+        """Every λ ∈ [0, 1] where V(λ) = y / H, for each y: (m, k), NaN where there is none.
+
+        A curve can cross an image row zero times (the row ends before it), once, or, when it
+        curls back, twice (degree 2) or up to k times. Roots are sorted, camera end first.
+        """
+        ys = np.atleast_1d(np.asarray(ys_px, dtype=np.float64)) / self.height
+        return solve_polynomial_in_unit_interval(self.coeffs[1], ys)
+
+    def x_at_y(self, ys_px: np.ndarray) -> np.ndarray:
+        """Pixel x of every crossing of the image rows y (m,) → (m, k), NaN where none."""
+        lam = self.lambdas_at_y(ys_px)
+        xs = np.full(lam.shape, np.nan)
+        found = np.isfinite(lam)
+        xs[found] = polyval(self.coeffs[0], lam[found]) * self.width
+        return xs
+
+    def length_px(self) -> float:
+        return _path_length(self.sample_px(256))
+
+
+@dataclass(frozen=True)
+class RowFit(RowCurve):
+    """A fitted row: the curve plus how it relates to the points it was fitted to."""
+
+    lambdas: np.ndarray  # (n,) λ of each input point, in the order the points came in
+    rms_px: float  # RMS distance in pixels between each point and the curve at its λ
+    order: np.ndarray  # (n_distinct,) input indices in order along the row, camera end first
+
+
+def solve_polynomial_in_unit_interval(coeffs: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Roots λ ∈ [0, 1] of P(λ) = t for each t in `targets` → (m, k), NaN-padded, sorted.
+
+    Closed forms for degrees 1 and 2 (vectorized: the metrics call this for thousands of image
+    rows); `np.roots` for higher degrees.
+    """
+    coeffs = np.asarray(coeffs, dtype=np.float64)
+    targets = np.atleast_1d(np.asarray(targets, dtype=np.float64))
+    degree = len(coeffs) - 1
+    eps = 1e-9
+    roots = np.full((len(targets), degree), np.nan)
+    if degree == 1:
+        a, b = coeffs
+        if abs(a) > 1e-15:
+            roots[:, 0] = (targets - b) / a
+    elif degree == 2:
+        a, b = coeffs[0], coeffs[1]
+        c = coeffs[2] - targets
+        if abs(a) < 1e-12:
+            if abs(b) > 1e-15:
+                roots[:, 0] = -c / b
+        else:
+            disc = b * b - 4 * a * c
+            ok = disc >= -1e-15
+            sq = np.sqrt(np.clip(disc[ok], 0, None))
+            # Numerically stable pair: q = -(b + sign(b) sqrt(disc)) / 2, roots q/a and c/q.
+            q = -0.5 * (b + np.copysign(sq, b if b != 0 else 1.0))
+            r1 = q / a
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r2 = np.where(q != 0, c[ok] / q, r1)
+            roots[ok, 0], roots[ok, 1] = r1, r2
+    else:
+        for i, t in enumerate(targets):
+            shifted = coeffs.copy()
+            shifted[-1] -= t
+            found = np.roots(shifted)
+            real = np.real(found[np.abs(np.imag(found)) < 1e-9])
+            roots[i, : len(real)] = real
+    roots[(roots < -eps) | (roots > 1 + eps)] = np.nan
+    roots = np.sort(np.clip(roots, 0.0, 1.0), axis=1)  # NaNs sort last
+    if degree > 1:
+        # A curve touching the image row (a double root) crosses it once, not twice.
+        repeated = np.abs(np.diff(roots, axis=1)) < ROOT_MERGE_TOLERANCE
+        roots[:, 1:][repeated] = np.nan
+        roots = np.sort(roots, axis=1)
+    return roots
+
+
+def fit_row(points_px: np.ndarray, width: int, height: int, degree: int = DEFAULT_DEGREE) -> RowFit:
+    """Fit U(λ), V(λ) of `degree` to a row's pixel points by least squares.
+
+    Raises `RowGeometryError` for input that cannot describe a row: non-finite numbers, points
+    far outside the image, fewer than degree + 1 distinct points, zero length.
+    """
+    if not isinstance(degree, int | np.integer) or degree < 1:
+        raise RowGeometryError(f"degree must be an integer >= 1, got {degree!r}")
+    normalized = _validate(points_px, width, height)
+    distinct, inverse = _unique_points(normalized)
+    if len(distinct) < degree + 1:
+        raise RowGeometryError(
+            f"a degree-{degree} row needs at least {degree + 1} distinct points, got {len(distinct)}"
+        )
+    # Work on distinct points in the order they first appear, so a labeler's order is kept.
+    first_seen = np.unique(inverse, return_index=True)[1]
+    appearance = np.argsort(first_seen)  # distinct index, in order of first appearance
+    points = distinct[appearance]
+    input_to_point = np.argsort(appearance)[inverse]
+    order = order_along_row(points)
+    lam_ordered = chord_lambdas(points[order])
+    lam_of_point = np.empty(len(points))
+    lam_of_point[order] = lam_ordered
+    design = vandermonde(lam_ordered, degree)
+    coeffs, *_ = np.linalg.lstsq(design, points[order], rcond=None)  # (k+1, 2)
+    coeffs = coeffs.T.copy()  # (2, k+1)
+    lambdas = lam_of_point[input_to_point]
+    fitted = polyval(coeffs, lambdas).T
+    scale = np.array([width, height], dtype=np.float64)
+    residual_px = (fitted - normalized) * scale
+    rms = float(np.sqrt(np.mean(np.sum(residual_px**2, axis=1))))
+    input_order = first_seen[appearance][order]
+    return RowFit(
+        coeffs=coeffs, width=int(width), height=int(height), lambdas=lambdas, rms_px=rms, order=input_order
+    )
+
+
+def curve_from_coeffs(coeffs: np.ndarray, width: int, height: int) -> RowCurve:
+    """Wrap stored coefficients (2, k+1), checking their shape and values."""
+    coeffs = np.asarray(coeffs, dtype=np.float64)
+    if coeffs.ndim != 2 or coeffs.shape[0] != 2 or coeffs.shape[1] < 2:
+        raise RowGeometryError(f"coefficients must have shape (2, k+1) with k >= 1, got {coeffs.shape}")
+    if not np.all(np.isfinite(coeffs)):
+        raise RowGeometryError("coefficients contain NaN or infinite values")
+    return RowCurve(coeffs=coeffs, width=int(width), height=int(height))
+
+
+def polyline_x_at_y(points_px: np.ndarray, ys_px: np.ndarray) -> np.ndarray:
+    """Pixel x of every crossing of a polyline with the image rows y (m,) → (m, c), NaN-padded.
+
+    The piecewise-linear counterpart of `RowCurve.x_at_y`, for rows given only as polylines
+    (ground truth, other methods' output). A row that curls back crosses an image row twice.
+    Crossings are sorted along the polyline; a vertex shared by two segments counts once.
+    """
+    points = np.asarray(points_px, dtype=np.float64)
+    ys = np.atleast_1d(np.asarray(ys_px, dtype=np.float64))
+    y0, y1 = points[:-1, 1], points[1:, 1]
+    x0, x1 = points[:-1, 0], points[1:, 0]
+    lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
+    # Half-open on the segment's end so a shared vertex is counted by one segment only;
+    # the polyline's very last vertex is closed.
+    last = np.zeros(len(y0), dtype=bool)
+    if len(last):
+        last[-1] = True
+    inside = (ys[:, None] >= lo) & (ys[:, None] <= hi)
+    at_end = (ys[:, None] == y1) & ~last & (y0 != y1)
+    flat = y0 == y1
+    inside &= ~at_end
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(flat, 0.5, (ys[:, None] - y0) / (y1 - y0))
+    xs = np.where(inside, x0 + t * (x1 - x0), np.nan)
+    counts = np.sum(inside, axis=1)
+    width = max(int(counts.max()) if len(counts) else 0, 1)
+    result = np.full((len(ys), width), np.nan)
+    for i in np.nonzero(counts)[0]:
+        result[i, : counts[i]] = xs[i][inside[i]]
+    return result

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Set up a development machine from nothing: a virtual environment with the CPU build of torch
+# and the project (editable) with its test tools. Safe to run again: it only adds what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  "$PYTHON" -m venv .venv
+fi
+.venv/bin/python -m pip install --quiet --upgrade pip
+
+# torch first, pinned to the CPU wheel: the project's range (torch>=2.3) then installs nothing
+# more, and no multi-GB CUDA build is pulled in. pip finds the local wheel via PIP_FIND_LINKS.
+.venv/bin/python -m pip install --quiet "torch==2.13.0"
+.venv/bin/python -m pip install --quiet -e ".[dev]"
+
+.venv/bin/python -c "import torch, numpy, cv2, scipy; print('torch', torch.__version__, '| numpy', numpy.__version__)"
+echo "set-up done: activate with 'source .venv/bin/activate'"

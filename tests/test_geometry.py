@@ -1,0 +1,213 @@
+"""Row geometry: orientation, chord-length λ, least-squares fits, crossings, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from rowdetr.geometry import (
+    RowGeometryError,
+    curve_from_coeffs,
+    fit_row,
+    polyline_x_at_y,
+    polyval,
+)
+
+W, H = 640, 384
+
+
+@st.composite
+def gentle_curves(draw, degree: int | None = None) -> np.ndarray:
+    """A normalized (2, k+1) curve starting near the bottom and running up the image."""
+    k = draw(st.integers(1, 3)) if degree is None else degree
+    u0 = draw(st.floats(0.2, 0.8))
+    v0 = draw(st.floats(0.6, 0.95))
+    du = draw(st.floats(-0.3, 0.3))
+    dv = -draw(st.floats(0.25, 0.5))
+    # Powers 2..k, small enough that v keeps falling (the row runs away from the camera).
+    higher = [(draw(st.floats(-0.12, 0.12)) / j, draw(st.floats(-0.06, 0.06)) / j) for j in range(1, k)]
+    u = [c[0] for c in reversed(higher)] + [du, u0]
+    v = [c[1] for c in reversed(higher)] + [dv, v0]
+    return np.array([u, v], dtype=np.float64)
+
+
+def distance_to_curve_px(fit, points_px: np.ndarray) -> np.ndarray:
+    dense = fit.sample_px(4001)
+    return np.min(np.linalg.norm(points_px[:, None, :] - dense[None, :, :], axis=-1), axis=1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(coeffs=gentle_curves(degree=1), count=st.integers(2, 40))
+def test_fit_reproduces_points_on_a_line_exactly(coeffs, count):
+    # A line traversed at constant speed is the one curve on which λ = chord fraction exactly.
+    px = polyval(coeffs, np.linspace(0, 1, count)).T * [W, H]
+    fit = fit_row(px, W, H, degree=1)
+    assert fit.rms_px < 1e-6
+    np.testing.assert_allclose(fit.points_px(fit.lambdas), px, atol=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(coeffs=gentle_curves(), count=st.integers(6, 40))
+def test_fit_passes_through_points_on_a_degree_k_curve(coeffs, count):
+    # Points P(t_i) of a degree-k curve. Chord-length λ_i equals t_i only where the curve's
+    # speed is constant, so for k >= 2 the fit is the best degree-k curve in λ, not P itself:
+    # every point still lies on it to within 1 % of the row's length (a pixel on a 100-px row).
+    px = polyval(coeffs, np.linspace(0, 1, count)).T * [W, H]
+    fit = fit_row(px, W, H, degree=coeffs.shape[1] - 1)
+    length = np.sum(np.linalg.norm(np.diff(px, axis=0), axis=1))
+    assert np.max(distance_to_curve_px(fit, px)) < 0.01 * length
+    assert np.max(np.linalg.norm(fit.points_px(fit.lambdas) - px, axis=1)) < 0.02 * length
+
+
+@settings(max_examples=60, deadline=None)
+@given(coeffs=gentle_curves(), data=st.data())
+def test_k_plus_one_points_are_interpolated(coeffs, data):
+    k = coeffs.shape[1] - 1
+    lam = np.sort(data.draw(st.lists(st.floats(0, 1), min_size=k + 1, max_size=k + 1, unique=True)))
+    assume(np.min(np.diff(lam)) > 0.05)
+    px = polyval(coeffs, lam).T * [W, H]
+    fit = fit_row(px, W, H, degree=k)
+    np.testing.assert_allclose(fit.points_px(fit.lambdas), px, atol=1e-6)
+
+
+@settings(max_examples=80, deadline=None)
+@given(coeffs=gentle_curves(), count=st.integers(3, 30), seed=st.integers(0, 2**31 - 1))
+def test_fit_does_not_depend_on_point_order(coeffs, count, seed):
+    degree = min(coeffs.shape[1] - 1, count - 1)
+    px = polyval(coeffs, np.linspace(0, 1, count)).T * [W, H]
+    reference = fit_row(px, W, H, degree)
+    permutation = np.random.default_rng(seed).permutation(count)
+    shuffled = fit_row(px[permutation], W, H, degree)
+    reversed_fit = fit_row(px[::-1], W, H, degree)
+    np.testing.assert_allclose(shuffled.coeffs, reference.coeffs, atol=1e-9)
+    np.testing.assert_allclose(reversed_fit.coeffs, reference.coeffs, atol=1e-9)
+    np.testing.assert_allclose(shuffled.lambdas, reference.lambdas[permutation], atol=1e-12)
+    assert shuffled.rms_px == pytest.approx(reference.rms_px, abs=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    coeffs=gentle_curves(),
+    count=st.integers(4, 25),
+    sx=st.sampled_from([0.25, 0.5, 0.75, 1.25, 1.5, 2.0, 3.0]),
+    sy=st.sampled_from([0.25, 0.5, 0.75, 1.25, 1.5, 2.0, 3.0]),
+    noise_seed=st.integers(0, 1000),
+)
+def test_scaling_the_image_scales_the_result(coeffs, count, sx, sy, noise_seed):
+    degree = coeffs.shape[1] - 1
+    rng = np.random.default_rng(noise_seed)
+    px = polyval(coeffs, np.linspace(0, 1, count)).T * [W, H] + rng.normal(0, 2.0, (count, 2))
+    base = fit_row(px, W, H, degree)
+    scaled = fit_row(px * [sx, sy], int(W * sx), int(H * sy), degree)
+    # Normalized coordinates (and so λ) do not change when the image is resized, even unevenly.
+    np.testing.assert_allclose(scaled.coeffs, base.coeffs, atol=1e-9)
+    np.testing.assert_allclose(scaled.lambdas, base.lambdas, atol=1e-12)
+    np.testing.assert_allclose(scaled.sample_px(20), base.sample_px(20) * [sx, sy], atol=1e-6)
+    if abs(sx - sy) < 1e-12:
+        assert scaled.rms_px == pytest.approx(base.rms_px * sx, rel=1e-6, abs=1e-9)
+
+
+def test_lambda_zero_is_the_camera_end_and_lambdas_follow_chord_length():
+    points = np.array([[320, 50], [330, 200], [340, 380]], dtype=float)  # drawn far end first
+    fit = fit_row(points, W, H, degree=2)
+    assert fit.lambdas[2] == 0.0 and fit.lambdas[0] == 1.0
+    normalized = points[::-1] / [W, H]
+    steps = np.linalg.norm(np.diff(normalized, axis=0), axis=1)
+    assert fit.lambdas[1] == pytest.approx(1 - steps[1] / steps.sum())
+    np.testing.assert_allclose(fit.points_px([0.0])[0], [340, 380], atol=1e-6)
+    assert list(fit.order) == [2, 1, 0]
+
+
+def test_sideways_row_ties_break_towards_smaller_u():
+    points = np.array([[500, 200], [300, 200], [100, 200], [400, 200]], dtype=float)
+    fit = fit_row(points, W, H, degree=1)
+    np.testing.assert_allclose(fit.points_px([0.0, 1.0]), [[100, 200], [500, 200]], atol=1e-9)
+
+
+def test_a_row_that_curls_back_keeps_its_drawn_order():
+    # A hook: up the image, then back down on the right. Sorting by v would interleave the arms.
+    points = np.array([[100, 370], [110, 250], [150, 150], [220, 120], [290, 150], [320, 220]], dtype=float)
+    fit = fit_row(points, W, H, degree=2)
+    assert list(fit.order) == [0, 1, 2, 3, 4, 5]
+    assert np.all(np.diff(fit.lambdas) > 0)
+    crossings = fit.x_at_y([200.0])
+    assert np.sum(np.isfinite(crossings)) == 2  # the image row y = 200 meets both arms
+
+
+def test_degree_is_a_parameter_and_coefficients_are_highest_power_first():
+    lam = np.linspace(0, 1, 12)
+    points = np.column_stack([200 + 100 * lam, 380 - 300 * lam])
+    for degree in (1, 2, 3, 4):
+        fit = fit_row(points, W, H, degree=degree)
+        assert fit.coeffs.shape == (2, degree + 1)
+        # A straight row: the constant term is the camera end, the linear term the direction.
+        np.testing.assert_allclose(fit.coeffs[:, -1], [200 / W, 380 / H], atol=1e-9)
+        np.testing.assert_allclose(fit.coeffs[:, -2], [100 / W, -300 / H], atol=1e-9)
+        np.testing.assert_allclose(fit.coeffs[:, :-2], 0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("points", "degree", "message"),
+    [
+        ([[10, 10], [20, 20]], 2, "at least 3 distinct points, got 2"),
+        ([[10, 10], [20, 20], [10, 10], [20, 20]], 2, "at least 3 distinct points, got 2"),
+        ([[5, 5], [5, 5], [5, 5]], 2, "at least 3 distinct points, got 1"),
+        ([[10, 10], [float("nan"), 20], [30, 30]], 2, "NaN or infinite"),
+        ([[10, 10], [float("inf"), 20], [30, 30]], 2, "NaN or infinite"),
+        ([[10, 10], [20, 20], [5000, 30]], 2, "far outside the 640x384 image"),
+        ([[10, 10], [20, 20], [30, -400]], 2, "far outside"),
+        ([[1, 2, 3]], 2, "shape (n, 2)"),
+        ([[10, 10], [20, 20], [30, 30]], 0, "degree must be an integer >= 1"),
+        ([["a", "b"], [1, 2], [3, 4]], 2, "points must be numbers"),
+    ],
+)
+def test_degenerate_input_raises_one_clear_error(points, degree, message):
+    with pytest.raises(RowGeometryError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        fit_row(np.array(points, dtype=object), W, H, degree=degree)
+
+
+def test_points_slightly_outside_are_accepted_for_predictions_at_the_border():
+    fit = fit_row(np.array([[-20, 390], [10, 200], [40, 10]], dtype=float), W, H)
+    assert np.isfinite(fit.rms_px)
+
+
+def test_x_at_y_gives_zero_one_or_two_solutions():
+    # u(λ) = λ, v(λ) = 4(λ - 0.5)² + 0.2 : a U opening downwards in the image (v grows at both ends).
+    fit = curve_from_coeffs([[0.0, 0.5, 100 / W], [4.0, -4.0, 1.2]], W, H)
+    xs = fit.x_at_y(np.array([0.1 * H, 0.2 * H, 0.7 * H, 1.25 * H]))
+    assert np.sum(np.isfinite(xs[0])) == 0  # above the curve's top
+    assert np.sum(np.isfinite(xs[1])) == 1  # exactly at the vertex (double root)
+    assert np.sum(np.isfinite(xs[2])) == 2  # both arms
+    assert np.sum(np.isfinite(xs[3])) == 0  # below the curve's ends
+    expected = 100 + W * 0.5 * np.array([0.5 - np.sqrt(0.125), 0.5 + np.sqrt(0.125)])
+    np.testing.assert_allclose(np.sort(xs[2]), expected, atol=1e-6)
+
+
+def test_x_at_y_for_higher_degree_matches_the_curve():
+    lam = np.linspace(0, 1, 30)
+    points = np.column_stack([300 + 80 * np.sin(3 * lam), 380 - 330 * lam])
+    fit = fit_row(points, W, H, degree=4)
+    ys = np.array([300.0, 200.0, 100.0])
+    xs = fit.x_at_y(ys)
+    lam_found = fit.lambdas_at_y(ys)[:, 0]
+    np.testing.assert_allclose(fit.points_px(lam_found), np.column_stack([xs[:, 0], ys]), atol=1e-6)
+
+
+def test_resample_px_gives_evenly_spaced_vertices_in_pixels():
+    fit = fit_row(np.array([[100, 380], [150, 200], [300, 20]], dtype=float), W, H)
+    poly = fit.resample_px(step_px=15.0)
+    steps = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    assert steps.max() - steps.min() < 0.5
+    assert steps.mean() == pytest.approx(15.0, rel=0.1)
+    np.testing.assert_allclose(poly[0], fit.points_px([0.0])[0], atol=1e-9)
+    np.testing.assert_allclose(poly[-1], fit.points_px([1.0])[0], atol=1e-9)
+
+
+def test_polyline_crossings_count_a_shared_vertex_once_and_find_both_arms():
+    hook = np.array([[0, 0], [10, 10], [20, 0]], dtype=float)  # a V
+    xs = polyline_x_at_y(hook, np.array([5.0, 10.0, 11.0]))
+    np.testing.assert_allclose(np.sort(xs[0][np.isfinite(xs[0])]), [5, 15])
+    assert np.sum(np.isfinite(xs[1])) == 1 and xs[1][0] == 10
+    assert np.sum(np.isfinite(xs[2])) == 0
