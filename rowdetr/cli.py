@@ -50,6 +50,40 @@ def run_synth(args: argparse.Namespace) -> None:
     print(f"wrote {len(paths)} images and labels to {args.out}")
 
 
+def run_train(args: argparse.Namespace) -> None:
+    from rowdetr.checkpoint import CheckpointError
+    from rowdetr.train import load_train_config, train
+
+    try:
+        config = load_train_config(args.preset, args.config)
+    except (ValueError, OSError) as error:
+        raise CliError(f"{args.config or args.preset}: {error}") from error
+    overrides = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "workers": args.workers}
+    for key, value in overrides.items():
+        if value is not None:
+            setattr(config, key, value)
+    try:
+        best = train(config, args.data, args.out, val_dir=args.val, resume=args.resume, device=args.device,
+                     skip_bad=args.skip_bad, backbone_weights=args.backbone_weights)
+    except CheckpointError as error:
+        raise CliError(str(error)) from error
+    print(f"best checkpoint: {best}")
+
+
+def run_predict(args: argparse.Namespace) -> None:
+    from rowdetr.predict_files import predict_files
+
+    predict_files(args.images, Path(args.out), checkpoint=args.model, threshold=args.threshold,
+                  batch_size=args.batch_size, overlays=not args.no_overlays)
+
+
+def run_export(args: argparse.Namespace) -> None:
+    from rowdetr.train import export_checkpoint
+
+    version = export_checkpoint(args.checkpoint, args.out)
+    print(f"wrote {args.out} ({version})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rowdetr", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -71,18 +105,50 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--size", type=_size, default=(640, 384), help="WIDTHxHEIGHT, e.g. 640x384")
     synth.add_argument("--out", required=True)
     synth.set_defaults(handler=run_synth)
+
+    trainer = commands.add_parser("train", help="train a model on folders of images/ and labels/")
+    source = trainer.add_mutually_exclusive_group()
+    source.add_argument("--preset", default="demo", help="tiny, demo or full")
+    source.add_argument("--config", help="a TOML file of TrainConfig settings (may name a preset)")
+    trainer.add_argument("--data", required=True, help="training folder with images/ and labels/")
+    trainer.add_argument("--val", help="validation folder with images/ and labels/")
+    trainer.add_argument("--out", required=True, help="output folder: checkpoints, history, plot")
+    trainer.add_argument("--resume", help="continue from this checkpoint (OUT/last.pt)")
+    trainer.add_argument("--device", help="cpu or cuda (default: cuda when available)")
+    trainer.add_argument("--epochs", type=int)
+    trainer.add_argument("--batch-size", type=int)
+    trainer.add_argument("--lr", type=float)
+    trainer.add_argument("--workers", type=int)
+    trainer.add_argument("--skip-bad", action="store_true", help="skip bad samples (counted in the log)")
+    trainer.add_argument("--backbone-weights", help="ImageNet state_dict file (torchvision/timm names)")
+    trainer.set_defaults(handler=run_train)
+
+    predict = commands.add_parser("predict", help="predict rows in images; JSON and overlays")
+    predict.add_argument("images", nargs="+", help="image files or folders")
+    predict.add_argument("--out", required=True)
+    predict.add_argument("--model", help="checkpoint (default: the shipped demo model)")
+    predict.add_argument("--threshold", type=float, default=0.5)
+    predict.add_argument("--batch-size", type=int, default=8)
+    predict.add_argument("--no-overlays", action="store_true", help="write JSON only")
+    predict.set_defaults(handler=run_predict)
+
+    export = commands.add_parser("export", help="strip a training checkpoint down to what predicting needs")
+    export.add_argument("checkpoint")
+    export.add_argument("out")
+    export.set_defaults(handler=run_export)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     from rowdetr.data.labels import LabelFileError
+    from rowdetr.geometry import RowGeometryError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Callable[[argparse.Namespace], None] = args.handler
     try:
         handler(args)
-    except (CliError, LabelFileError) as error:
+    except (CliError, LabelFileError, RowGeometryError) as error:
         print(f"rowdetr {args.command}: error: {error}", file=sys.stderr)
         return 2
     return 0

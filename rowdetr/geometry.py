@@ -333,3 +333,53 @@ def polyline_x_at_y(points_px: np.ndarray, ys_px: np.ndarray) -> np.ndarray:
     for i in np.nonzero(counts)[0]:
         result[i, : counts[i]] = xs[i][inside[i]]
     return result
+
+
+def _segment_in_box(a: np.ndarray, b: np.ndarray, box: tuple[float, float, float, float]) -> tuple[float, float]:
+    """Liang–Barsky: parameters [t0, t1] of the part of segment a→b inside box (x0, y0, x1, y1)."""
+    xmin, ymin, xmax, ymax = box
+    d = b - a
+    t0, t1 = 0.0, 1.0
+    for p, q in ((-d[0], a[0] - xmin), (d[0], xmax - a[0]), (-d[1], a[1] - ymin), (d[1], ymax - a[1])):
+        if p == 0.0:
+            if q < 0.0:
+                return 1.0, 0.0
+        elif p < 0.0:
+            t0 = max(t0, q / p)
+        else:
+            t1 = min(t1, q / p)
+    return t0, t1
+
+
+def clip_polyline(points: np.ndarray, width: int, height: int) -> np.ndarray | None:
+    """The longest piece (n, 2) of a pixel polyline inside [0, W-1] × [0, H-1], or None.
+
+    Where the polyline crosses the border the crossing point is interpolated, so a clipped row
+    ends exactly on the border instead of at its last sample inside. Used for ground truth that
+    leaves the frame, augmentations that move rows out of view, and predicted curves that
+    overshoot the image.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    box = (0.0, 0.0, float(width - 1), float(height - 1))
+    inside = (points[:, 0] >= box[0]) & (points[:, 0] <= box[2]) & (points[:, 1] >= box[1]) & (points[:, 1] <= box[3])
+    if not inside.any():
+        return None
+    edges = np.diff(np.concatenate([[0], inside.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)  # runs [start, stop)
+    best: np.ndarray | None = None
+    best_length = -1.0
+    for start, stop in zip(starts, stops, strict=True):
+        piece = [points[start:stop]]
+        if start > 0:  # entered the box on segment (start-1, start)
+            a, b = points[start - 1], points[start]
+            piece.insert(0, (a + _segment_in_box(a, b, box)[0] * (b - a))[None])
+        if stop < len(points):  # left it on segment (stop-1, stop)
+            a, b = points[stop - 1], points[stop]
+            piece.append((a + _segment_in_box(a, b, box)[1] * (b - a))[None])
+        candidate = np.concatenate(piece)
+        length = _path_length(candidate)
+        if length > best_length:
+            best, best_length = candidate, length
+    best[:, 0] = np.clip(best[:, 0], box[0], box[2])
+    best[:, 1] = np.clip(best[:, 1], box[1], box[3])
+    return best

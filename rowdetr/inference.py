@@ -1,0 +1,210 @@
+"""Predict rows in images of any size with a trained checkpoint.
+
+The model sees every image at its own input size (e.g. 320×192); its curves are in normalized
+coordinates, which do not change under resizing, so the same coefficients describe the row in
+the original image: only the sampled polyline is scaled to the original pixels.
+
+A DETR-style model should not predict a row twice, but a small one sometimes does: rows whose
+curve lies within `duplicate_distance` (PolyOptLoss, normalized units²) of a higher-scoring row
+are dropped. 1e-4 is a mean distance of 1 % of the image, far closer than two crop rows.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from rowdetr.checkpoint import LoadedCheckpoint, load_checkpoint
+from rowdetr.geometry import RowCurve, clip_polyline
+from rowdetr.losses import pairwise_poly_opt_loss
+from rowdetr.model import RowDetr, RowDetrConfig, RowDetrOutput, normalize_images
+
+ImageInput = np.ndarray | str | Path | bytes
+DEFAULT_THRESHOLD = 0.5
+DUPLICATE_DISTANCE = 1e-4
+POLYLINE_STEP_PX = 10.0
+
+
+class ImageDecodeError(ValueError):
+    """The bytes or file are not an image OpenCV can decode."""
+
+
+@dataclass(frozen=True)
+class PredictedRow:
+    coeffs: np.ndarray  # (2, k+1) normalized, highest power first
+    score: float
+    polyline: np.ndarray  # (n, 2) original-image pixels, camera end first, clipped to the image
+    query: int  # which of the M queries produced it (links to the intermediates)
+
+    def curve(self, width: int, height: int) -> RowCurve:
+        return RowCurve(coeffs=self.coeffs, width=width, height=height)
+
+
+@dataclass(frozen=True)
+class Intermediates:
+    """One image's view into the network, numpy arrays; M queries, k degree, L levels.
+
+    Curves are normalized (2, k+1); points are normalized (u, v) image coordinates.
+    """
+
+    encoder_curves: np.ndarray  # (M, 2, k+1) the top-M proposals, by rank
+    encoder_scores: np.ndarray  # (M,)
+    encoder_level: np.ndarray  # (M,) feature level of each proposal's token
+    encoder_token_index: np.ndarray  # (M,)
+    layer_curves: list[np.ndarray]  # per decoder layer (M, 2, k+1)
+    layer_scores: list[np.ndarray]  # per decoder layer (M,)
+    sampler_points: np.ndarray  # (M, S_p, 2) last layer's PolySampler points
+    sampler_offsets: np.ndarray  # (M, S_p, N_p, 2)
+    reference_points: np.ndarray  # (M, S_p * N_p, 2)
+    attention_locations: np.ndarray  # (M, heads, L, P, 2) last decoder layer
+    attention_weights: np.ndarray  # (M, heads, L, P)
+
+
+@dataclass
+class Prediction:
+    width: int
+    height: int
+    model_version: str
+    rows: list[PredictedRow] = field(default_factory=list)
+    elapsed_ms: float = 0.0
+    intermediates: Intermediates | None = None
+
+
+def decode_image(image: ImageInput) -> np.ndarray:
+    """Any supported input → RGB uint8 (H, W, 3). Arrays are taken as RGB already."""
+    if isinstance(image, np.ndarray):
+        array = image
+    else:
+        data = image if isinstance(image, bytes) else Path(image).read_bytes()
+        decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+        if decoded is None:
+            raise ImageDecodeError(f"{'the bytes' if isinstance(image, bytes) else image} are not a readable image")
+        array = cv2.cvtColor(decoded, cv2.COLOR_BGRA2RGB if decoded.ndim == 3 and decoded.shape[2] == 4
+                             else cv2.COLOR_BGR2RGB) if decoded.ndim == 3 else decoded
+    if array.ndim == 2:
+        array = np.repeat(array[..., None], 3, axis=2)
+    if array.ndim != 3 or array.shape[2] not in (3, 4):
+        raise ImageDecodeError(f"expected an (H, W, 3) RGB image, got shape {array.shape}")
+    array = array[..., :3]
+    if array.dtype != np.uint8:
+        array = np.clip(array * (255.0 if array.max() <= 1.0 else 1.0), 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(array)
+
+
+def _intermediates(output: RowDetrOutput, b: int) -> Intermediates:
+    def np_(t: torch.Tensor) -> np.ndarray:
+        return t[b].detach().float().cpu().numpy()
+
+    return Intermediates(
+        encoder_curves=np_(output.encoder_curves),
+        encoder_scores=np_(output.encoder_logits.sigmoid()),
+        encoder_level=np_(output.encoder_level).astype(np.int64),
+        encoder_token_index=np_(output.encoder_token_index).astype(np.int64),
+        layer_curves=[np_(c) for c in output.layer_curves],
+        layer_scores=[np_(s.sigmoid()) for s in output.layer_logits],
+        sampler_points=np_(output.sampler_points[-1]),
+        sampler_offsets=np_(output.sampler_offsets[-1]),
+        reference_points=np_(output.reference_points[-1]),
+        attention_locations=np_(output.attention_locations[-1]),
+        attention_weights=np_(output.attention_weights[-1]),
+    )
+
+
+def select_rows(
+    curves: torch.Tensor, scores: torch.Tensor, threshold: float, duplicate_distance: float = DUPLICATE_DISTANCE
+) -> list[int]:
+    """Query indices scoring ≥ threshold, best first, without near-duplicate curves."""
+    order = torch.argsort(scores, descending=True)
+    order = order[scores[order] >= threshold]
+    if len(order) == 0:
+        return []
+    distance = pairwise_poly_opt_loss(curves[order].float(), curves[order].float())  # (n, n)
+    kept: list[int] = []
+    for i in range(len(order)):
+        if all(distance[i, j] >= duplicate_distance for j in kept):
+            kept.append(i)
+    return [int(order[i]) for i in kept]
+
+
+def rows_from_curves(
+    curves: np.ndarray, scores: np.ndarray, queries: list[int], width: int, height: int
+) -> list[PredictedRow]:
+    rows = []
+    for q in queries:
+        curve = RowCurve(coeffs=curves[q].astype(np.float64), width=width, height=height)
+        polyline = clip_polyline(curve.resample_px(POLYLINE_STEP_PX), width, height)
+        if polyline is None or len(polyline) < 2:
+            continue  # the whole curve lies outside the image
+        rows.append(PredictedRow(coeffs=curve.coeffs, score=float(scores[q]), polyline=polyline, query=q))
+    return rows
+
+
+class Predictor:
+    """A loaded model that turns images into rows. Thread-compatible: one forward at a time."""
+
+    def __init__(self, model: RowDetr, config: RowDetrConfig, model_version: str, device: str = "cpu"):
+        self.model = model.to(device).eval()
+        self.config = config
+        self.model_version = model_version
+        self.device = torch.device(device)
+
+    @classmethod
+    def from_checkpoint(cls, path: Path | str, device: str = "cpu") -> Predictor:
+        loaded: LoadedCheckpoint = load_checkpoint(path, device)
+        return cls(loaded.model, loaded.config, loaded.model_version, device)
+
+    @property
+    def input_size(self) -> tuple[int, int]:
+        return self.config.input_width, self.config.input_height
+
+    def _to_tensor(self, images: list[np.ndarray]) -> torch.Tensor:
+        width, height = self.input_size
+        resized = [
+            img if img.shape[1] == width and img.shape[0] == height
+            else cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
+            for img in images
+        ]
+        batch = torch.from_numpy(np.stack(resized)).permute(0, 3, 1, 2)  # (B, 3, H, W) uint8
+        return normalize_images(batch.to(self.device))
+
+    @torch.inference_mode()
+    def predict_batch(
+        self,
+        images: list[ImageInput],
+        threshold: float = DEFAULT_THRESHOLD,
+        intermediates: bool = False,
+        batch_size: int = 8,
+    ) -> list[Prediction]:
+        """Predict many images, `batch_size` at a time; one `Prediction` per image, in order."""
+        results: list[Prediction] = []
+        for start in range(0, len(images), batch_size):
+            began = time.perf_counter()
+            decoded = [decode_image(img) for img in images[start : start + batch_size]]
+            output = self.model(self._to_tensor(decoded), return_intermediates=intermediates)
+            curves = output.curves.float()
+            scores = output.scores.float()
+            elapsed = (time.perf_counter() - began) * 1000 / len(decoded)
+            curves_np, scores_np = curves.cpu().numpy(), scores.cpu().numpy()
+            for b, image in enumerate(decoded):
+                height, width = image.shape[:2]
+                queries = select_rows(curves[b], scores[b], threshold)
+                results.append(
+                    Prediction(
+                        width=width,
+                        height=height,
+                        model_version=self.model_version,
+                        rows=rows_from_curves(curves_np[b], scores_np[b], queries, width, height),
+                        elapsed_ms=elapsed,
+                        intermediates=_intermediates(output, b) if intermediates else None,
+                    )
+                )
+        return results
+
+    def predict(self, image: ImageInput, threshold: float = DEFAULT_THRESHOLD, intermediates: bool = False
+                ) -> Prediction:
+        return self.predict_batch([image], threshold, intermediates, batch_size=1)[0]

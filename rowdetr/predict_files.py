@@ -1,0 +1,67 @@
+"""`rowdetr predict`: images (files or folders) in, reference-format JSON and overlays out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+from tqdm import tqdm
+
+from rowdetr.data.dataset import IMAGE_SUFFIXES
+from rowdetr.data.labels import ImageLabels, LabelFileError, RowLabel, write_labels
+from rowdetr.inference import ImageDecodeError, Prediction, Predictor, decode_image
+from rowdetr.visualize import draw_rows
+from rowdetr.weights import default_checkpoint
+
+
+def collect_images(inputs: list[str]) -> list[Path]:
+    """Image files named directly, and the images inside named folders (sorted)."""
+    found: list[Path] = []
+    for item in inputs:
+        path = Path(item)
+        if path.is_dir():
+            found += sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        elif path.is_file():
+            found.append(path)
+        else:
+            raise LabelFileError(path, "no such image file or folder")
+    if not found:
+        raise LabelFileError(Path(inputs[0]), "no images found")
+    return found
+
+
+def prediction_labels(img_id: str, prediction: Prediction) -> ImageLabels:
+    rows = [RowLabel(points=r.polyline, score=r.score, coeffs=r.coeffs) for r in prediction.rows]
+    return ImageLabels(img_id, prediction.width, prediction.height, rows)
+
+
+def predict_files(
+    inputs: list[str],
+    out_dir: Path,
+    checkpoint: str | Path | None = None,
+    threshold: float = 0.5,
+    batch_size: int = 8,
+    overlays: bool = True,
+) -> list[Path]:
+    paths = collect_images(inputs)
+    predictor = Predictor.from_checkpoint(checkpoint or default_checkpoint())
+    (out_dir / "labels").mkdir(parents=True, exist_ok=True)
+    if overlays:
+        (out_dir / "overlays").mkdir(parents=True, exist_ok=True)
+    written = []
+    for start in tqdm(range(0, len(paths), batch_size), desc="predict", unit="batch"):
+        chunk = paths[start : start + batch_size]
+        try:
+            images = [decode_image(p) for p in chunk]
+        except ImageDecodeError as error:
+            raise LabelFileError(chunk[0], str(error)) from error
+        for path, image, prediction in zip(chunk, images, predictor.predict_batch(images, threshold), strict=True):
+            label_path = out_dir / "labels" / f"{path.stem}.json"
+            write_labels(label_path, prediction_labels(path.stem, prediction))
+            written.append(label_path)
+            if overlays:
+                rows = prediction.rows
+                drawn = draw_rows(image, [r.polyline for r in rows], scores=[r.score for r in rows])
+                cv2.imwrite(str(out_dir / "overlays" / f"{path.stem}.jpg"), cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
+    print(f"{len(written)} predictions ({predictor.model_version}) in {out_dir}")
+    return written
