@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from torch.utils.data import DataLoader
@@ -77,7 +78,7 @@ class TrainConfig:
 TRAIN_PRESETS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(name="tiny", model={"preset": "tiny"}, epochs=5, batch_size=4, warmup_steps=10,
                         ema_warmup_steps=10, workers=0, val_limit=20),
-    "demo": TrainConfig(name="demo", model={"preset": "demo"}),
+    "demo": TrainConfig(name="demo", model={"preset": "demo"}, epochs=30, workers=1, val_limit=100),
     "full": TrainConfig(name="rowdetr-r18", model={"preset": "full"}, epochs=750, batch_size=32, lr=2e-4,
                         warmup_steps=2000, ema_decay=0.9999, ema_warmup_steps=2000, workers=8),
 }
@@ -224,6 +225,9 @@ def train(
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     np.random.seed(config.seed)
+    # OpenCV's thread pool does not survive fork(): a data-loading worker would hang in its first
+    # cv2 call. One OpenCV thread here means no pool, and the workers use the cores instead.
+    cv2.setNumThreads(1)
     model_config = config.model_config()
 
     scan = scan_dataset(data_dir, model_config.degree, skip_bad)

@@ -147,14 +147,15 @@ class RowDataset(Dataset):
         record = self.samples[index]
         image = read_rgb(record.image_path)
         rows = [r.points.copy() for r in record.labels.rows]
-        if self.augment_config is not None:
-            rng = np.random.default_rng((self.seed, self.epoch, index))
-            image, rows = augment(image, rows, rng, self.augment_config)
+        # Resize first: augmenting at the model's (smaller) input size is several times cheaper.
         width, height = self.input_size
         source_h, source_w = image.shape[:2]
         if (source_w, source_h) != (width, height):
             image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
             rows = [r * [width / source_w, height / source_h] for r in rows]
+        if self.augment_config is not None:
+            rng = np.random.default_rng((self.seed, self.epoch, index))
+            image, rows = augment(image, rows, rng, self.augment_config)
         tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float() / 255.0
         return tensor, fit_targets(rows, width, height, self.degree)
 

@@ -1,0 +1,131 @@
+"""Model benchmark: parameters, batch-1 latency and peak memory per backbone, beside the paper's.
+
+    .venv/bin/python bench/model.py [--runs 20] [--threads 2] [--only resnet18,demo]
+
+Each model is measured in its own subprocess, so peak resident memory is that model's alone:
+`peak RSS − RSS after imports` (the interpreter with torch loaded). Latency is the median of
+`--runs` timed forward passes after warm-up, at a fixed thread count, for the backbone alone
+and for the whole model (`overhead` = whole / backbone − 1: what the encoder and decoder add).
+The demo row runs the real `Predictor` (resize, forward, row extraction) on a synthetic image.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+
+MODELS = ("resnet18", "resnet34", "resnet50", "demo")
+PAPER = {"resnet18": "31 M, 6.7 ms (RTX 4090 FP32)"}
+
+
+@dataclass
+class Measurement:
+    name: str
+    input_size: str
+    params_total: int
+    params_backbone: int
+    backbone_ms: float
+    model_ms: float
+    predict_ms: float | None
+    extra_rss_mb: float
+
+    @property
+    def overhead(self) -> float:
+        return self.model_ms / self.backbone_ms - 1
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return 0.0
+
+
+def median_ms(fn, runs: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        began = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - began) * 1000)
+    return statistics.median(times)
+
+
+def measure(name: str, runs: int, threads: int) -> Measurement:
+    import torch
+
+    torch.set_num_threads(threads)
+    from rowdetr.model import build_model, count_parameters, get_config
+
+    baseline = rss_mb()
+    predict_ms = None
+    if name == "demo":
+        from rowdetr.data.synthetic import generate
+        from rowdetr.inference import Predictor
+        from rowdetr.weights import default_checkpoint
+
+        predictor = Predictor.from_checkpoint(default_checkpoint())
+        model, config = predictor.model, predictor.config
+        image = generate("mixed", 0, (640, 384)).image
+        predict_ms = median_ms(lambda: predictor.predict(image), runs)
+    else:
+        config = get_config("full", backbone=name)
+        model = build_model(config).eval()
+    x = torch.randn(1, 3, config.input_height, config.input_width)
+    with torch.inference_mode():
+        backbone_ms = median_ms(lambda: model.backbone(x), runs)
+        model_ms = median_ms(lambda: model(x), runs)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return Measurement(
+        name=name,
+        input_size=f"{config.input_width}x{config.input_height}",
+        params_total=count_parameters(model),
+        params_backbone=count_parameters(model.backbone),
+        backbone_ms=backbone_ms,
+        model_ms=model_ms,
+        predict_ms=predict_ms,
+        extra_rss_mb=peak - baseline,
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--only", default=",".join(MODELS))
+    parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: measure one model, print JSON
+    args = parser.parse_args()
+    if args.one:
+        print(json.dumps(asdict(measure(args.one, args.runs, args.threads))))
+        return
+
+    rows = []
+    for name in args.only.split(","):
+        done = subprocess.run([sys.executable, __file__, "--one", name, "--runs", str(args.runs),
+                               "--threads", str(args.threads)], capture_output=True, text=True, check=True)
+        rows.append(Measurement(**json.loads(done.stdout.strip().splitlines()[-1])))
+
+    print(f"batch 1, {args.threads} threads, median of {args.runs} runs, fp32 eager, CPU")
+    header = (f"{'model':<10} {'input':>8} {'params':>8} {'backbone':>9} {'backbone':>9} {'model':>8} "
+              f"{'predict':>8} {'overhead':>9} {'extra RSS':>10}  paper")
+    print(header)
+    print(f"{'':<10} {'':>8} {'(M)':>8} {'params(M)':>9} {'(ms)':>9} {'(ms)':>8} {'(ms)':>8} {'(ratio)':>9} "
+          f"{'(MB)':>10}")
+    for m in rows:
+        predict = f"{m.predict_ms:8.1f}" if m.predict_ms is not None else f"{'-':>8}"
+        print(f"{m.name:<10} {m.input_size:>8} {m.params_total / 1e6:8.2f} {m.params_backbone / 1e6:9.2f} "
+              f"{m.backbone_ms:9.1f} {m.model_ms:8.1f} {predict} {m.overhead:+9.0%} {m.extra_rss_mb:10.0f}  "
+              f"{PAPER.get(m.name, '')}")
+    print("targets: overhead <= +30 % of the backbone's latency; demo predict <= 300 MB extra RSS")
+
+
+if __name__ == "__main__":
+    main()

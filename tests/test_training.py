@@ -1,0 +1,136 @@
+"""Training: a tiny model overfits four images; `rowdetr train` handles bad data and resumes."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rowdetr.cli import main
+from rowdetr.criterion import SetCriterion
+from rowdetr.data.dataset import fit_targets
+from rowdetr.data.synthetic import generate, write_dataset
+from rowdetr.inference import Predictor
+from rowdetr.metrics.rows import EvalRow, vertex_errors
+from rowdetr.model import build_model, normalize_images, tiny_config
+
+
+def test_overfitting_four_images_brings_the_loss_down_and_the_rows_onto_the_truth():
+    torch.manual_seed(0)
+    config = tiny_config()
+    width, height = config.input_width, config.input_height
+    samples = [generate("easy", seed, (width, height)) for seed in range(4)]
+    images = normalize_images(torch.stack([torch.from_numpy(s.image).permute(2, 0, 1) for s in samples]))
+    targets = [fit_targets(s.rows, width, height, config.degree) for s in samples]
+    model = build_model(config).train()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
+    criterion = SetCriterion()
+    losses = []
+    for _ in range(200):
+        loss = criterion(model(images, targets=targets), targets)
+        optimizer.zero_grad()
+        loss.total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 0.5)
+        optimizer.step()
+        losses.append(loss.terms["total"])
+    assert np.mean(losses[-10:]) < np.mean(losses[:3]) / 5
+
+    predictor = Predictor(model, config, "overfit")
+    row_errors = []
+    for sample in samples:
+        rows = predictor.predict(sample.image, threshold=0.5).rows
+        assert len(rows) == len(sample.rows)
+        for truth in sample.rows:
+            row_errors.append(min(np.nanmean(vertex_errors(EvalRow(truth), EvalRow(r.polyline))) for r in rows))
+    # Pixels in a 160x96 image: every row within 5 % of the width, on average within 2.5 %.
+    assert max(row_errors) < 8.0
+    assert np.mean(row_errors) < 4.0
+
+
+@pytest.fixture
+def small_set(tmp_path: Path) -> Path:
+    write_dataset("easy", 6, 11, (160, 96), tmp_path / "data", progress=False)
+    return tmp_path / "data"
+
+
+def train_args(data: Path, out: Path, *extra: str) -> list[str]:
+    return ["train", "--preset", "tiny", "--data", str(data), "--out", str(out), "--epochs", "1", *extra]
+
+
+def test_train_writes_checkpoints_history_and_plot_and_resumes(small_set, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(train_args(small_set, out, "--val", str(small_set))) == 0
+    for name in ("best.pt", "last.pt", "history.json", "training.png"):
+        assert (out / name).is_file()
+    assert (out / "training.png").read_bytes()[:4] == b"\x89PNG"
+    history = json.loads((out / "history.json").read_text())
+    assert len(history) == 1 and "tusimple_f1" in history[0]["val"]
+
+    resumed = train_args(small_set, out, "--resume", str(out / "last.pt"))
+    resumed[resumed.index("--epochs") + 1] = "2"
+    assert main(resumed) == 0
+    history = json.loads((out / "history.json").read_text())
+    assert [h["epoch"] for h in history] == [1, 2]
+    assert history[1]["step"] == 2 * history[0]["step"]
+    assert "resumed from" in capsys.readouterr().out
+    assert Predictor.from_checkpoint(out / "last.pt").model_version.startswith("tiny-")
+
+
+def break_sample(data: Path, how: str) -> Path:
+    label = data / "labels" / sorted(p.name for p in (data / "labels").iterdir())[2]
+    image = data / "images" / (label.stem + ".jpg")
+    document = json.loads(label.read_text())
+    if how == "unreadable image":
+        image.write_bytes(b"\xff\xd8\xff not a jpeg")
+        return image
+    if how == "unparsable label":
+        label.write_text(document.__repr__())
+    elif how == "too few points":
+        document["labels"][0]["x"] = document["labels"][0]["x"][:2]
+        document["labels"][0]["y"] = document["labels"][0]["y"][:2]
+        label.write_text(json.dumps(document))
+    elif how == "outside the image":
+        document["labels"][0]["x"][0] = 500.0
+        label.write_text(json.dumps(document))
+    return label
+
+
+@pytest.mark.parametrize(
+    ("how", "message"),
+    [
+        ("unreadable image", "cannot read the image"),
+        ("unparsable label", "invalid JSON"),
+        ("too few points", "distinct points"),
+        ("outside the image", "outside the 160x96 image"),
+    ],
+)
+def test_bad_training_data_stops_with_the_file_named_or_is_skipped(small_set, tmp_path, capsys, how, message):
+    bad = break_sample(small_set, how)
+    assert main(train_args(small_set, tmp_path / "stopped")) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and message in err
+    assert not (tmp_path / "stopped" / "last.pt").exists()
+
+    assert main(train_args(small_set, tmp_path / "skipped", "--skip-bad")) == 0
+    out = capsys.readouterr().out
+    assert "training images: 5 (skipped 1 bad)" in out and str(bad) in out
+
+
+def test_a_folder_without_images_and_labels_is_refused(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main(train_args(tmp_path / "empty", tmp_path / "out")) == 2
+    assert "needs images/ and labels/" in capsys.readouterr().err
+
+
+def test_unknown_training_setting_in_a_config_file_is_named(small_set, tmp_path, capsys):
+    config = tmp_path / "train.toml"
+    config.write_text('preset = "tiny"\nepochs = 1\nlearning_rate = 3\n')
+    args = ["train", "--config", str(config), "--data", str(small_set), "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "train.toml" in err and "learning_rate" in err
+    shutil.rmtree(tmp_path / "o", ignore_errors=True)
