@@ -19,7 +19,7 @@ YS = np.linspace(380.0, 80.0, 11)
 
 
 def vertical(x: float, top: float = 80.0, shift: float = 0.0, score: float | None = None) -> EvalRow:
-    ys = YS[YS >= top]
+    ys = YS[top <= YS]
     return EvalRow(points=np.column_stack([np.full(len(ys), x + shift), ys]), score=score)
 
 
