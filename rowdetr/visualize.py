@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 Color = tuple[int, int, int]
+GROUND_TRUTH: Color = (255, 255, 255)
 _SHIFT = 4  # fractional bits for OpenCV's sub-pixel drawing
 # Distinct, saturated colours that read on soil and on green plants.
 PALETTE: tuple[Color, ...] = (
