@@ -23,6 +23,7 @@ from rowdetr.checkpoint import LoadedCheckpoint, load_checkpoint
 from rowdetr.geometry import RowCurve, clip_polyline
 from rowdetr.losses import pairwise_poly_opt_loss
 from rowdetr.model import RowDetr, RowDetrConfig, RowDetrOutput, normalize_images
+from rowdetr.model.fusion import fuse_for_inference
 
 ImageInput = np.ndarray | str | Path | bytes
 DEFAULT_THRESHOLD = 0.5
@@ -154,9 +155,11 @@ class Predictor:
         self.device = torch.device(device)
 
     @classmethod
-    def from_checkpoint(cls, path: Path | str, device: str = "cpu") -> Predictor:
+    def from_checkpoint(cls, path: Path | str, device: str = "cpu", fuse: bool = True) -> Predictor:
+        """Load a checkpoint; `fuse` folds BatchNorm and RepVGG branches (same rows, less work)."""
         loaded: LoadedCheckpoint = load_checkpoint(path, device)
-        return cls(loaded.model, loaded.config, loaded.model_version, device)
+        model = fuse_for_inference(loaded.model) if fuse else loaded.model
+        return cls(model, loaded.config, loaded.model_version, device)
 
     @property
     def input_size(self) -> tuple[int, int]:

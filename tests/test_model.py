@@ -445,3 +445,30 @@ def test_normalize_images():
     assert torch.allclose(normalize_images(torch.ones(2, 3, 4, 4)), x.expand(2, 3, 4, 4))
     with pytest.raises(ValueError):
         normalize_images(torch.ones(1, 4, 4, 4))
+
+
+def test_fusing_for_inference_keeps_every_output():
+    import copy
+
+    from rowdetr.model.fusion import FusedRepVgg, fuse_for_inference
+
+    torch.manual_seed(3)
+    for config in (tiny_config(), tiny_config(backbone="resnet18", input_width=128, input_height=64)):
+        model = build_model(config).eval()
+        # Non-trivial BatchNorm statistics, as after training.
+        for module in model.modules():
+            if isinstance(module, torch.nn.BatchNorm2d):
+                module.running_mean.uniform_(-0.5, 0.5)
+                module.running_var.uniform_(0.5, 2.0)
+                module.weight.data.uniform_(0.5, 1.5)
+                module.bias.data.uniform_(-0.2, 0.2)
+        fused = fuse_for_inference(copy.deepcopy(model))
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+        assert any(isinstance(m, FusedRepVgg) for m in fused.modules())
+        x = torch.randn(2, 3, config.input_height, config.input_width)
+        with torch.no_grad():
+            a, b = model(x, return_intermediates=True), fused(x, return_intermediates=True)
+        torch.testing.assert_close(b.curves, a.curves, atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(b.logits, a.logits, atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(b.encoder_token_index, a.encoder_token_index)
+        torch.testing.assert_close(b.attention_weights[-1], a.attention_weights[-1], atol=1e-4, rtol=1e-4)
