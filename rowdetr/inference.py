@@ -82,11 +82,11 @@ def decode_image(image: ImageInput) -> np.ndarray:
         array = image
     else:
         data = image if isinstance(image, bytes) else Path(image).read_bytes()
-        decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+        decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
         if decoded is None:
-            raise ImageDecodeError(f"{'the bytes' if isinstance(image, bytes) else image} are not a readable image")
-        array = cv2.cvtColor(decoded, cv2.COLOR_BGRA2RGB if decoded.ndim == 3 and decoded.shape[2] == 4
-                             else cv2.COLOR_BGR2RGB) if decoded.ndim == 3 else decoded
+            source = "the bytes" if isinstance(image, bytes) else str(image)
+            raise ImageDecodeError(f"{source} are not a readable image")
+        array = cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)  # IMREAD_COLOR: always 3 channels, BGR
     if array.ndim == 2:
         array = np.repeat(array[..., None], 3, axis=2)
     if array.ndim != 3 or array.shape[2] not in (3, 4):
