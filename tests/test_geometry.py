@@ -38,7 +38,7 @@ def distance_to_curve_px(fit, points_px: np.ndarray) -> np.ndarray:
     return np.min(np.linalg.norm(points_px[:, None, :] - dense[None, :, :], axis=-1), axis=1)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(deadline=None)
 @given(coeffs=gentle_curves(degree=1), count=st.integers(2, 40))
 def test_fit_reproduces_points_on_a_line_exactly(coeffs, count):
     # A line traversed at constant speed is the one curve on which λ = chord fraction exactly.
@@ -48,7 +48,7 @@ def test_fit_reproduces_points_on_a_line_exactly(coeffs, count):
     np.testing.assert_allclose(fit.points_px(fit.lambdas), px, atol=1e-6)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(deadline=None)
 @given(coeffs=gentle_curves(), count=st.integers(6, 40))
 def test_fit_passes_through_points_on_a_degree_k_curve(coeffs, count):
     # Points P(t_i) of a degree-k curve. Chord-length λ_i equals t_i only where the curve's
@@ -61,7 +61,7 @@ def test_fit_passes_through_points_on_a_degree_k_curve(coeffs, count):
     assert np.max(np.linalg.norm(fit.points_px(fit.lambdas) - px, axis=1)) < 0.02 * length
 
 
-@settings(max_examples=60, deadline=None)
+@settings(deadline=None)
 @given(coeffs=gentle_curves(), data=st.data())
 def test_k_plus_one_points_are_interpolated(coeffs, data):
     k = coeffs.shape[1] - 1
@@ -72,7 +72,7 @@ def test_k_plus_one_points_are_interpolated(coeffs, data):
     np.testing.assert_allclose(fit.points_px(fit.lambdas), px, atol=1e-6)
 
 
-@settings(max_examples=80, deadline=None)
+@settings(deadline=None)
 @given(coeffs=gentle_curves(), count=st.integers(3, 30), seed=st.integers(0, 2**31 - 1))
 def test_fit_does_not_depend_on_point_order(coeffs, count, seed):
     degree = min(coeffs.shape[1] - 1, count - 1)
@@ -87,7 +87,7 @@ def test_fit_does_not_depend_on_point_order(coeffs, count, seed):
     assert shuffled.rms_px == pytest.approx(reference.rms_px, abs=1e-9)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(deadline=None)
 @given(
     coeffs=gentle_curves(),
     count=st.integers(4, 25),
