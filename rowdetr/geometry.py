@@ -195,9 +195,6 @@ class RowCurve:
         xs[found] = polyval(self.coeffs[0], lam[found]) * self.width
         return xs
 
-    def length_px(self) -> float:
-        return _path_length(self.sample_px(256))
-
 
 @dataclass(frozen=True)
 class RowFit(RowCurve):
