@@ -6,7 +6,10 @@ Each model is measured in its own subprocess, so peak resident memory is that mo
 `peak RSS − RSS after imports` (the interpreter with torch loaded). Latency is the median of
 `--runs` timed forward passes after warm-up, at a fixed thread count, for the backbone alone
 and for the whole model (`overhead` = whole / backbone − 1: what the encoder and decoder add).
-The demo row runs the real `Predictor` (resize, forward, row extraction) on a synthetic image.
+Every model is measured as `Predictor` runs it: BatchNorm folded and RepVGG blocks re-parameterized
+(`fuse_for_inference`). `NAME` rows use the paper's sizes (preset "full"), `NAME-fast` rows the
+"fast" preset's slimmer encoder and decoder. The demo row runs the real `Predictor` (resize, forward,
+row extraction) on a synthetic image.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 
-MODELS = ("resnet18", "resnet34", "resnet50", "demo")
+MODELS = ("resnet18", "resnet18-fast", "resnet34", "resnet34-fast", "resnet50", "resnet50-fast", "demo")
 PAPER = {"resnet18": "31 M, 6.7 ms (RTX 4090 FP32)"}
 
 
@@ -64,6 +67,7 @@ def measure(name: str, runs: int, threads: int) -> Measurement:
 
     torch.set_num_threads(threads)
     from rowdetr.model import build_model, count_parameters, get_config
+    from rowdetr.model.fusion import fuse_for_inference
 
     baseline = rss_mb()
     predict_ms = None
@@ -77,8 +81,9 @@ def measure(name: str, runs: int, threads: int) -> Measurement:
         image = generate("mixed", 0, (640, 384)).image
         predict_ms = median_ms(lambda: predictor.predict(image), runs)
     else:
-        config = get_config("full", backbone=name)
-        model = build_model(config).eval()
+        backbone, _, variant = name.partition("-")
+        config = get_config(variant or "full", backbone=backbone)
+        model = fuse_for_inference(build_model(config).eval())
     x = torch.randn(1, 3, config.input_height, config.input_width)
     with torch.inference_mode():
         backbone_ms = median_ms(lambda: model.backbone(x), runs)
@@ -113,18 +118,23 @@ def main() -> None:
                                "--threads", str(args.threads)], capture_output=True, text=True, check=True)
         rows.append(Measurement(**json.loads(done.stdout.strip().splitlines()[-1])))
 
-    print(f"batch 1, {args.threads} threads, median of {args.runs} runs, fp32 eager, CPU")
-    header = (f"{'model':<10} {'input':>8} {'params':>8} {'backbone':>9} {'backbone':>9} {'model':>8} "
+    print(f"batch 1, {args.threads} threads, median of {args.runs} runs, fp32 eager, fused for inference, CPU")
+    header = (f"{'model':<14} {'input':>8} {'params':>8} {'backbone':>9} {'backbone':>9} {'model':>8} "
               f"{'predict':>8} {'overhead':>9} {'extra RSS':>10}  paper")
     print(header)
-    print(f"{'':<10} {'':>8} {'(M)':>8} {'params(M)':>9} {'(ms)':>9} {'(ms)':>8} {'(ms)':>8} {'(ratio)':>9} "
+    print(f"{'':<14} {'':>8} {'(M)':>8} {'params(M)':>9} {'(ms)':>9} {'(ms)':>8} {'(ms)':>8} {'(ratio)':>9} "
           f"{'(MB)':>10}")
     for m in rows:
         predict = f"{m.predict_ms:8.1f}" if m.predict_ms is not None else f"{'-':>8}"
-        print(f"{m.name:<10} {m.input_size:>8} {m.params_total / 1e6:8.2f} {m.params_backbone / 1e6:9.2f} "
+        print(f"{m.name:<14} {m.input_size:>8} {m.params_total / 1e6:8.2f} {m.params_backbone / 1e6:9.2f} "
               f"{m.backbone_ms:9.1f} {m.model_ms:8.1f} {predict} {m.overhead:+9.0%} {m.extra_rss_mb:10.0f}  "
               f"{PAPER.get(m.name, '')}")
     print("targets: overhead <= +30 % of the backbone's latency; demo predict <= 300 MB extra RSS")
+    fast = [m for m in rows if m.name.endswith("-fast")]
+    if fast:
+        worst = max(fast, key=lambda m: m.overhead)
+        print(f"worst '-fast' overhead: {worst.name} {worst.overhead:+.0%} "
+              f"({'meets' if worst.overhead <= 0.30 else 'misses'} the +30 % target)")
 
 
 if __name__ == "__main__":

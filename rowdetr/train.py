@@ -81,6 +81,8 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "demo": TrainConfig(name="demo", model={"preset": "demo"}, epochs=30, workers=1, val_limit=100),
     "full": TrainConfig(name="rowdetr-r18", model={"preset": "full"}, epochs=750, batch_size=32, lr=2e-4,
                         warmup_steps=2000, ema_decay=0.9999, ema_warmup_steps=2000, workers=8),
+    "fast": TrainConfig(name="rowdetr-r18-fast", model={"preset": "fast"}, epochs=750, batch_size=32, lr=2e-4,
+                        warmup_steps=2000, ema_decay=0.9999, ema_warmup_steps=2000, workers=8),
 }
 
 

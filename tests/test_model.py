@@ -162,7 +162,7 @@ def test_iterative_refinement_chains_layers():
     assert model.decoder.curve_heads[-1].last.weight.grad is not None
 
 
-@pytest.mark.parametrize("preset", ["tiny", "demo"])
+@pytest.mark.parametrize("preset", ["tiny", "demo", "fast"])
 def test_fresh_model_curves_lie_on_the_image(preset):
     torch.manual_seed(2)
     model = build_model(get_config(preset)).eval()
@@ -420,7 +420,7 @@ def test_parameter_count_full_resnet18():
 
 
 def test_config_round_trip_and_validation():
-    for name in ("tiny", "demo", "full"):
+    for name in ("tiny", "demo", "full", "fast"):
         cfg = get_config(name)
         again = RowDetrConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
         assert again == cfg

@@ -7,7 +7,7 @@
 """
 
 from .backbone import BackboneLoadReport, ResNet, TinyBackbone, build_backbone, load_backbone_weights
-from .config import PRESETS, RowDetrConfig, demo_config, full_config, get_config, tiny_config
+from .config import PRESETS, RowDetrConfig, demo_config, fast_config, full_config, get_config, tiny_config
 from .curves import evaluate_curves
 from .deformable_attention import MSDeformableAttention
 from .denoising import DenoisingMeta, dn_attention_mask
@@ -41,6 +41,7 @@ __all__ = [
     "demo_config",
     "dn_attention_mask",
     "evaluate_curves",
+    "fast_config",
     "full_config",
     "get_config",
     "load_backbone_weights",

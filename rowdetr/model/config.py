@@ -6,6 +6,9 @@ turns into a network. Three presets:
 - ``"tiny"``: for unit tests (a few milliseconds per forward on a CPU, 160x96 input).
 - ``"demo"``: small enough to train on a CPU at 320x192 (the shipped demo model).
 - ``"full"``: the paper's RowDetr[resnet18] at 640x384.
+- ``"fast"``: the paper's layout with a slimmer encoder and decoder (d_model 96, one RepVGG block per
+  CSP layer at half width), so that on a CPU they add at most ~30 % to the backbone's own latency;
+  the paper's sizes add ~150 % there (see bench/model.py).
 
 Conventions used everywhere in `rowdetr.model`:
 
@@ -178,7 +181,15 @@ def full_config(**overrides: Any) -> RowDetrConfig:
     return RowDetrConfig(**overrides)
 
 
-PRESETS = {"tiny": tiny_config, "demo": demo_config, "full": full_config}
+def fast_config(**overrides: Any) -> RowDetrConfig:
+    """RowDetr[resnet18] at 640x384 with a CPU-friendly encoder/decoder (bench/model.py's target)."""
+    base = dict(d_model=96, encoder_heads=4, encoder_ffn=384, csp_blocks=1, csp_expansion=0.5,
+                decoder_heads=4, decoder_ffn=384)
+    base.update(overrides)
+    return RowDetrConfig(**base)
+
+
+PRESETS = {"tiny": tiny_config, "demo": demo_config, "full": full_config, "fast": fast_config}
 
 
 def get_config(name: str, **overrides: Any) -> RowDetrConfig:

@@ -91,14 +91,14 @@ class QuerySelection(nn.Module):
         k1 = self.degree + 1
         out = self.enc_output(memory)  # (B, N, d)
         logits = self.score_head(out).squeeze(-1)  # (B, N)
-        prior = prior_curves(token_centers(shapes, memory.device, memory.dtype),
-                             self.prior_half_length, self.degree)  # (N, 2, k+1)
-        curves = prior + self.poly_head(out).view(B, N, 2, k1)  # (B, N, 2, k+1)
-
         top = logits.topk(M, dim=1).indices  # (B, M)
         proposal_logits = logits.gather(1, top)  # (B, M)
-        proposal_curves = curves.gather(1, top[:, :, None, None].expand(B, M, 2, k1))  # (B, M, 2, k+1)
         features = out.gather(1, top[:, :, None].expand(B, M, d))  # (B, M, d)
+        # The polynomial head runs on the M selected tokens only: the other N - M proposals are never
+        # used (a third of the encoder-side cost at 640x384 on a CPU).
+        prior = prior_curves(token_centers(shapes, memory.device, memory.dtype),
+                             self.prior_half_length, self.degree)  # (N, 2, k+1)
+        proposal_curves = prior[top] + self.poly_head(features).view(B, M, 2, k1)  # (B, M, 2, k+1)
         return QuerySelectionOutput(
             features=features.detach(),
             curves=proposal_curves.detach(),
