@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Set up a development machine from nothing: a virtual environment with the CPU build of torch
-# and the project (editable) with its test tools. Safe to run again: it only adds what is missing.
+# and the project (editable) with its test tools, then the system services the tests use
+# (scripts/services.sh: PostgreSQL on 127.0.0.1, Chromium). Safe to run again: it only adds what is
+# missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -16,4 +18,5 @@ fi
 .venv/bin/python -m pip install --quiet -e ".[dev]"
 
 .venv/bin/python -c "import torch, numpy, cv2, scipy; print('torch', torch.__version__, '| numpy', numpy.__version__)"
+bash scripts/services.sh
 echo "set-up done: activate with 'source .venv/bin/activate'"

@@ -1,0 +1,298 @@
+"""Typed objects shared by the store, the file formats and the HTTP API.
+
+Every request model forbids unknown fields, so a typo in a client (``"point"`` for ``"points"``) is a
+422 naming the field instead of a silently dropped value. Coordinates are pixels of the original
+image, ``[x, y]``; curve coefficients are normalized (u = x / W, v = y / H) and highest power first,
+as in `rowdetr.geometry`.
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime
+from enum import StrEnum
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+MAX_ROWS_PER_IMAGE = 200
+MAX_POINTS_PER_ROW = 500
+MAX_LABEL_LENGTH = 64
+
+
+class Role(StrEnum):
+    """What a user may do. admin > reviewer > labeler (each can do what the ones below can)."""
+
+    admin = "admin"
+    reviewer = "reviewer"
+    labeler = "labeler"
+
+    @property
+    def rank(self) -> int:
+        return {"labeler": 0, "reviewer": 1, "admin": 2}[self.value]
+
+
+class Status(StrEnum):
+    """Where an image is in the labeling workflow (the status of its current annotation)."""
+
+    unlabeled = "unlabeled"  # no annotation yet
+    prelabeled = "prelabeled"  # only the model's rows, nobody has touched it
+    in_progress = "in_progress"
+    submitted = "submitted"
+    reviewed = "reviewed"
+    rejected = "rejected"
+
+
+#: The statuses a client may set with PUT /annotation (the other two are the server's own).
+SETTABLE_STATUSES = (Status.in_progress, Status.submitted, Status.reviewed, Status.rejected)
+
+
+class RowSource(StrEnum):
+    """Who made a row: the model (untouched pre-label), a person, or a person editing a pre-label."""
+
+    model = "model"
+    human = "human"
+    edited = "edited"
+
+
+class StrictModel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+Point = Annotated[list[float], Field(min_length=2, max_length=2, description="[x, y] in pixels")]
+
+
+# ------------------------------------------------------------------------------------------------
+# Rows and annotations
+
+
+class Row(StrictModel):
+    """One stored crop row: the points a person (or the model) gave, and the server's fit of them."""
+
+    id: str
+    label: str = "row"
+    points: list[Point]
+    u: list[float]  # normalized u(λ) coefficients, highest power first
+    v: list[float]  # normalized v(λ) coefficients, highest power first
+    source: RowSource = RowSource.human
+    score: float | None = None  # the model's confidence, for model and edited rows
+
+
+class RowInput(StrictModel):
+    """A row as a client sends it: points; the server fits u and v (and gives it an id if new)."""
+
+    points: list[Point] = Field(max_length=MAX_POINTS_PER_ROW)
+    id: str | None = Field(default=None, max_length=64)
+    label: str = Field(default="row", min_length=1, max_length=MAX_LABEL_LENGTH)
+    source: RowSource = RowSource.human
+    score: float | None = Field(default=None, ge=0.0, le=1.0)
+
+    @field_validator("points")
+    @classmethod
+    def finite(cls, points: list[list[float]]) -> list[list[float]]:
+        for i, (x, y) in enumerate(points):
+            if not (math.isfinite(x) and math.isfinite(y)):
+                raise ValueError(f"point {i} is not finite: [{x}, {y}]")
+        return points
+
+
+class Annotation(StrictModel):
+    """The current annotation of an image. version 0 means none has been saved yet."""
+
+    image_id: int
+    version: int
+    status: Status
+    rows: list[Row]
+    updated_by: str | None = None
+    updated_at: datetime | None = None
+    comment: str | None = None
+    seconds_spent: float | None = None  # time the labeler spent on this revision
+    model_version: str | None = None  # for pre-labels: the model that made them
+
+
+class AnnotationUpdate(StrictModel):
+    """PUT /api/images/{iid}/annotation. base_version is the version the client edited."""
+
+    base_version: int = Field(ge=0)
+    rows: list[RowInput] = Field(max_length=MAX_ROWS_PER_IMAGE)
+    status: Status | None = None
+    comment: str | None = Field(default=None, max_length=2000)
+    seconds_spent: float | None = Field(default=None, ge=0.0, le=86400.0)
+
+    @field_validator("status")
+    @classmethod
+    def settable(cls, status: Status | None) -> Status | None:
+        if status is not None and status not in SETTABLE_STATUSES:
+            allowed = ", ".join(s.value for s in SETTABLE_STATUSES)
+            raise ValueError(f"status {status.value!r} is set by the server; a client may set {allowed}")
+        return status
+
+
+class Revision(StrictModel):
+    """One saved revision of an image's annotation (the history keeps every one)."""
+
+    version: int
+    status: Status
+    row_count: int
+    updated_by: str | None
+    updated_at: datetime
+    comment: str | None = None
+    seconds_spent: float | None = None
+    job_id: int | None = None  # set when a pre-label job wrote it
+
+
+class RestoreRequest(StrictModel):
+    """POST /api/images/{iid}/history/{version}/restore: saves that revision's rows as a new one."""
+
+    base_version: int = Field(ge=0)
+
+
+# ------------------------------------------------------------------------------------------------
+# Projects, images, users
+
+
+class ProjectCreate(StrictModel):
+    name: str = Field(min_length=1, max_length=200)
+    description: str = Field(default="", max_length=5000)
+
+
+class Project(StrictModel):
+    id: int
+    name: str
+    description: str
+    created_at: datetime
+    image_count: int = 0
+    counts: dict[Status, int] = Field(default_factory=dict)  # images per status
+
+
+class Image(StrictModel):
+    id: int
+    project_id: int
+    filename: str
+    width: int
+    height: int
+    sha256: str
+    size_bytes: int
+    status: Status
+    version: int  # current annotation version (0: none)
+    created_at: datetime
+    held_by: str | None = None  # the labeler working on it, while the hold lasts
+
+
+class ImagePage(StrictModel):
+    total: int
+    items: list[Image]
+
+
+class User(StrictModel):
+    id: int
+    name: str
+    role: Role
+    created_at: datetime
+
+
+class UserCreate(StrictModel):
+    name: str = Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.@-]+$")
+    role: Role = Role.labeler
+
+
+class NewUser(StrictModel):
+    """The one time a token is shown: it is stored only as a hash."""
+
+    user: User
+    token: str
+
+
+# ------------------------------------------------------------------------------------------------
+# Fitting and prediction
+
+
+class FitRequest(StrictModel):
+    points: list[Point] = Field(min_length=1, max_length=MAX_POINTS_PER_ROW)
+    width: int = Field(gt=0, le=65535)
+    height: int = Field(gt=0, le=65535)
+    degree: int = Field(default=2, ge=1, le=5)
+
+    _finite = field_validator("points")(RowInput.finite.__func__)
+
+
+class FitResponse(StrictModel):
+    u: list[float]
+    v: list[float]
+    lambdas: list[float]  # λ of each input point, in input order
+    polyline: list[Point]  # the fitted curve resampled evenly, in pixels
+    rms_px: float
+
+
+class PredictRequest(StrictModel):
+    threshold: float = Field(default=0.5, ge=0.0, le=1.0)
+
+
+class PredictedRow(StrictModel):
+    u: list[float]
+    v: list[float]
+    score: float
+    polyline: list[Point]
+
+
+class PredictResponse(StrictModel):
+    model_version: str
+    rows: list[PredictedRow]
+    elapsed_ms: float  # the model's time for this image (from the cache: when it was computed)
+    cached: bool = False
+
+
+# ------------------------------------------------------------------------------------------------
+# Jobs
+
+
+class JobStatus(StrEnum):
+    queued = "queued"
+    running = "running"
+    done = "done"
+    failed = "failed"
+    cancelled = "cancelled"
+
+    @property
+    def active(self) -> bool:
+        return self in (JobStatus.queued, JobStatus.running)
+
+
+class PrelabelRequest(StrictModel):
+    """What a pre-label job does.
+
+    only_unlabeled: only images nobody and no model has annotated yet; false also refreshes images
+    that hold model rows only. overwrite_human: also visit images people have worked on, replacing
+    their model rows while keeping every human and edited row as it is (a person's row is never
+    overwritten or deleted by a job).
+    """
+
+    only_unlabeled: bool = True
+    overwrite_human: bool = False
+    threshold: float = Field(default=0.5, ge=0.0, le=1.0)
+
+
+class Job(StrictModel):
+    id: int
+    kind: str  # "prelabel"
+    project_id: int
+    status: JobStatus
+    done: int
+    total: int
+    errors: int
+    error_messages: list[str] = Field(default_factory=list)  # the last few, "image 12: reason"
+    params: PrelabelRequest
+    model_version: str | None = None
+    created_by: str | None = None
+    created_at: datetime
+    updated_at: datetime
+
+
+# ------------------------------------------------------------------------------------------------
+# Health
+
+
+class Health(StrictModel):
+    status: str
+    model_version: str
+    database: str  # "sqlite" or "postgresql"
