@@ -139,11 +139,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None,
+         extend: Callable[[argparse._SubParsersAction], None] | None = None) -> int:
+    """Run one sub-command. `extend` adds more (the server's, from app.cli, so that this library
+    never imports the web stack)."""
     from rowdetr.data.labels import LabelFileError
     from rowdetr.geometry import RowGeometryError
 
     parser = build_parser()
+    if extend is not None:
+        extend(next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)))
     args = parser.parse_args(argv)
     handler: Callable[[argparse.Namespace], None] = args.handler
     try:

@@ -1,11 +1,49 @@
 """Test settings shared by every test module."""
 
 import os
+import secrets
 
+import pytest
+import sqlalchemy as sa
 from hypothesis import settings
+from sqlalchemy.pool import NullPool
 
 # Property tests run 60 examples each by default (fast enough for every commit);
 # `pytest --hypothesis-profile=thorough` runs 800.
 settings.register_profile("default", max_examples=60, deadline=None)
 settings.register_profile("thorough", max_examples=800, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+
+# ------------------------------------------------------------------------------------------------
+# Databases: every store test runs on SQLite and on PostgreSQL.
+
+POSTGRES_ADMIN_URL = os.environ.get("ROWDETR_TEST_POSTGRES",
+                                    "postgresql+psycopg://rowdetr:rowdetr@127.0.0.1:5432/postgres")
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_url(request, tmp_path):
+    """The URL of an empty database: a SQLite file, or a throw-away PostgreSQL database dropped afterwards."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'store.db'}"
+        return
+    admin_url = sa.make_url(POSTGRES_ADMIN_URL)
+    admin = sa.create_engine(admin_url, isolation_level="AUTOCOMMIT", poolclass=NullPool,
+                             connect_args={"connect_timeout": 5})
+    name = f"rowdetr_test_{secrets.token_hex(6)}"
+    unreachable = None
+    try:
+        with admin.connect() as connection:
+            connection.exec_driver_sql(f'CREATE DATABASE "{name}"')
+    except sa.exc.OperationalError as error:
+        unreachable = str(error.orig).strip()
+    if unreachable is not None:  # a failure, not a skip: these tests are the only ones of the PostgreSQL path
+        pytest.fail(f"PostgreSQL is not reachable at {admin_url} ({unreachable}): run `bash scripts/services.sh` "
+                    f"(or point ROWDETR_TEST_POSTGRES at a server where the role may CREATE DATABASE)", pytrace=False)
+    try:
+        yield admin_url.set(database=name).render_as_string(hide_password=False)
+    finally:
+        with admin.connect() as connection:
+            connection.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        admin.dispose()

@@ -1,0 +1,645 @@
+"""All database access of the labeling server: users, projects, images, annotations, predictions, jobs.
+
+The store knows nothing of HTTP. Every public method is one short transaction and returns the typed
+objects of `annotations.schemas`. Three guarantees hold on SQLite and PostgreSQL alike, under any
+number of threads or server processes:
+
+- An annotation is saved by compare-and-swap on the image's version: a client that edited version 4
+  cannot overwrite version 5 someone else saved meanwhile (`VersionConflict`). Every revision is kept.
+- "Next image" hands an image to one labeler at a time (a hold that expires).
+- A project has at most one active pre-label job, and a job writes each image at most once: the
+  image's new revision and the job's cursor commit together, so a job resumed after a crash goes on
+  after the last image it finished.
+
+A pre-label job never changes or removes a row a person made (source human or edited): it replaces
+the model's rows only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import secrets
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+from sqlalchemy import and_, case, delete, func, or_, select, update
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, sessionmaker
+
+from .db import (
+    ACTIVE_JOB_STATUSES,
+    WRITE_OPTION,
+    Base,
+    ImageRecord,
+    JobRecord,
+    PredictionRecord,
+    ProjectRecord,
+    RevisionRecord,
+    UserRecord,
+    make_engine,
+)
+from .images import MAX_BYTES, MAX_PIXELS, ImageFiles, inspect_image
+from .schemas import (
+    Annotation,
+    Image,
+    ImagePage,
+    Job,
+    JobStatus,
+    NewUser,
+    PredictedRow,
+    PredictResponse,
+    PrelabelRequest,
+    Project,
+    ProjectCreate,
+    Revision,
+    Role,
+    Row,
+    RowSource,
+    Status,
+    User,
+)
+
+MAX_JOB_MESSAGES = 20  # a job keeps its last 20 error messages
+#: Statuses only a person gives: a job visits these images only with overwrite_human.
+HUMAN_STATUSES = (Status.in_progress, Status.submitted, Status.reviewed, Status.rejected)
+#: Saving with one of these hands the image back (the labeler is done with it).
+RELEASING_STATUSES = (Status.submitted, Status.reviewed, Status.rejected)
+
+
+class StoreError(Exception):
+    """Base of the store's own errors."""
+
+
+class NotFound(StoreError):  # noqa: N818
+    """A project, image, revision, job or user that does not exist."""
+
+
+class Duplicate(StoreError):  # noqa: N818
+    """A name (project, user) or token that is already taken."""
+
+
+class VersionConflict(StoreError):  # noqa: N818
+    """The annotation changed since the client read it; `current` is what is stored now."""
+
+    def __init__(self, current: Annotation):
+        super().__init__(f"image {current.image_id} is at version {current.version}, saved by {current.updated_by}")
+        self.current = current
+
+
+class JobBusy(StoreError):  # noqa: N818
+    """The project already has a queued or running job: `job`."""
+
+    def __init__(self, job: Job):
+        super().__init__(f"project {job.project_id} already has {job.status.value} job {job.id}")
+        self.job = job
+
+
+def prelabel_statuses(params: PrelabelRequest) -> tuple[Status, ...]:
+    """The image statuses a pre-label job visits.
+
+    Unlabeled images always; images holding model rows only (prelabeled) unless only_unlabeled;
+    images people worked on only with overwrite_human (which includes the prelabeled ones too: a job
+    allowed to refresh the model rows of human work may refresh model-only images).
+    """
+    statuses = [Status.unlabeled]
+    if not params.only_unlabeled or params.overwrite_human:
+        statuses.append(Status.prelabeled)
+    if params.overwrite_human:
+        statuses.extend(HUMAN_STATUSES)
+    return tuple(statuses)
+
+
+def merge_model_rows(current: list[Row], model_rows: list[Row]) -> list[Row]:
+    """Every row a person made, exactly as it is, then the new model rows (the old ones are dropped)."""
+    kept = [row for row in current if row.source != RowSource.model]
+    return kept + [row.model_copy(update={"source": RowSource.model}) for row in model_rows]
+
+
+def token_hash(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
+
+
+class Store:
+    def __init__(self, url: str, image_root: Path, *, max_bytes: int = MAX_BYTES, max_pixels: int = MAX_PIXELS):
+        self.engine = make_engine(url)
+        Base.metadata.create_all(self.engine)
+        self.files = ImageFiles(Path(image_root))
+        self.max_bytes = max_bytes  # per upload
+        self.max_pixels = max_pixels  # per image
+        self._read = sessionmaker(self.engine, expire_on_commit=False)
+        # Writes start with BEGIN IMMEDIATE on SQLite (see annotations.db); on PostgreSQL nothing differs.
+        self._write = sessionmaker(self.engine.execution_options(**{WRITE_OPTION: True}), expire_on_commit=False)
+
+    @property
+    def kind(self) -> str:
+        """Which database this is ("sqlite" or "postgresql"), for the health check."""
+        return self.engine.dialect.name
+
+    def close(self) -> None:
+        """Close every pooled connection (a test can then drop its database)."""
+        self.engine.dispose()
+
+    # --------------------------------------------------------------------------------------------
+    # Users
+
+    def add_user(self, name: str, role: Role) -> NewUser:
+        """Create a user with a fresh random token; the token is shown here once and only its hash is kept."""
+        token = secrets.token_urlsafe(24)
+        try:
+            with self._write.begin() as s:
+                record = UserRecord(name=name, role=role.value, token_sha256=token_hash(token), created_at=_now())
+                s.add(record)
+                s.flush()
+                user = _user(record)
+        except IntegrityError:
+            raise Duplicate(f"user {name!r} already exists") from None
+        return NewUser(user=user, token=token)
+
+    def set_user_token(self, name: str, role: Role, token: str) -> User:
+        """Make `token` (e.g. ROWDETR_ADMIN_TOKEN) log in as `name` with `role`, creating the user if needed."""
+        if not token:
+            raise ValueError("a token must not be empty")
+        for _ in range(3):  # a concurrent first start may create the same user: then update it
+            try:
+                with self._write.begin() as s:
+                    record = s.scalars(select(UserRecord).where(UserRecord.name == name).with_for_update()).first()
+                    if record is None:
+                        record = UserRecord(name=name, created_at=_now())
+                        s.add(record)
+                    record.role = role.value
+                    record.token_sha256 = token_hash(token)
+                    s.flush()
+                    return _user(record)
+            except IntegrityError:
+                with self._read() as s:
+                    owner = s.scalars(select(UserRecord).where(UserRecord.token_sha256 == token_hash(token))).first()
+                    if owner is not None and owner.name != name:
+                        raise Duplicate(f"that token already belongs to user {owner.name!r}") from None
+        raise StoreError(f"could not set the token of user {name!r}")
+
+    def user_for_token(self, token: str) -> User | None:
+        """Authenticate a request: the user whose token hashes to the stored hash, else None."""
+        if not token:
+            return None
+        with self._read() as s:
+            record = s.scalars(select(UserRecord).where(UserRecord.token_sha256 == token_hash(token))).first()
+            return None if record is None else _user(record)
+
+    def list_users(self) -> list[User]:
+        """Every user, oldest first, for the admin page."""
+        with self._read() as s:
+            return [_user(r) for r in s.scalars(select(UserRecord).order_by(UserRecord.id))]
+
+    def count_users(self) -> int:
+        """Whether a first start still has to create an admin."""
+        with self._read() as s:
+            return s.scalar(select(func.count()).select_from(UserRecord)) or 0
+
+    # --------------------------------------------------------------------------------------------
+    # Projects
+
+    def create_project(self, data: ProjectCreate) -> Project:
+        """A new, empty project; names are unique so that people can tell projects apart."""
+        try:
+            with self._write.begin() as s:
+                record = ProjectRecord(name=data.name, description=data.description, created_at=_now())
+                s.add(record)
+                s.flush()
+                return _project(record, {})
+        except IntegrityError:
+            raise Duplicate(f"project {data.name!r} already exists") from None
+
+    def list_projects(self) -> list[Project]:
+        """Every project with its progress (images per status), oldest first."""
+        with self._read() as s:
+            return self._projects(s, None)
+
+    def get_project(self, pid: int) -> Project:
+        """One project with its progress; NotFound if there is none."""
+        with self._read() as s:
+            projects = self._projects(s, pid)
+        if not projects:
+            raise NotFound(f"project {pid} does not exist")
+        return projects[0]
+
+    def delete_project(self, pid: int) -> None:
+        """Remove a project with everything in it; image files no other project uses are deleted too."""
+        with self._write.begin() as s:
+            self._project_record(s, pid)
+            # Lock its jobs first, as apply_prelabel does (job, then image): no deadlock with a running job.
+            s.execute(select(JobRecord.id).where(JobRecord.project_id == pid).with_for_update())
+            images = select(ImageRecord.id).where(ImageRecord.project_id == pid)
+            files = s.execute(select(ImageRecord.sha256, ImageRecord.extension)
+                              .where(ImageRecord.project_id == pid)).all()
+            s.execute(delete(RevisionRecord).where(RevisionRecord.image_id.in_(images)))
+            s.execute(delete(PredictionRecord).where(PredictionRecord.image_id.in_(images)))
+            s.execute(delete(ImageRecord).where(ImageRecord.project_id == pid))
+            s.execute(delete(JobRecord).where(JobRecord.project_id == pid))
+            s.execute(delete(ProjectRecord).where(ProjectRecord.id == pid))
+        with self._read() as s:
+            for sha256, extension in set(files):
+                if s.scalar(select(func.count()).where(ImageRecord.sha256 == sha256)) == 0:
+                    self.files.path(sha256, extension).unlink(missing_ok=True)
+
+    def _projects(self, s: Session, pid: int | None) -> list[Project]:
+        query = select(ProjectRecord).order_by(ProjectRecord.id)
+        counts_query = select(ImageRecord.project_id, ImageRecord.status, func.count()).group_by(
+            ImageRecord.project_id, ImageRecord.status)
+        if pid is not None:
+            query = query.where(ProjectRecord.id == pid)
+            counts_query = counts_query.where(ImageRecord.project_id == pid)
+        counts: dict[int, dict[Status, int]] = {}
+        for project_id, status, count in s.execute(counts_query):
+            counts.setdefault(project_id, {})[Status(status)] = count
+        return [_project(record, counts.get(record.id, {})) for record in s.scalars(query)]
+
+    def _project_record(self, s: Session, pid: int) -> ProjectRecord:
+        record = s.get(ProjectRecord, pid)
+        if record is None:
+            raise NotFound(f"project {pid} does not exist")
+        return record
+
+    # --------------------------------------------------------------------------------------------
+    # Images
+
+    def add_image(self, pid: int, filename: str, data: bytes) -> Image:
+        """Store an upload (ImageRejected if it is not a usable image); the same bytes twice are one image."""
+        with self._read() as s:
+            self._project_record(s, pid)
+        info = inspect_image(data, self.max_bytes, self.max_pixels)
+        path = self.files.put(data, info)  # a no-op when the file is there (from this or another project)
+        existing = self._image_by_sha256(pid, info.sha256)
+        if existing is not None:
+            return existing
+        try:
+            with self._write.begin() as s:
+                record = ImageRecord(project_id=pid, filename=filename, width=info.width, height=info.height,
+                                     sha256=info.sha256, extension=info.extension, size_bytes=info.size_bytes,
+                                     status=Status.unlabeled.value, version=0, created_at=_now())
+                s.add(record)
+                s.flush()
+                image = _image(record, _now())
+        except IntegrityError:  # the same bytes uploaded concurrently, or the project deleted meanwhile
+            existing = self._image_by_sha256(pid, info.sha256)
+            if existing is None:
+                self.get_project(pid)
+                raise
+            return existing
+        if not path.exists():  # a concurrent delete_project removed the file as an orphan: write it again
+            self.files.put(data, info)
+        return image
+
+    def list_images(self, pid: int, status: Status | None = None, limit: int = 100, offset: int = 0) -> ImagePage:
+        """One page of a project's images in upload order, optionally of one status, with the total."""
+        with self._read() as s:
+            self._project_record(s, pid)
+            where = [ImageRecord.project_id == pid]
+            if status is not None:
+                where.append(ImageRecord.status == Status(status).value)
+            total = s.scalar(select(func.count()).select_from(ImageRecord).where(*where)) or 0
+            records = s.scalars(select(ImageRecord).where(*where).order_by(ImageRecord.id)
+                                .limit(max(limit, 0)).offset(max(offset, 0)))
+            now = _now()
+            return ImagePage(total=total, items=[_image(r, now) for r in records])
+
+    def get_image(self, iid: int) -> Image:
+        """One image's metadata and status; NotFound if there is none."""
+        with self._read() as s:
+            return _image(self._image_record(s, iid), _now())
+
+    def image_file(self, iid: int) -> Path:
+        """Where the image's bytes are, to serve them or to predict."""
+        with self._read() as s:
+            record = self._image_record(s, iid)
+            return self.files.path(record.sha256, record.extension)
+
+    def next_image(self, pid: int, user: str, statuses: list[Status], hold_seconds: float = 600) -> Image | None:
+        """Hand `user` the next image to work on and hold it for them, so that no two labelers get the same one.
+
+        The user's own unexpired hold comes first (a reload gives the same image back), then the lowest
+        id that nobody holds or whose hold has expired. None when there is nothing left.
+        """
+        if not statuses:
+            return None
+        with self._write.begin() as s:
+            self._project_record(s, pid)
+            now = _now()
+            free = or_(ImageRecord.held_by.is_(None), ImageRecord.held_by == user,
+                       ImageRecord.held_until.is_(None), ImageRecord.held_until <= now)
+            mine_first = case((and_(ImageRecord.held_by == user, ImageRecord.held_until > now), 0), else_=1)
+            # On PostgreSQL, SKIP LOCKED passes over an image another transaction is claiming right now;
+            # on SQLite BEGIN IMMEDIATE already lets one claim run at a time.
+            record = s.scalars(
+                select(ImageRecord)
+                .where(ImageRecord.project_id == pid, ImageRecord.status.in_([Status(x).value for x in statuses]),
+                       free)
+                .order_by(mine_first, ImageRecord.id).limit(1).with_for_update(skip_locked=True)
+            ).first()
+            if record is None:
+                return None
+            record.held_by = user
+            record.held_until = now + timedelta(seconds=hold_seconds)
+            s.flush()
+            return _image(record, now)
+
+    def release_hold(self, iid: int, user: str) -> None:
+        """Give an image back before the hold expires (a hold of someone else is left alone)."""
+        with self._write.begin() as s:
+            self._image_record(s, iid)
+            s.execute(update(ImageRecord).where(ImageRecord.id == iid, ImageRecord.held_by == user)
+                      .values(held_by=None, held_until=None).execution_options(synchronize_session=False))
+
+    def _image_record(self, s: Session, iid: int, lock: bool = False) -> ImageRecord:
+        record = s.get(ImageRecord, iid, with_for_update=lock or None)
+        if record is None:
+            raise NotFound(f"image {iid} does not exist")
+        return record
+
+    def _image_by_sha256(self, pid: int, sha256: str) -> Image | None:
+        with self._read() as s:
+            record = s.scalars(select(ImageRecord).where(ImageRecord.project_id == pid,
+                                                         ImageRecord.sha256 == sha256)).first()
+            return None if record is None else _image(record, _now())
+
+    # --------------------------------------------------------------------------------------------
+    # Annotations
+
+    def get_annotation(self, iid: int) -> Annotation:
+        """The image's current annotation (version 0, unlabeled, no rows before the first save)."""
+        with self._read() as s:
+            return self._current_annotation(s, self._image_record(s, iid))
+
+    def save_annotation(self, iid: int, base_version: int, rows: list[Row], status: Status, user: str | None,
+                        comment: str | None = None, seconds_spent: float | None = None,
+                        job_id: int | None = None, model_version: str | None = None) -> Annotation:
+        """Save a new revision on top of `base_version`, the version the client edited.
+
+        VersionConflict (carrying what is stored now) if someone saved since: nothing is written then.
+        """
+        now = _now()
+        with self._write.begin() as s:
+            saved = self._compare_and_swap(s, iid, base_version, rows, Status(status), user, now, comment=comment,
+                                           seconds_spent=seconds_spent, job_id=job_id, model_version=model_version)
+            if saved is None:
+                self._image_record(s, iid)  # NotFound rather than a conflict for an image that is not there
+        if saved is None:
+            raise VersionConflict(self.get_annotation(iid))
+        return saved
+
+    def history(self, iid: int) -> list[Revision]:
+        """Every saved revision, newest first: who changed what when (the rows are in get_revision)."""
+        with self._read() as s:
+            self._image_record(s, iid)
+            records = s.scalars(select(RevisionRecord).where(RevisionRecord.image_id == iid)
+                                .order_by(RevisionRecord.version.desc()))
+            return [Revision(version=r.version, status=Status(r.status), row_count=r.row_count,
+                             updated_by=r.updated_by, updated_at=r.updated_at, comment=r.comment,
+                             seconds_spent=r.seconds_spent, job_id=r.job_id) for r in records]
+
+    def get_revision(self, iid: int, version: int) -> Annotation:
+        """An old revision in full, to look at or restore; NotFound for a version never saved."""
+        with self._read() as s:
+            self._image_record(s, iid)
+            record = self._revision_record(s, iid, version)
+            if record is None:
+                raise NotFound(f"image {iid} has no version {version}")
+            return _annotation(record)
+
+    def _current_annotation(self, s: Session, image: ImageRecord) -> Annotation:
+        if image.version == 0:
+            return Annotation(image_id=image.id, version=0, status=Status(image.status), rows=[])
+        return _annotation(self._revision_record(s, image.id, image.version))
+
+    def _revision_record(self, s: Session, iid: int, version: int) -> RevisionRecord | None:
+        return s.scalars(select(RevisionRecord).where(RevisionRecord.image_id == iid,
+                                                      RevisionRecord.version == version)).first()
+
+    def _compare_and_swap(self, s: Session, iid: int, base_version: int, rows: list[Row], status: Status,
+                          user: str | None, now: datetime, **extra) -> Annotation | None:
+        """Bump the image's version from `base_version` and insert that revision; None if the version moved.
+
+        The UPDATE's WHERE is the check: on PostgreSQL a concurrent save of the same base waits for this
+        transaction's row lock and then matches nothing; on SQLite writers run one at a time.
+        """
+        values: dict = {"version": ImageRecord.version + 1, "status": status.value}
+        if status in RELEASING_STATUSES:
+            values.update(held_by=None, held_until=None)
+        result = s.execute(update(ImageRecord).where(ImageRecord.id == iid, ImageRecord.version == base_version)
+                           .values(**values).execution_options(synchronize_session=False))
+        if result.rowcount != 1:
+            return None
+        record = RevisionRecord(image_id=iid, version=base_version + 1, status=status.value,
+                                rows=[row.model_dump(mode="json") for row in rows], row_count=len(rows),
+                                updated_by=user, updated_at=now, **extra)
+        s.add(record)
+        s.flush()
+        return _annotation(record)
+
+    # --------------------------------------------------------------------------------------------
+    # Predictions (a cache: one per image and model version)
+
+    def get_prediction(self, iid: int, model_version: str) -> PredictResponse | None:
+        """The model's earlier answer for this image, so that it is not computed twice."""
+        with self._read() as s:
+            record = s.scalars(select(PredictionRecord).where(PredictionRecord.image_id == iid,
+                                                              PredictionRecord.model_version == model_version)).first()
+            if record is None:
+                return None
+            return PredictResponse(model_version=record.model_version, elapsed_ms=record.elapsed_ms, cached=True,
+                                   rows=[PredictedRow.model_validate(row) for row in record.rows])
+
+    def put_prediction(self, iid: int, prediction: PredictResponse) -> None:
+        """Cache a prediction (replacing the one of the same model version)."""
+        insert = sqlite.insert if self.kind == "sqlite" else postgresql.insert
+        values = {"image_id": iid, "model_version": prediction.model_version, "elapsed_ms": prediction.elapsed_ms,
+                  "rows": [row.model_dump(mode="json") for row in prediction.rows], "created_at": _now()}
+        statement = insert(PredictionRecord).values(**values)
+        statement = statement.on_conflict_do_update(
+            index_elements=["image_id", "model_version"],
+            set_={"rows": statement.excluded.rows, "elapsed_ms": statement.excluded.elapsed_ms,
+                  "created_at": statement.excluded.created_at})
+        with self._write.begin() as s:
+            self._image_record(s, iid)
+            s.execute(statement)
+
+    # --------------------------------------------------------------------------------------------
+    # Jobs (their state; the thread that runs them is the server's)
+
+    def create_job(self, pid: int, params: PrelabelRequest, created_by: str | None,
+                   model_version: str | None) -> Job:
+        """Queue a pre-label job over the project's images as they are now; JobBusy if one is active.
+
+        A partial unique index (one queued/running job per project) decides between concurrent callers.
+        """
+        statuses = [s.value for s in prelabel_statuses(params)]
+        for _ in range(3):
+            try:
+                with self._write.begin() as s:
+                    self._project_record(s, pid)
+                    active = self._active_job(s, pid)
+                    if active is not None:
+                        raise JobBusy(_job(active))
+                    in_project = ImageRecord.project_id == pid
+                    last_image_id = s.scalar(select(func.max(ImageRecord.id)).where(in_project)) or 0
+                    total = s.scalar(select(func.count()).select_from(ImageRecord)
+                                     .where(in_project, ImageRecord.status.in_(statuses))) or 0
+                    now = _now()
+                    record = JobRecord(kind="prelabel", project_id=pid, status=JobStatus.queued.value, done=0,
+                                       total=total, errors=0, error_messages=[], params=params.model_dump(mode="json"),
+                                       model_version=model_version, created_by=created_by, cursor_image_id=0,
+                                       last_image_id=last_image_id, created_at=now, updated_at=now)
+                    s.add(record)
+                    s.flush()
+                    return _job(record)
+            except IntegrityError:  # another caller's job got in first (or the project was deleted)
+                with self._read() as s:
+                    self._project_record(s, pid)
+                    active = self._active_job(s, pid)
+                    if active is not None:
+                        raise JobBusy(_job(active)) from None
+        raise StoreError(f"project {pid}: could not queue a job (the active job kept changing)")
+
+    def get_job(self, jid: int) -> Job:
+        """A job's progress; NotFound if there is none."""
+        with self._read() as s:
+            return _job(self._job_record(s, jid))
+
+    def active_jobs(self) -> list[Job]:
+        """The queued and running jobs, oldest first: what a starting server resumes."""
+        with self._read() as s:
+            records = s.scalars(select(JobRecord).where(JobRecord.status.in_(ACTIVE_JOB_STATUSES))
+                                .order_by(JobRecord.id))
+            return [_job(r) for r in records]
+
+    def set_job_status(self, jid: int, status: JobStatus, message: str | None = None) -> Job:
+        """Move an active job on (running, done, failed); a finished job is left as it is.
+
+        So a runner that finishes just after a cancel cannot turn "cancelled" into "done".
+        """
+        with self._write.begin() as s:
+            record = self._job_record(s, jid, lock=True)
+            if JobStatus(record.status).active:
+                record.status = JobStatus(status).value
+                if message:
+                    record.error_messages = [*record.error_messages, message][-MAX_JOB_MESSAGES:]
+                record.updated_at = _now()
+                s.flush()
+            return _job(record)
+
+    def cancel_job(self, jid: int) -> Job:
+        """Stop a queued or running job after the image in hand; a finished job is returned unchanged."""
+        return self.set_job_status(jid, JobStatus.cancelled)
+
+    def prelabel_candidates(self, jid: int, limit: int) -> list[Image]:
+        """The job's next images: after its cursor, up to the newest image it was created with, by id.
+
+        Status is checked now, so an image someone labeled since the job was queued is passed over.
+        """
+        with self._read() as s:
+            job = self._job_record(s, jid)
+            if not JobStatus(job.status).active:
+                return []
+            statuses = [x.value for x in prelabel_statuses(PrelabelRequest.model_validate(job.params))]
+            records = s.scalars(select(ImageRecord)
+                                .where(ImageRecord.project_id == job.project_id,
+                                       ImageRecord.id > job.cursor_image_id, ImageRecord.id <= job.last_image_id,
+                                       ImageRecord.status.in_(statuses))
+                                .order_by(ImageRecord.id).limit(max(limit, 0)))
+            now = _now()
+            return [_image(r, now) for r in records]
+
+    def apply_prelabel(self, jid: int, iid: int, model_rows: list[Row], model_version: str) -> bool:
+        """Write one image's pre-label and advance the job past it, in one transaction; whether rows were written.
+
+        The image is re-read here: if a person saved it since it was picked (and the job may not touch
+        human work) it is left alone. Human and edited rows are kept as they are; the model's rows are
+        replaced. An image at or before the cursor (already handled) or a job no longer active is a no-op.
+        """
+        now = _now()
+        with self._write.begin() as s:
+            job = self._job_record(s, jid, lock=True)  # job first, then image: the order delete_project uses
+            if not JobStatus(job.status).active or iid <= job.cursor_image_id:
+                return False
+            image = self._image_record(s, iid, lock=True)
+            if image.project_id != job.project_id:
+                raise NotFound(f"image {iid} is not in project {job.project_id} of job {jid}")
+            params = PrelabelRequest.model_validate(job.params)
+            wrote = False
+            if Status(image.status) in prelabel_statuses(params):
+                current = self._current_annotation(s, image)
+                rows = merge_model_rows(current.rows, model_rows)
+                status = current.status
+                if status in (Status.unlabeled, Status.prelabeled) and all(r.source == RowSource.model for r in rows):
+                    status = Status.prelabeled
+                if current.version == 0 or rows != current.rows or status != current.status:
+                    wrote = self._compare_and_swap(s, iid, current.version, rows, status, f"model:{model_version}",
+                                                   now, job_id=jid, model_version=model_version) is not None
+            job.cursor_image_id = iid
+            job.done += 1
+            job.updated_at = now
+            return wrote
+
+    def fail_prelabel(self, jid: int, iid: int, reason: str) -> Job:
+        """Record that one image could not be pre-labeled, and go on past it."""
+        with self._write.begin() as s:
+            job = self._job_record(s, jid, lock=True)
+            if JobStatus(job.status).active and iid > job.cursor_image_id:
+                job.cursor_image_id = iid
+                job.done += 1
+                job.errors += 1
+                job.error_messages = [*job.error_messages, f"image {iid}: {reason}"][-MAX_JOB_MESSAGES:]
+                job.updated_at = _now()
+                s.flush()
+            return _job(job)
+
+    def _job_record(self, s: Session, jid: int, lock: bool = False) -> JobRecord:
+        record = s.get(JobRecord, jid, with_for_update=lock or None)
+        if record is None:
+            raise NotFound(f"job {jid} does not exist")
+        return record
+
+    def _active_job(self, s: Session, pid: int) -> JobRecord | None:
+        return s.scalars(select(JobRecord).where(JobRecord.project_id == pid,
+                                                 JobRecord.status.in_(ACTIVE_JOB_STATUSES))).first()
+
+
+# ------------------------------------------------------------------------------------------------
+# Records to schemas
+
+
+def _user(record: UserRecord) -> User:
+    return User(id=record.id, name=record.name, role=Role(record.role), created_at=record.created_at)
+
+
+def _project(record: ProjectRecord, counts: dict[Status, int]) -> Project:
+    counts = {status: counts.get(status, 0) for status in Status}
+    return Project(id=record.id, name=record.name, description=record.description, created_at=record.created_at,
+                   image_count=sum(counts.values()), counts=counts)
+
+
+def _image(record: ImageRecord, now: datetime) -> Image:
+    held = record.held_by is not None and record.held_until is not None and record.held_until > now
+    return Image(id=record.id, project_id=record.project_id, filename=record.filename, width=record.width,
+                 height=record.height, sha256=record.sha256, size_bytes=record.size_bytes,
+                 status=Status(record.status), version=record.version, created_at=record.created_at,
+                 held_by=record.held_by if held else None)
+
+
+def _annotation(record: RevisionRecord) -> Annotation:
+    return Annotation(image_id=record.image_id, version=record.version, status=Status(record.status),
+                      rows=[Row.model_validate(row) for row in record.rows], updated_by=record.updated_by,
+                      updated_at=record.updated_at, comment=record.comment, seconds_spent=record.seconds_spent,
+                      model_version=record.model_version)
+
+
+def _job(record: JobRecord) -> Job:
+    return Job(id=record.id, kind=record.kind, project_id=record.project_id, status=JobStatus(record.status),
+               done=record.done, total=record.total, errors=record.errors,
+               error_messages=list(record.error_messages or []), params=PrelabelRequest.model_validate(record.params),
+               model_version=record.model_version, created_by=record.created_by, created_at=record.created_at,
+               updated_at=record.updated_at)

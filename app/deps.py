@@ -1,0 +1,78 @@
+"""What routes get injected: the store, the model, the job runner, and the authenticated user.
+
+A request is authenticated by a bearer token (`Authorization: Bearer <token>`, for pipelines) or by
+the `rowdetr_token` cookie the browser UI sets at login. Roles are ordered: an admin may do what a
+reviewer may, a reviewer what a labeler may.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, status
+
+from annotations.schemas import Role, User
+from annotations.store import Store
+
+from .config import Settings
+from .jobs import PrelabelRunner
+from .model_service import ModelService
+
+TOKEN_COOKIE = "rowdetr_token"
+
+
+def get_store(request: Request) -> Store:
+    return request.app.state.store
+
+
+def get_model(request: Request) -> ModelService:
+    return request.app.state.model
+
+
+def get_runner(request: Request) -> PrelabelRunner:
+    return request.app.state.runner
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def request_token(request: Request) -> str | None:
+    header = request.headers.get("authorization", "")
+    scheme, _, token = header.partition(" ")
+    if scheme.lower() == "bearer" and token.strip():
+        return token.strip()
+    return request.cookies.get(TOKEN_COOKIE) or None
+
+
+def current_user(request: Request, store: Annotated[Store, Depends(get_store)]) -> User:
+    token = request_token(request)
+    if token is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "authentication required: send 'Authorization: "
+                            "Bearer <token>' or log in", headers={"WWW-Authenticate": "Bearer"})
+    user = store.user_for_token(token)
+    if user is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "invalid token", headers={"WWW-Authenticate": "Bearer"})
+    return user
+
+
+def require(role: Role) -> Callable[[User], User]:
+    """A dependency that lets through users of `role` or above, and answers 403 to the others."""
+
+    def check(user: Annotated[User, Depends(current_user)]) -> User:
+        if user.role.rank < role.rank:
+            raise HTTPException(status.HTTP_403_FORBIDDEN, f"this needs the {role.value} role; "
+                                f"{user.name} is a {user.role.value}")
+        return user
+
+    return check
+
+
+StoreDep = Annotated[Store, Depends(get_store)]
+ModelDep = Annotated[ModelService, Depends(get_model)]
+RunnerDep = Annotated[PrelabelRunner, Depends(get_runner)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+LabelerDep = Annotated[User, Depends(require(Role.labeler))]
+ReviewerDep = Annotated[User, Depends(require(Role.reviewer))]
+AdminDep = Annotated[User, Depends(require(Role.admin))]

@@ -1,0 +1,83 @@
+"""The FastAPI application: `create_app(settings)` wires the store, the model and the job runner.
+
+Start it with `rowdetr serve` (see app/cli.py). Everything long-lived is made in the lifespan and
+kept on `app.state`, so tests can start as many independent servers as they like.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.responses import FileResponse, RedirectResponse, Response
+from fastapi.staticfiles import StaticFiles
+
+from annotations.store import Store
+
+from .bootstrap import ensure_admin, seed_demo_project
+from .config import Settings
+from .errors import install_error_handlers
+from .jobs import PrelabelRunner
+from .model_service import ModelService
+from .routes import fit, images, jobs, projects, system, transfer, users
+
+log = logging.getLogger("rowdetr.server")
+
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+
+
+def load_model(settings: Settings, store: Store) -> ModelService:
+    import torch
+
+    from rowdetr.inference import Predictor
+    from rowdetr.weights import default_checkpoint
+
+    if settings.torch_threads:
+        torch.set_num_threads(settings.torch_threads)
+    predictor = Predictor.from_checkpoint(settings.model_path or default_checkpoint())
+    return ModelService(predictor, store)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        store = Store(settings.database_url, settings.image_dir, max_bytes=settings.max_upload_bytes,
+                      max_pixels=settings.max_pixels)
+        new_token = ensure_admin(store, settings)
+        if new_token:
+            print(f"admin token (shown once): {new_token}\nlog in: {settings.public_url}/login?token={new_token}",
+                  flush=True)
+        seed_demo_project(store, settings)
+        model = load_model(settings, store)
+        runner = PrelabelRunner(store, model, batch_size=settings.prelabel_batch)
+        app.state.settings, app.state.store, app.state.model, app.state.runner = settings, store, model, runner
+        runner.start()
+        log.info("serving model %s on %s (%s)", model.model_version, store.kind, settings.data_dir)
+        try:
+            yield
+        finally:
+            runner.stop()
+            store.close()
+
+    app = FastAPI(title="RowDetr labeling server", version="0.1.0", lifespan=lifespan,
+                  description="Model-assisted crop-row labeling: projects, images, annotations with "
+                              "revisions, pre-label jobs, export and import.")
+    install_error_handlers(app)
+    for module in (system, users, projects, images, fit, jobs, transfer):
+        app.include_router(module.router)
+
+    if STATIC_DIR.is_dir():
+        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+    @app.get("/", include_in_schema=False)
+    def index() -> Response:
+        page = STATIC_DIR / "index.html"
+        return FileResponse(page) if page.is_file() else RedirectResponse("/docs")
+
+    return app

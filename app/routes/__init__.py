@@ -1,0 +1,1 @@
+"""One module of routes per resource; each route validates, calls the store or the model, returns a schema."""

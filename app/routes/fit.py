@@ -1,0 +1,17 @@
+"""POST /api/fit: the server's row fit, which the browser uses while a vertex is dragged."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from annotations.rows import fit_points, fit_response
+from annotations.schemas import FitRequest, FitResponse
+
+from ..deps import LabelerDep
+
+router = APIRouter(tags=["fit"])
+
+
+@router.post("/api/fit", response_model=FitResponse)
+def fit(body: FitRequest, _: LabelerDep) -> FitResponse:
+    return fit_response(fit_points(body.points, body.width, body.height, body.degree))

@@ -1,0 +1,102 @@
+"""One image: its file, the model's prediction, its annotation and the annotation's history."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException, status
+from fastapi.responses import FileResponse
+
+from annotations.rows import make_rows
+from annotations.schemas import (
+    SETTABLE_STATUSES,
+    Annotation,
+    AnnotationUpdate,
+    Image,
+    PredictRequest,
+    PredictResponse,
+    RestoreRequest,
+    Revision,
+    Role,
+    Status,
+    User,
+)
+
+from ..deps import LabelerDep, ModelDep, StoreDep
+from ..model_service import above
+
+router = APIRouter(prefix="/api/images", tags=["images"])
+
+REVIEW_STATUSES = (Status.reviewed, Status.rejected)
+MEDIA_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".bmp": "image/bmp",
+               ".tif": "image/tiff", ".tiff": "image/tiff", ".webp": "image/webp"}
+
+
+def check_may_set(user: User, new_status: Status) -> None:
+    if new_status in REVIEW_STATUSES and user.role.rank < Role.reviewer.rank:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, f"status: only reviewers may set {new_status.value}; "
+                            f"{user.name} is a {user.role.value}")
+
+
+@router.get("/{iid}", response_model=Image)
+def get_image(iid: int, store: StoreDep, _: LabelerDep) -> Image:
+    return store.get_image(iid)
+
+
+@router.get("/{iid}/file")
+def image_file(iid: int, store: StoreDep, _: LabelerDep) -> FileResponse:
+    path = store.image_file(iid)
+    return FileResponse(path, media_type=MEDIA_TYPES.get(path.suffix.lower(), "application/octet-stream"),
+                        headers={"Cache-Control": "private, max-age=31536000, immutable"})
+
+
+@router.post("/{iid}/release", status_code=204)
+def release(iid: int, store: StoreDep, user: LabelerDep) -> None:
+    """Give back an image taken with "next" without submitting it."""
+    store.get_image(iid)
+    store.release_hold(iid, user.name)
+
+
+@router.post("/{iid}/predict", response_model=PredictResponse)
+def predict(iid: int, store: StoreDep, model: ModelDep, _: LabelerDep,
+            body: PredictRequest | None = None) -> PredictResponse:
+    """The model's rows above `threshold`, cached per image and model_version."""
+    store.get_image(iid)
+    threshold = (body or PredictRequest()).threshold
+    return above(model.predict_image(iid), threshold)
+
+
+@router.get("/{iid}/annotation", response_model=Annotation)
+def get_annotation(iid: int, store: StoreDep, _: LabelerDep) -> Annotation:
+    return store.get_annotation(iid)
+
+
+@router.put("/{iid}/annotation", response_model=Annotation)
+def save_annotation(iid: int, body: AnnotationUpdate, store: StoreDep, user: LabelerDep) -> Annotation:
+    """Fit every row and save a new revision; a stale base_version is a 409 and nothing is written."""
+    image = store.get_image(iid)
+    rows = make_rows(body.rows, image.width, image.height)
+    new_status = body.status or Status.in_progress
+    check_may_set(user, new_status)
+    return store.save_annotation(iid, body.base_version, rows, new_status, user.name, comment=body.comment,
+                                 seconds_spent=body.seconds_spent)
+
+
+@router.get("/{iid}/history", response_model=list[Revision])
+def history(iid: int, store: StoreDep, _: LabelerDep) -> list[Revision]:
+    store.get_image(iid)
+    return store.history(iid)
+
+
+@router.get("/{iid}/history/{version}", response_model=Annotation)
+def revision(iid: int, version: int, store: StoreDep, _: LabelerDep) -> Annotation:
+    return store.get_revision(iid, version)
+
+
+@router.post("/{iid}/history/{version}/restore", response_model=Annotation)
+def restore(iid: int, version: int, body: RestoreRequest, store: StoreDep, user: LabelerDep) -> Annotation:
+    """Save an old revision's rows as a new revision (history is never rewritten)."""
+    old = store.get_revision(iid, version)
+    new_status = old.status if old.status in SETTABLE_STATUSES else Status.in_progress
+    if new_status in REVIEW_STATUSES and user.role.rank < Role.reviewer.rank:
+        new_status = Status.in_progress
+    return store.save_annotation(iid, body.base_version, old.rows, new_status, user.name,
+                                 comment=f"restored version {version}")

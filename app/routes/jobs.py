@@ -1,0 +1,31 @@
+"""Pre-label jobs: start one per project, follow its progress, cancel it."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from annotations.schemas import Job, PrelabelRequest
+
+from ..deps import LabelerDep, ModelDep, ReviewerDep, RunnerDep, StoreDep
+
+router = APIRouter(tags=["jobs"])
+
+
+@router.post("/api/projects/{pid}/prelabel", response_model=Job, status_code=202)
+def start_prelabel(pid: int, store: StoreDep, model: ModelDep, runner: RunnerDep, user: ReviewerDep,
+                   body: PrelabelRequest | None = None) -> Job:
+    """Queue a pre-label job; a project with a queued or running job answers 409 with that job."""
+    store.get_project(pid)
+    job = store.create_job(pid, body or PrelabelRequest(), created_by=user.name, model_version=model.model_version)
+    runner.submit(job)
+    return job
+
+
+@router.get("/api/jobs/{jid}", response_model=Job)
+def get_job(jid: int, store: StoreDep, _: LabelerDep) -> Job:
+    return store.get_job(jid)
+
+
+@router.post("/api/jobs/{jid}/cancel", response_model=Job)
+def cancel_job(jid: int, store: StoreDep, _: ReviewerDep) -> Job:
+    return store.cancel_job(jid)

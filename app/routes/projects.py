@@ -1,0 +1,86 @@
+"""Projects, their images (upload, listing) and the labeling queue."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, File, HTTPException, Query, UploadFile, status
+
+from annotations.images import ImageRejected, inspect_image
+from annotations.schemas import Image, ImagePage, Project, ProjectCreate, Status
+
+from ..deps import AdminDep, LabelerDep, ReviewerDep, SettingsDep, StoreDep
+
+router = APIRouter(prefix="/api/projects", tags=["projects"])
+
+#: What "next image" hands a labeler by default: everything not yet submitted.
+LABELING_STATUSES = [Status.unlabeled, Status.prelabeled, Status.in_progress, Status.rejected]
+MAX_FILES_PER_UPLOAD = 500
+
+
+@router.post("", response_model=Project, status_code=201)
+def create_project(body: ProjectCreate, store: StoreDep, _: ReviewerDep) -> Project:
+    return store.create_project(body)
+
+
+@router.get("", response_model=list[Project])
+def list_projects(store: StoreDep, _: LabelerDep) -> list[Project]:
+    return store.list_projects()
+
+
+@router.get("/{pid}", response_model=Project)
+def get_project(pid: int, store: StoreDep, _: LabelerDep) -> Project:
+    return store.get_project(pid)
+
+
+@router.delete("/{pid}", status_code=204)
+def delete_project(pid: int, store: StoreDep, _: AdminDep) -> None:
+    store.get_project(pid)
+    store.delete_project(pid)
+
+
+@router.post("/{pid}/images", response_model=list[Image], status_code=201)
+def upload_images(pid: int, files: Annotated[list[UploadFile], File(description="one or many image files")],
+                  store: StoreDep, settings: SettingsDep, _: ReviewerDep) -> list[Image]:
+    """Every file is checked before any is stored: one bad file rejects the upload and stores nothing."""
+    store.get_project(pid)
+    if len(files) > MAX_FILES_PER_UPLOAD:
+        raise HTTPException(status.HTTP_413_REQUEST_ENTITY_TOO_LARGE,
+                            f"files: {len(files)} files in one upload, the limit is {MAX_FILES_PER_UPLOAD}")
+    contents: list[tuple[str, bytes]] = []
+    for index, upload in enumerate(files):
+        name = upload.filename or f"image-{index}"
+        data = upload.file.read(settings.max_upload_bytes + 1)
+        if len(data) > settings.max_upload_bytes:
+            raise HTTPException(status.HTTP_413_REQUEST_ENTITY_TOO_LARGE,
+                                f"files[{index}] ({name}): larger than the limit of "
+                                f"{settings.max_upload_bytes / 2**20:g} MB per image")
+        try:
+            inspect_image(data, max_bytes=settings.max_upload_bytes, max_pixels=settings.max_pixels)
+        except ImageRejected as error:
+            raise ImageRejected(f"files[{index}] ({name})", error.reason) from error
+        contents.append((name, data))
+    return [store.add_image(pid, name, data) for name, data in contents]
+
+
+@router.get("/{pid}/images", response_model=ImagePage)
+def list_images(pid: int, store: StoreDep, _: LabelerDep,
+                status_: Annotated[Status | None, Query(alias="status")] = None,
+                limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+                offset: Annotated[int, Query(ge=0)] = 0) -> ImagePage:
+    store.get_project(pid)
+    return store.list_images(pid, status_, limit, offset)
+
+
+@router.get("/{pid}/next", response_model=Image)
+def next_image(pid: int, store: StoreDep, settings: SettingsDep, user: LabelerDep,
+               status_: Annotated[list[Status] | None, Query(alias="status")] = None) -> Image:
+    """The next image to work on, held for this user so no other labeler gets it meanwhile."""
+    store.get_project(pid)
+    statuses = status_ or LABELING_STATUSES
+    image = store.next_image(pid, user.name, statuses, hold_seconds=settings.hold_seconds)
+    if image is None:
+        wanted = ", ".join(s.value for s in statuses)
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"status: no image left with status {wanted} "
+                            f"that another labeler does not hold")
+    return image

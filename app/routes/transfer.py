@@ -1,0 +1,86 @@
+"""Export a project's annotations to a file, and import one back (rowdetr, LabelMe, CVAT)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, File, HTTPException, Query, UploadFile, status
+from fastapi.responses import Response
+from pydantic import BaseModel
+
+from annotations.formats import ImageAnnotation, export_annotations, import_annotations
+from annotations.schemas import SETTABLE_STATUSES, Image, Status
+from annotations.store import Store
+
+from ..deps import LabelerDep, ReviewerDep, SettingsDep, StoreDep
+
+router = APIRouter(prefix="/api/projects/{pid}", tags=["transfer"])
+
+FormatName = Literal["rowdetr", "labelme", "cvat"]
+
+
+class ImportResult(BaseModel):
+    images: int  # images whose annotation got a new revision
+    rows: int
+
+
+def project_images(store: Store, pid: int) -> Iterator[Image]:
+    offset = 0
+    while True:
+        page = store.list_images(pid, None, limit=1000, offset=offset)
+        yield from page.items
+        offset += len(page.items)
+        if not page.items or offset >= page.total:
+            return
+
+
+@router.get("/export")
+def export(pid: int, store: StoreDep, _: LabelerDep, format: FormatName = "rowdetr") -> Response:
+    project = store.get_project(pid)
+    images = []
+    for image in project_images(store, pid):
+        annotation = store.get_annotation(image.id)
+        images.append(ImageAnnotation(filename=image.filename, width=image.width, height=image.height,
+                                      rows=annotation.rows, status=annotation.status))
+    content, media_type, filename = export_annotations(format, images)
+    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in project.name)
+    return Response(content, media_type=media_type,
+                    headers={"Content-Disposition": f'attachment; filename="{safe}-{filename}"'})
+
+
+@router.post("/import", response_model=ImportResult)
+def import_file(pid: int, file: Annotated[UploadFile, File()], store: StoreDep, settings: SettingsDep,
+                user: ReviewerDep, format: Annotated[FormatName, Query()] = "rowdetr") -> ImportResult:
+    """Replace the rows of the images named in the file (a new revision each; history keeps the old).
+
+    The whole file is parsed and checked first: a bad file, or one naming an image the project does
+    not have, changes nothing.
+    """
+    store.get_project(pid)
+    data = file.file.read(settings.max_import_bytes + 1)
+    if len(data) > settings.max_import_bytes:
+        raise HTTPException(status.HTTP_413_REQUEST_ENTITY_TOO_LARGE,
+                            f"file: larger than the import limit of {settings.max_import_bytes // 2**20} MB")
+    parsed = import_annotations(format, data)
+    by_name = {image.filename: image for image in project_images(store, pid)}
+    unknown = [a.filename for a in parsed if a.filename not in by_name]
+    if unknown:
+        shown = ", ".join(unknown[:5]) + (f" and {len(unknown) - 5} more" if len(unknown) > 5 else "")
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
+                            f"file: names images this project does not have: {shown}")
+    for item in parsed:
+        image = by_name[item.filename]
+        if (item.width, item.height) != (image.width, image.height):
+            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
+                                f"file: {item.filename} is {item.width}x{item.height} in the file but "
+                                f"{image.width}x{image.height} in the project")
+    rows = 0
+    for item in parsed:
+        image = by_name[item.filename]
+        new_status = item.status if item.status in SETTABLE_STATUSES else Status.in_progress
+        current = store.get_annotation(image.id)
+        store.save_annotation(image.id, current.version, item.rows, new_status, user.name,
+                              comment=f"imported ({format})")
+        rows += len(item.rows)
+    return ImportResult(images=len(parsed), rows=rows)

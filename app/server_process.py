@@ -1,0 +1,82 @@
+"""`rowdetr serve` in a child process on 127.0.0.1: for the end-to-end tests, the benchmarks, and
+pipelines that want a private server.
+
+Each `LiveServer` owns a data folder (SQLite + image files, or `--db`) and an admin token;
+`client(token)` gives an httpx client with that bearer token. `kill()` is SIGKILL: what a crash or a
+power cut does to the server.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+ADMIN_TOKEN = "local-admin-token-0123456789"  # only ever used on loopback
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class LiveServer:
+    def __init__(self, data_dir: Path, *extra_args: str, seed_demo: bool = False, threads: int = 1):
+        self.data_dir = data_dir
+        self.extra_args = list(extra_args) + ([] if seed_demo else ["--no-demo"])
+        self.threads = threads
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.process: subprocess.Popen | None = None
+        self.log_path = data_dir.parent / f"{data_dir.name}-server.log"
+
+    def start(self, timeout: float = 60.0) -> LiveServer:
+        env = dict(os.environ, ROWDETR_ADMIN_TOKEN=ADMIN_TOKEN, OMP_NUM_THREADS=str(self.threads))
+        command = [sys.executable, "-m", "app.cli", "serve", "--data", str(self.data_dir), "--port",
+                   str(self.port), "--threads", str(self.threads), "--log-level", "warning", *self.extra_args]
+        log = open(self.log_path, "ab")  # noqa: SIM115 - the server process owns it
+        self.process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                        cwd=Path(__file__).resolve().parent.parent)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"server exited with {self.process.returncode}:\n{self.log()}")
+            try:
+                if httpx.get(f"{self.url}/api/health", timeout=1.0).status_code == 200:
+                    return self
+            except httpx.TransportError:
+                pass
+            time.sleep(0.1)
+        raise RuntimeError(f"server did not answer within {timeout} s:\n{self.log()}")
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    @property
+    def pid(self) -> int | None:
+        return self.process.pid if self.process else None
+
+    def stop(self) -> None:
+        if self.process and self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(30)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+
+    def kill(self) -> None:
+        if self.process and self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+
+    def client(self, token: str | None = ADMIN_TOKEN) -> httpx.Client:
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        return httpx.Client(base_url=self.url, headers=headers, timeout=60.0)

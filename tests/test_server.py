@@ -1,0 +1,398 @@
+"""End-to-end tests of the labeling server: a real `rowdetr serve` process on 127.0.0.1.
+
+The model is the shipped demo checkpoint, the database SQLite in a temporary data folder.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import threading
+import time
+import zipfile
+
+import cv2
+import numpy as np
+import pytest
+
+from app.server_process import LiveServer
+from rowdetr.data.synthetic import generate
+
+
+def synthetic_png(seed: int, size: tuple[int, int] = (640, 384)) -> bytes:
+    ok, encoded = cv2.imencode(".png", generate("mixed", seed, size).image)
+    assert ok
+    return encoded.tobytes()
+
+
+def upload(client, pid: int, files: dict[str, bytes]):
+    return client.post(f"/api/projects/{pid}/images",
+                       files=[("files", (name, data, "image/png")) for name, data in files.items()])
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    live = LiveServer(tmp_path_factory.mktemp("server") / "data").start()
+    yield live
+    live.stop()
+
+
+@pytest.fixture(scope="module")
+def admin(server):
+    with server.client() as client:
+        yield client
+
+
+@pytest.fixture()
+def project(admin):
+    name = f"p{time.monotonic_ns()}"
+    response = admin.post("/api/projects", json={"name": name})
+    assert response.status_code == 201, response.text
+    return response.json()
+
+
+@pytest.fixture()
+def image(admin, project):
+    response = upload(admin, project["id"], {"field.png": synthetic_png(11)})
+    assert response.status_code == 201, response.text
+    return response.json()[0]
+
+
+def user_token(admin, name: str, role: str) -> str:
+    response = admin.post("/api/users", json={"name": f"{name}{time.monotonic_ns()}", "role": role})
+    assert response.status_code == 201, response.text
+    return response.json()["token"]
+
+
+# ------------------------------------------------------------------------------------------------
+# The labeling round trip
+
+
+def test_health_names_model_and_database(server):
+    with server.client(token=None) as anonymous:
+        health = anonymous.get("/api/health").json()
+    assert health["status"] == "ok"
+    assert health["model_version"].startswith("demo-")
+    assert health["database"] == "sqlite"
+
+
+def test_upload_predict_edit_save_export_import(admin, project, server):
+    pid = project["id"]
+    files = {f"row_{i}.png": synthetic_png(100 + i) for i in range(3)}
+    created = upload(admin, pid, files).json()
+    assert [(c["filename"], c["width"], c["height"]) for c in created] == [(n, 640, 384) for n in files]
+    assert admin.get(f"/api/projects/{pid}").json()["counts"]["unlabeled"] == 3
+    iid = created[0]["id"]
+    assert admin.get(f"/api/images/{iid}/file").content == files["row_0.png"]
+
+    first = admin.post(f"/api/images/{iid}/predict", json={"threshold": 0.5}).json()
+    assert first["model_version"] == admin.get("/api/health").json()["model_version"]
+    assert 3 <= len(first["rows"]) <= 12 and not first["cached"]
+    again = admin.post(f"/api/images/{iid}/predict", json={"threshold": 0.5}).json()
+    assert again["cached"] and again["rows"] == first["rows"]
+    strict = admin.post(f"/api/images/{iid}/predict", json={"threshold": 0.99}).json()
+    assert all(r["score"] >= 0.99 for r in strict["rows"]) and len(strict["rows"]) <= len(first["rows"])
+
+    # accept the predictions, move one vertex of the first row, draw a new row
+    rows = [{"points": r["polyline"][::4] + [r["polyline"][-1]], "source": "model", "score": r["score"]}
+            for r in first["rows"]]
+    rows[0]["points"][0] = [rows[0]["points"][0][0] + 5.0, rows[0]["points"][0][1]]
+    rows[0]["source"] = "edited"
+    rows.append({"points": [[10.0, 380.0], [30.0, 200.0], [60.0, 20.0]]})
+    saved = admin.put(f"/api/images/{iid}/annotation", json={"base_version": 0, "rows": rows})
+    assert saved.status_code == 200, saved.text
+    annotation = admin.get(f"/api/images/{iid}/annotation").json()
+    assert annotation["version"] == 1 and annotation["status"] == "in_progress"
+    assert annotation["updated_by"] == "admin"
+    assert [r["source"] for r in annotation["rows"]][-2:] == ["model", "human"]
+    assert annotation["rows"][0]["source"] == "edited"
+    drawn = annotation["rows"][-1]
+    fit = admin.post("/api/fit", json={"points": drawn["points"], "width": 640, "height": 384}).json()
+    assert drawn["u"] == fit["u"] and drawn["v"] == fit["v"]
+
+    for fmt in ("rowdetr", "labelme", "cvat"):
+        exported = admin.get(f"/api/projects/{pid}/export", params={"format": fmt})
+        assert exported.status_code == 200, exported.text
+        assert "attachment" in exported.headers["content-disposition"]
+        other = admin.post("/api/projects", json={"name": f"{project['name']}-{fmt}"}).json()
+        upload(admin, other["id"], files)
+        imported = admin.post(f"/api/projects/{other['id']}/import", params={"format": fmt},
+                              files={"file": ("export", exported.content)})
+        assert imported.status_code == 200, imported.text
+        copies = admin.get(f"/api/projects/{other['id']}/images").json()["items"]
+        copy = next(c for c in copies if c["filename"] == "row_0.png")
+        back = admin.get(f"/api/images/{copy['id']}/annotation").json()
+        keys = ("id", "label", "points", "u", "v", "source", "score")
+        assert [{k: r[k] for k in keys} for r in back["rows"]] == [{k: r[k] for k in keys}
+                                                                   for r in annotation["rows"]], fmt
+
+
+def test_history_keeps_every_revision_and_restores(admin, image):
+    iid = image["id"]
+    base = [{"points": [[100.0, 380.0], [110.0, 200.0], [120.0, 10.0]]}]
+    v1 = admin.put(f"/api/images/{iid}/annotation", json={"base_version": 0, "rows": base}).json()
+    moved = [{"points": [[300.0, 380.0], [310.0, 200.0], [320.0, 10.0]]}]
+    admin.put(f"/api/images/{iid}/annotation", json={"base_version": 1, "rows": moved, "status": "submitted"})
+    history = admin.get(f"/api/images/{iid}/history").json()
+    assert [h["version"] for h in history] == [2, 1]
+    assert history[0]["status"] == "submitted"
+    old = admin.get(f"/api/images/{iid}/history/1").json()
+    assert old["rows"] == v1["rows"]
+    restored = admin.post(f"/api/images/{iid}/history/1/restore", json={"base_version": 2}).json()
+    assert restored["version"] == 3 and restored["rows"] == v1["rows"]
+
+
+def test_concurrent_saves_one_conflict_no_lost_row(server, image):
+    iid = image["id"]
+    answers = []
+    barrier = threading.Barrier(2)
+
+    def save(x: float) -> None:
+        with server.client() as client:
+            barrier.wait()
+            rows = [{"points": [[x, 380.0], [x + 5, 190.0], [x + 10, 5.0]]}]
+            answers.append((x, client.put(f"/api/images/{iid}/annotation",
+                                          json={"base_version": 0, "rows": rows})))
+
+    threads = [threading.Thread(target=save, args=(x,)) for x in (100.0, 400.0)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    codes = sorted(r.status_code for _, r in answers)
+    assert codes == [200, 409]
+    winner_x = next(x for x, r in answers if r.status_code == 200)
+    loser = next(r for _, r in answers if r.status_code == 409).json()
+    assert loser["current_version"] == 1 and "version conflict" in loser["detail"]
+    assert loser["current"]["rows"][0]["points"][0][0] == winner_x
+    with server.client() as client:
+        current = client.get(f"/api/images/{iid}/annotation").json()
+    assert current["version"] == 1 and current["rows"][0]["points"][0][0] == winner_x
+
+
+def test_next_image_skips_what_another_labeler_holds(server, admin, project):
+    pid = project["id"]
+    upload(admin, pid, {f"q{i}.png": synthetic_png(200 + i, (320, 192)) for i in range(2)})
+    tokens = [user_token(admin, name, "labeler") for name in ("alice", "bob", "carol")]
+    with server.client(tokens[0]) as alice, server.client(tokens[1]) as bob, server.client(tokens[2]) as carol:
+        first = alice.get(f"/api/projects/{pid}/next").json()
+        assert alice.get(f"/api/projects/{pid}/next").json()["id"] == first["id"]  # still alice's
+        second = bob.get(f"/api/projects/{pid}/next").json()
+        assert second["id"] != first["id"] and second["held_by"].startswith("bob")
+        nothing = carol.get(f"/api/projects/{pid}/next")
+        assert nothing.status_code == 404 and "another labeler" in nothing.json()["detail"]
+        assert alice.post(f"/api/images/{first['id']}/release").status_code == 204
+        assert carol.get(f"/api/projects/{pid}/next").json()["id"] == first["id"]
+
+
+# ------------------------------------------------------------------------------------------------
+# Roles
+
+
+def test_without_a_token_only_health_answers(server, image):
+    with server.client(token=None) as anonymous:
+        assert anonymous.get("/api/health").status_code == 200
+        for method, path in [("GET", "/api/projects"), ("GET", f"/api/images/{image['id']}"),
+                             ("GET", f"/api/images/{image['id']}/file"),
+                             ("GET", f"/api/images/{image['id']}/annotation"),
+                             ("POST", "/api/fit"), ("GET", f"/api/projects/{image['project_id']}/export")]:
+            response = anonymous.request(method, path)
+            assert response.status_code == 401, (method, path)
+    with server.client(token="not-a-token") as stranger:
+        assert stranger.get("/api/projects").status_code == 401
+
+
+def test_labeler_cannot_delete_projects_or_review(server, admin, project, image):
+    token = user_token(admin, "labeler", "labeler")
+    with server.client(token) as labeler:
+        assert labeler.get("/api/projects").status_code == 200
+        denied = labeler.delete(f"/api/projects/{project['id']}")
+        assert denied.status_code == 403 and "admin" in denied.json()["detail"]
+        rows = [{"points": [[100.0, 380.0], [120.0, 10.0]]}]
+        review = labeler.put(f"/api/images/{image['id']}/annotation",
+                             json={"base_version": 0, "rows": rows, "status": "reviewed"})
+        assert review.status_code == 403
+        assert labeler.get(f"/api/images/{image['id']}/annotation").json()["version"] == 0
+        assert labeler.put(f"/api/images/{image['id']}/annotation",
+                           json={"base_version": 0, "rows": rows, "status": "submitted"}).status_code == 200
+        assert labeler.post("/api/users", json={"name": "x", "role": "admin"}).status_code == 403
+    reviewer = user_token(admin, "reviewer", "reviewer")
+    with server.client(reviewer) as client:
+        ok = client.put(f"/api/images/{image['id']}/annotation",
+                        json={"base_version": 1, "rows": rows, "status": "reviewed", "comment": "fine"})
+        assert ok.status_code == 200 and ok.json()["comment"] == "fine"
+    assert admin.delete(f"/api/projects/{project['id']}").status_code == 204
+    assert admin.get(f"/api/projects/{project['id']}").status_code == 404
+
+
+# ------------------------------------------------------------------------------------------------
+# Bad input changes nothing
+
+
+def _state(admin, pid: int, iid: int | None = None) -> tuple:
+    project = admin.get(f"/api/projects/{pid}").json()
+    annotation = admin.get(f"/api/images/{iid}/annotation").json() if iid else None
+    return project["image_count"], project["counts"], annotation
+
+
+def _png_header(width: int, height: int) -> bytes:
+    import struct
+    import zlib
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    chunk = b"IHDR" + ihdr
+    return b"\x89PNG\r\n\x1a\n" + struct.pack(">I", len(ihdr)) + chunk + struct.pack(">I", zlib.crc32(chunk))
+
+
+BAD_UPLOADS = {
+    "not an image": b"just some text, not pixels",
+    "truncated png": synthetic_png(5, (320, 192))[:4000],
+    "too many pixels": _png_header(20000, 20000) + b"\x00" * 100,
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_UPLOADS))
+def test_bad_uploads_are_refused_and_store_nothing(admin, image, case):
+    pid = image["project_id"]
+    before = _state(admin, pid)
+    good = synthetic_png(6, (320, 192))
+    response = upload(admin, pid, {"good.png": good, "bad.png": BAD_UPLOADS[case]})
+    assert 400 <= response.status_code < 500
+    assert "files[1] (bad.png)" in response.json()["detail"]
+    assert _state(admin, pid) == before
+
+
+def test_truncated_jpeg_and_oversized_upload_are_refused(admin, image):
+    pid = image["project_id"]
+    before = _state(admin, pid)
+    ok, jpeg = cv2.imencode(".jpg", generate("easy", 3, (320, 192)).image)
+    truncated = upload(admin, pid, {"cut.jpg": jpeg.tobytes()[: len(jpeg) // 2]})
+    assert truncated.status_code == 422 and "truncated" in truncated.json()["detail"].lower()
+    rng = np.random.default_rng(0)
+    noise = rng.integers(0, 255, (4200, 4200, 3), dtype=np.uint8)  # ~53 MB as PNG: over the 50 MB limit
+    ok, big = cv2.imencode(".png", noise, [cv2.IMWRITE_PNG_COMPRESSION, 0])
+    oversized = upload(admin, pid, {"big.png": big.tobytes()})
+    assert oversized.status_code == 413, oversized.text
+    assert _state(admin, pid) == before
+
+
+BAD_ROWS = {
+    "one distinct point": ([[[10.0, 10.0], [10.0, 10.0]]], "rows[0]"),
+    "NaN coordinate": ([[[10.0, 10.0], [math.nan, 20.0]]], "rows[0]"),
+    "outside the image": ([[[10.0, 10.0], [900.0, 20.0]]], "rows[0]"),
+    "a point with three numbers": ([[[10.0, 10.0, 1.0], [20.0, 20.0]]], "rows[0].points[0]"),
+    "too many points": ([[[float(i % 600), float(i % 380)] for i in range(501)]], "rows[0].points"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_ROWS))
+def test_bad_rows_are_refused_and_store_nothing(admin, image, case):
+    iid = image["id"]
+    before = _state(admin, image["project_id"], iid)
+    point_lists, field = BAD_ROWS[case]
+    # a good first row and the bad one: the whole save is refused, the error names the second
+    bad_points = json.dumps(point_lists[0])  # writes NaN literally, as a careless client might
+    body = f'{{"base_version": 0, "rows": [{{"points": [[100.0, 380.0], [120.0, 10.0]]}}, {{"points": {bad_points}}}]}}'
+    response = admin.put(f"/api/images/{iid}/annotation", content=body,
+                         headers={"content-type": "application/json"})
+    assert response.status_code == 422, response.text
+    assert field.replace("rows[0]", "rows[1]") in response.json()["detail"], response.json()["detail"]
+    assert _state(admin, image["project_id"], iid) == before
+
+
+def test_wrong_types_unknown_fields_and_too_many_rows(admin, image):
+    iid = image["id"]
+    before = _state(admin, image["project_id"], iid)
+    cases = [
+        ({"base_version": "zero", "rows": []}, "base_version"),
+        ({"base_version": 0, "rows": [], "colour": "red"}, "colour: unknown field"),
+        ({"base_version": 0, "rows": [{"points": [[1, 1], [2, 2]], "point": 1}]}, "rows[0].point: unknown field"),
+        ({"base_version": 0, "rows": [{"points": [[1, 1], [2, 2]]}] * 201}, "rows"),
+        ({"base_version": 0, "rows": [], "status": "prelabeled"}, "status"),
+        ({"base_version": 0, "rows": "none"}, "rows"),
+    ]
+    for body, expected in cases:
+        response = admin.put(f"/api/images/{iid}/annotation", json=body)
+        assert response.status_code == 422, (body, response.text)
+        assert expected in response.json()["detail"], (expected, response.json()["detail"])
+    fit = admin.post("/api/fit", json={"points": [[1, 1]], "width": 10, "height": 10})
+    assert fit.status_code == 422 and "distinct" in fit.json()["detail"]
+    assert admin.post("/api/fit", json={"points": [[1, 1], [5, 5]], "width": -1, "height": 10}).status_code == 422
+    assert admin.get("/api/images/999999").status_code == 404
+    assert admin.post("/api/images/999999/predict", json={}).status_code == 404
+    assert admin.post(f"/api/images/{iid}/predict", json={"threshold": 2}).status_code == 422
+    assert admin.get(f"/api/projects/{image['project_id']}/export", params={"format": "coco"}).status_code == 422
+    bad_zip = admin.post(f"/api/projects/{image['project_id']}/import", params={"format": "rowdetr"},
+                         files={"file": ("x.zip", b"PK\x03\x04 broken")})
+    assert bad_zip.status_code == 422
+    unknown = io.BytesIO()
+    with zipfile.ZipFile(unknown, "w") as archive:
+        archive.writestr("nope.json", '{"img_id": "nope", "width": 640, "height": 384, "labels": []}')
+    wrong = admin.post(f"/api/projects/{image['project_id']}/import", params={"format": "rowdetr"},
+                       files={"file": ("x.zip", unknown.getvalue())})
+    assert wrong.status_code == 422 and "does not have" in wrong.json()["detail"]
+    assert _state(admin, image["project_id"], iid) == before
+
+
+# ------------------------------------------------------------------------------------------------
+# Pre-labeling jobs
+
+
+def wait_for_job(client, jid: int, timeout: float = 120.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = client.get(f"/api/jobs/{jid}").json()
+        if job["status"] not in ("queued", "running"):
+            return job
+        time.sleep(0.05)
+    raise AssertionError(f"job {jid} did not finish: {job}")
+
+
+def test_prelabel_keeps_human_rows(admin, project):
+    pid = project["id"]
+    images = upload(admin, pid, {f"pl{i}.png": synthetic_png(300 + i, (320, 192)) for i in range(3)}).json()
+    human = [{"points": [[5.0, 190.0], [6.0, 100.0], [7.0, 2.0]]}]
+    admin.put(f"/api/images/{images[0]['id']}/annotation", json={"base_version": 0, "rows": human})
+    job = admin.post(f"/api/projects/{pid}/prelabel", json={"threshold": 0.5}).json()
+    assert job["total"] == 2  # only_unlabeled: the labeled image is not a candidate
+    done = wait_for_job(admin, job["id"])
+    assert done["status"] == "done" and done["done"] == 2 and done["errors"] == 0
+    touched = admin.get(f"/api/images/{images[0]['id']}/annotation").json()
+    assert touched["version"] == 1 and [r["source"] for r in touched["rows"]] == ["human"]
+    for image in images[1:]:
+        pre = admin.get(f"/api/images/{image['id']}/annotation").json()
+        assert pre["status"] == "prelabeled" and pre["rows"]
+        assert all(r["source"] == "model" and r["score"] >= 0.5 for r in pre["rows"])
+    # overwrite_human: model rows are added, the person's row stays exactly as it was
+    job = admin.post(f"/api/projects/{pid}/prelabel", json={"only_unlabeled": False, "overwrite_human": True}).json()
+    wait_for_job(admin, job["id"])
+    merged = admin.get(f"/api/images/{images[0]['id']}/annotation").json()
+    assert merged["rows"][0] == touched["rows"][0] or touched["rows"][0] in merged["rows"]
+    assert any(r["source"] == "model" for r in merged["rows"])
+
+
+def test_prelabel_job_survives_a_crash(tmp_path):
+    live = LiveServer(tmp_path / "data", "--prelabel-batch", "1").start()
+    try:
+        with live.client() as client:
+            pid = client.post("/api/projects", json={"name": "crash"}).json()["id"]
+            files = {f"c{i:03d}.png": synthetic_png(400 + i, (320, 192)) for i in range(60)}
+            assert upload(client, pid, files).status_code == 201
+            job = client.post(f"/api/projects/{pid}/prelabel", json={}).json()
+            busy = client.post(f"/api/projects/{pid}/prelabel", json={})
+            assert busy.status_code == 409 and busy.json()["job"]["id"] == job["id"]
+            while (progress := client.get(f"/api/jobs/{job['id']}").json())["done"] < 5:
+                time.sleep(0.005)
+        live.kill()
+        assert 5 <= progress["done"] < progress["total"] == 60, progress
+        live.start()
+        with live.client() as client:
+            finished = wait_for_job(client, job["id"])
+            assert finished["status"] == "done" and finished["done"] == 60
+            items = client.get(f"/api/projects/{pid}/images", params={"limit": 100}).json()["items"]
+            assert len(items) == 60 and all(i["status"] == "prelabeled" for i in items)
+            for item in items:
+                assert [h["version"] for h in client.get(f"/api/images/{item['id']}/history").json()] == [1]
+    finally:
+        live.stop()
