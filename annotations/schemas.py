@@ -18,6 +18,9 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 MAX_ROWS_PER_IMAGE = 200
 MAX_POINTS_PER_ROW = 500
 MAX_LABEL_LENGTH = 64
+#: The lowest score threshold the API takes. Rows under it are noise; leaving them out keeps cached
+#: predictions small (the model makes M rows per image, most of them near zero).
+MIN_THRESHOLD = 0.05
 
 
 class Role(StrEnum):
@@ -225,7 +228,7 @@ class FitResponse(StrictModel):
 
 
 class PredictRequest(StrictModel):
-    threshold: float = Field(default=0.5, ge=0.0, le=1.0)
+    threshold: float = Field(default=0.5, ge=MIN_THRESHOLD, le=1.0)
 
 
 class PredictedRow(StrictModel):
@@ -269,7 +272,7 @@ class PrelabelRequest(StrictModel):
 
     only_unlabeled: bool = True
     overwrite_human: bool = False
-    threshold: float = Field(default=0.5, ge=0.0, le=1.0)
+    threshold: float = Field(default=0.5, ge=MIN_THRESHOLD, le=1.0)
 
 
 class Job(StrictModel):

@@ -445,27 +445,36 @@ class Store:
 
     def get_prediction(self, iid: int, model_version: str) -> PredictResponse | None:
         """The model's earlier answer for this image, so that it is not computed twice."""
+        return self.get_predictions([iid], model_version).get(iid)
+
+    def get_predictions(self, iids: list[int], model_version: str) -> dict[int, PredictResponse]:
+        """The cached predictions among these images (one query for a pre-label batch)."""
         with self._read() as s:
-            record = s.scalars(select(PredictionRecord).where(PredictionRecord.image_id == iid,
-                                                              PredictionRecord.model_version == model_version)).first()
-            if record is None:
-                return None
-            return PredictResponse(model_version=record.model_version, elapsed_ms=record.elapsed_ms, cached=True,
-                                   rows=[PredictedRow.model_validate(row) for row in record.rows])
+            records = s.scalars(select(PredictionRecord).where(PredictionRecord.image_id.in_(iids),
+                                                               PredictionRecord.model_version == model_version))
+            return {r.image_id: PredictResponse(model_version=r.model_version, elapsed_ms=r.elapsed_ms, cached=True,
+                                                rows=[PredictedRow.model_validate(row) for row in r.rows])
+                    for r in records}
 
     def put_prediction(self, iid: int, prediction: PredictResponse) -> None:
         """Cache a prediction (replacing the one of the same model version)."""
+        self.put_predictions([(iid, prediction)])
+
+    def put_predictions(self, items: list[tuple[int, PredictResponse]]) -> None:
+        """Cache many predictions in one transaction (a pre-label batch)."""
         insert = sqlite.insert if self.kind == "sqlite" else postgresql.insert
-        values = {"image_id": iid, "model_version": prediction.model_version, "elapsed_ms": prediction.elapsed_ms,
-                  "rows": [row.model_dump(mode="json") for row in prediction.rows], "created_at": _now()}
-        statement = insert(PredictionRecord).values(**values)
-        statement = statement.on_conflict_do_update(
-            index_elements=["image_id", "model_version"],
-            set_={"rows": statement.excluded.rows, "elapsed_ms": statement.excluded.elapsed_ms,
-                  "created_at": statement.excluded.created_at})
         with self._write.begin() as s:
-            self._image_record(s, iid)
-            s.execute(statement)
+            for iid, prediction in items:
+                self._image_record(s, iid)
+                values = {"image_id": iid, "model_version": prediction.model_version,
+                          "elapsed_ms": prediction.elapsed_ms, "created_at": _now(),
+                          "rows": [row.model_dump(mode="json") for row in prediction.rows]}
+                statement = insert(PredictionRecord).values(**values)
+                statement = statement.on_conflict_do_update(
+                    index_elements=["image_id", "model_version"],
+                    set_={"rows": statement.excluded.rows, "elapsed_ms": statement.excluded.elapsed_ms,
+                          "created_at": statement.excluded.created_at})
+                s.execute(statement)
 
     # --------------------------------------------------------------------------------------------
     # Jobs (their state; the thread that runs them is the server's)
@@ -535,10 +544,12 @@ class Store:
         """Stop a queued or running job after the image in hand; a finished job is returned unchanged."""
         return self.set_job_status(jid, JobStatus.cancelled)
 
-    def prelabel_candidates(self, jid: int, limit: int) -> list[Image]:
+    def prelabel_candidates(self, jid: int, limit: int, after: int | None = None) -> list[Image]:
         """The job's next images: after its cursor, up to the newest image it was created with, by id.
 
         Status is checked now, so an image someone labeled since the job was queued is passed over.
+        `after` skips further ahead than the stored cursor: a runner that predicts the next batch while
+        the last one is still being written asks for the images after that one.
         """
         with self._read() as s:
             job = self._job_record(s, jid)
@@ -547,7 +558,8 @@ class Store:
             statuses = [x.value for x in prelabel_statuses(PrelabelRequest.model_validate(job.params))]
             records = s.scalars(select(ImageRecord)
                                 .where(ImageRecord.project_id == job.project_id,
-                                       ImageRecord.id > job.cursor_image_id, ImageRecord.id <= job.last_image_id,
+                                       ImageRecord.id > max(job.cursor_image_id, after or 0),
+                                       ImageRecord.id <= job.last_image_id,
                                        ImageRecord.status.in_(statuses))
                                 .order_by(ImageRecord.id).limit(max(limit, 0)))
             now = _now()
@@ -560,29 +572,45 @@ class Store:
         human work) it is left alone. Human and edited rows are kept as they are; the model's rows are
         replaced. An image at or before the cursor (already handled) or a job no longer active is a no-op.
         """
+        return self.apply_prelabels(jid, [(iid, model_rows)], model_version)[0]
+
+    def apply_prelabels(self, jid: int, items: list[tuple[int, list[Row]]], model_version: str) -> list[bool]:
+        """`apply_prelabel` for a batch of (image id, model rows), ascending ids, in ONE transaction.
+
+        One commit per batch instead of one per image: the job keeps up with the predictor's batch
+        throughput, and the cursor still moves exactly as far as the rows that were committed.
+        """
         now = _now()
+        wrote = []
         with self._write.begin() as s:
-            job = self._job_record(s, jid, lock=True)  # job first, then image: the order delete_project uses
-            if not JobStatus(job.status).active or iid <= job.cursor_image_id:
-                return False
-            image = self._image_record(s, iid, lock=True)
-            if image.project_id != job.project_id:
-                raise NotFound(f"image {iid} is not in project {job.project_id} of job {jid}")
+            job = self._job_record(s, jid, lock=True)  # job first, then images: the order delete_project uses
             params = PrelabelRequest.model_validate(job.params)
-            wrote = False
-            if Status(image.status) in prelabel_statuses(params):
-                current = self._current_annotation(s, image)
-                rows = merge_model_rows(current.rows, model_rows)
-                status = current.status
-                if status in (Status.unlabeled, Status.prelabeled) and all(r.source == RowSource.model for r in rows):
-                    status = Status.prelabeled
-                if current.version == 0 or rows != current.rows or status != current.status:
-                    wrote = self._compare_and_swap(s, iid, current.version, rows, status, f"model:{model_version}",
-                                                   now, job_id=jid, model_version=model_version) is not None
-            job.cursor_image_id = iid
-            job.done += 1
+            for iid, model_rows in items:
+                if not JobStatus(job.status).active or iid <= job.cursor_image_id:
+                    wrote.append(False)
+                    continue
+                wrote.append(self._apply_one(s, job, params, iid, model_rows, model_version, now))
+                job.cursor_image_id = iid
+                job.done += 1
             job.updated_at = now
-            return wrote
+        return wrote
+
+    def _apply_one(self, s: Session, job: JobRecord, params: PrelabelRequest, iid: int, model_rows: list[Row],
+                   model_version: str, now: datetime) -> bool:
+        image = self._image_record(s, iid, lock=True)
+        if image.project_id != job.project_id:
+            raise NotFound(f"image {iid} is not in project {job.project_id} of job {job.id}")
+        if Status(image.status) not in prelabel_statuses(params):
+            return False
+        current = self._current_annotation(s, image)
+        rows = merge_model_rows(current.rows, model_rows)
+        status = current.status
+        if status in (Status.unlabeled, Status.prelabeled) and all(r.source == RowSource.model for r in rows):
+            status = Status.prelabeled
+        if current.version != 0 and rows == current.rows and status == current.status:
+            return False
+        return self._compare_and_swap(s, iid, current.version, rows, status, f"model:{model_version}", now,
+                                      job_id=job.id, model_version=model_version) is not None
 
     def fail_prelabel(self, jid: int, iid: int, reason: str) -> Job:
         """Record that one image could not be pre-labeled, and go on past it."""

@@ -7,6 +7,7 @@ reviewer may, a reviewer what a labeler may.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Annotated
 
@@ -20,6 +21,30 @@ from .jobs import PrelabelRunner
 from .model_service import ModelService
 
 TOKEN_COOKIE = "rowdetr_token"
+AUTH_CACHE_SECONDS = 5.0  # a token's user is looked up at most this often (a removed token lives this long)
+
+
+class TokenCache:
+    """Token -> user for a few seconds, so the hottest requests (/api/fit while dragging) skip the database."""
+
+    def __init__(self, store: Store, ttl: float = AUTH_CACHE_SECONDS):
+        self.store = store
+        self.ttl = ttl
+        self._users: dict[str, tuple[float, User]] = {}
+
+    def user(self, token: str) -> User | None:
+        now = time.monotonic()
+        hit = self._users.get(token)
+        if hit is not None and now - hit[0] < self.ttl:
+            return hit[1]
+        user = self.store.user_for_token(token)
+        if user is None:
+            self._users.pop(token, None)
+        else:
+            if len(self._users) > 10_000:  # many distinct tokens: start over rather than grow
+                self._users.clear()
+            self._users[token] = (now, user)
+        return user
 
 
 def get_store(request: Request) -> Store:
@@ -46,12 +71,13 @@ def request_token(request: Request) -> str | None:
     return request.cookies.get(TOKEN_COOKIE) or None
 
 
-def current_user(request: Request, store: Annotated[Store, Depends(get_store)]) -> User:
+async def current_user(request: Request) -> User:
+    """Runs on the event loop (no thread hop): a cached lookup is a dict access."""
     token = request_token(request)
     if token is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "authentication required: send 'Authorization: "
                             "Bearer <token>' or log in", headers={"WWW-Authenticate": "Bearer"})
-    user = store.user_for_token(token)
+    user = request.app.state.tokens.user(token)
     if user is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "invalid token", headers={"WWW-Authenticate": "Bearer"})
     return user
@@ -60,7 +86,7 @@ def current_user(request: Request, store: Annotated[Store, Depends(get_store)]) 
 def require(role: Role) -> Callable[[User], User]:
     """A dependency that lets through users of `role` or above, and answers 403 to the others."""
 
-    def check(user: Annotated[User, Depends(current_user)]) -> User:
+    async def check(user: Annotated[User, Depends(current_user)]) -> User:
         if user.role.rank < role.rank:
             raise HTTPException(status.HTTP_403_FORBIDDEN, f"this needs the {role.value} role; "
                                 f"{user.name} is a {user.role.value}")

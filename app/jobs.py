@@ -1,9 +1,10 @@
 """Background pre-labeling: one worker thread that runs the store's queued jobs in batches.
 
-A job's state lives in the database, not in this thread: each image's rows and the job's cursor are
-committed together (`Store.apply_prelabel`), so after a crash or restart `resume()` picks up every
+A job's state lives in the database, not in this thread: a batch's rows and the job's cursor are
+committed together (`Store.apply_prelabels`), so after a crash or restart `start()` picks up every
 queued or running job and continues after the last image it finished, writing no image twice.
-Cancellation is checked between batches and between images.
+While one batch is written (a second thread), the next is predicted, so the job runs at the
+predictor's batch speed. Cancellation is checked between batches.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import logging
 import queue
 import threading
 import uuid
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
@@ -94,46 +96,57 @@ class PrelabelRunner:
         if not job.status.active:
             return
         self.store.set_job_status(job_id, JobStatus.running)
+        writing: Future | None = None
+        after: int | None = None  # the last image handed to the writer
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="prelabel-write") as writer:
+            try:
+                while not self._stop.is_set() and not self._cancelled(job_id):
+                    batch = self.store.prelabel_candidates(job_id, self.batch_size, after=after)
+                    if not batch:
+                        if writing is not None:
+                            writing.result()
+                        self.store.set_job_status(job_id, JobStatus.done)
+                        return
+                    predictions = self._predict(batch)
+                    if writing is not None:
+                        writing.result()  # batches commit in order: the cursor only moves forward
+                    writing = writer.submit(self._write, job, batch, predictions)
+                    after = batch[-1].id
+            finally:
+                if writing is not None:
+                    writing.result()
+
+    def _write(self, job: Job, batch: list, predictions: list[PredictResponse | Exception]) -> None:
+        """Commit one batch: consecutive good images together, each failed image on its own."""
         model_version = self.model.model_version
-        while not self._stop.is_set():
-            if self._cancelled(job_id):
-                return
-            batch = self.store.prelabel_candidates(job_id, self.batch_size)
-            if not batch:
-                self.store.set_job_status(job_id, JobStatus.done)
-                return
-            predictions = self._predict(batch)
-            for image, prediction in zip(batch, predictions, strict=True):
-                if self._stop.is_set() or self._cancelled(job_id):
-                    return
-                if isinstance(prediction, Exception):
-                    self.store.fail_prelabel(job_id, image.id, str(prediction))
-                    continue
-                rows = model_rows(prediction, job.params.threshold)
-                self.store.apply_prelabel(job_id, image.id, rows, model_version)
+        written: list[tuple[int, list[Row]]] = []  # ascending ids
+        for image, prediction in zip(batch, predictions, strict=True):
+            if isinstance(prediction, Exception):
+                self.store.apply_prelabels(job.id, written, model_version)
+                written = []
+                self.store.fail_prelabel(job.id, image.id, str(prediction))
+            else:
+                written.append((image.id, model_rows(prediction, job.params.threshold)))
+        self.store.apply_prelabels(job.id, written, model_version)
 
     def _predict(self, batch: list) -> list[PredictResponse | Exception]:
-        """Predict a batch, answering from the cache where possible; a bad image fails alone."""
-        results: list[PredictResponse | Exception | None] = []
-        missing = []
-        for image in batch:
-            cached = self.store.get_prediction(image.id, self.model.model_version)
-            results.append(cached)
-            if cached is None:
-                missing.append(len(results) - 1)
+        """Predict a batch, answering from the cache where possible; a bad image fails alone.
+
+        Fresh predictions are not cached here: the job stores its rows as annotations, which is what
+        the editor opens, and skipping the cache write keeps the job at the predictor's speed.
+        """
+        cached = self.store.get_predictions([image.id for image in batch], self.model.model_version)
+        missing = [image for image in batch if image.id not in cached]
+        fresh: dict[int, PredictResponse | Exception] = {}
         if missing:
-            paths = [self.store.image_file(batch[i].id) for i in missing]
+            paths = [self.store.image_file(image.id) for image in missing]
             try:
-                fresh: list = self.model.predict_files(paths, batch_size=self.batch_size)
+                answers = self.model.predict_files(paths, batch_size=self.batch_size)
+                fresh = dict(zip([image.id for image in missing], answers, strict=True))
             except Exception:
-                fresh = []
-                for path in paths:  # find the image that broke the batch
+                for image, path in zip(missing, paths, strict=True):  # find the image that broke the batch
                     try:
-                        fresh.append(self.model.predict_files([path], batch_size=1)[0])
+                        fresh[image.id] = self.model.predict_files([path], batch_size=1)[0]
                     except Exception as error:
-                        fresh.append(error)
-            for i, response in zip(missing, fresh, strict=True):
-                results[i] = response
-                if isinstance(response, PredictResponse):
-                    self.store.put_prediction(batch[i].id, response)
-        return results  # type: ignore[return-value]
+                        fresh[image.id] = error
+        return [cached.get(image.id) or fresh[image.id] for image in batch]

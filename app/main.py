@@ -19,6 +19,7 @@ from annotations.store import Store
 
 from .bootstrap import ensure_admin, seed_demo_project
 from .config import Settings
+from .deps import TokenCache
 from .errors import install_error_handlers
 from .jobs import PrelabelRunner
 from .model_service import ModelService
@@ -30,15 +31,9 @@ STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
 
 def load_model(settings: Settings, store: Store) -> ModelService:
-    import torch
-
-    from rowdetr.inference import Predictor
     from rowdetr.weights import default_checkpoint
 
-    if settings.torch_threads:
-        torch.set_num_threads(settings.torch_threads)
-    predictor = Predictor.from_checkpoint(settings.model_path or default_checkpoint())
-    return ModelService(predictor, store)
+    return ModelService(settings.model_path or default_checkpoint(), store, settings.torch_threads)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -57,12 +52,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         model = load_model(settings, store)
         runner = PrelabelRunner(store, model, batch_size=settings.prelabel_batch)
         app.state.settings, app.state.store, app.state.model, app.state.runner = settings, store, model, runner
+        app.state.tokens = TokenCache(store)
         runner.start()
         log.info("serving model %s on %s (%s)", model.model_version, store.kind, settings.data_dir)
         try:
             yield
         finally:
             runner.stop()
+            model.close()
             store.close()
 
     app = FastAPI(title="RowDetr labeling server", version="0.1.0", lifespan=lifespan,

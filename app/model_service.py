@@ -1,22 +1,25 @@
 """The predictor as the server uses it: one model, one lock, predictions cached per model_version.
 
-Predictions are cached with every row scoring at least `CACHE_FLOOR`, so any threshold a client asks
-for later is answered from the cache by filtering. The lock serializes forward passes: on a CPU two
-concurrent passes are slower than two in a row, and the model is not re-entrant on every device.
+Predictions are cached with every row scoring at least `MIN_THRESHOLD` (the lowest threshold the API
+accepts), so any threshold a client asks for later is answered from the cache by filtering.
+
+The model is loaded and run on one dedicated thread, for its whole life. That serializes forward
+passes (on a CPU two concurrent passes are slower than two in a row), and it keeps torch to one
+OpenMP worker team: each further thread that calls torch starts a team of its own while the first
+one's workers keep spinning, and every pass then took twice as long as the bare predictor's
+(measured: 16 ms in the loading thread, 33 ms from a second thread).
 """
 
 from __future__ import annotations
 
-import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from annotations.schemas import PredictedRow, PredictResponse
+from annotations.schemas import MIN_THRESHOLD, PredictedRow, PredictResponse
 from annotations.store import Store
 from rowdetr.inference import Prediction, Predictor
-
-CACHE_FLOOR = 0.01
 
 
 def _to_response(prediction: Prediction) -> PredictResponse:
@@ -34,21 +37,32 @@ def above(response: PredictResponse, threshold: float) -> PredictResponse:
 
 
 class ModelService:
-    def __init__(self, predictor: Predictor, store: Store):
-        self.predictor = predictor
+    def __init__(self, checkpoint: Path, store: Store, torch_threads: int | None = None):
         self.store = store
-        self._lock = threading.Lock()
+        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="model")
+        self.predictor: Predictor = self._thread.submit(self._load, checkpoint, torch_threads).result()
+
+    @staticmethod
+    def _load(checkpoint: Path, torch_threads: int | None) -> Predictor:
+        import torch
+
+        if torch_threads:
+            torch.set_num_threads(torch_threads)
+        return Predictor.from_checkpoint(checkpoint)
 
     @property
     def model_version(self) -> str:
         return self.predictor.model_version
 
     def predict_files(self, paths: list[Path], batch_size: int = 8) -> list[PredictResponse]:
-        """Uncached batch prediction (rows >= CACHE_FLOOR), one response per file, in order."""
+        """Uncached batch prediction (rows >= MIN_THRESHOLD), one response per file, in order."""
         images = [path.read_bytes() for path in paths]
-        with self._lock:
-            predictions = self.predictor.predict_batch(images, threshold=CACHE_FLOOR, batch_size=batch_size)
+        predictions = self._thread.submit(self.predictor.predict_batch, images, threshold=MIN_THRESHOLD,
+                                          batch_size=batch_size).result()
         return [_to_response(p) for p in predictions]
+
+    def close(self) -> None:
+        self._thread.shutdown(wait=True)
 
     def predict_image(self, image_id: int) -> PredictResponse:
         """The cached prediction of a stored image, computed and cached on first use."""

@@ -21,6 +21,16 @@ import httpx
 ADMIN_TOKEN = "local-admin-token-0123456789"  # only ever used on loopback
 
 
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM when the parent dies, so a killed test run leaves no server behind."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: the caller's stop() is the only clean-up
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -43,7 +53,7 @@ class LiveServer:
                    str(self.port), "--threads", str(self.threads), "--log-level", "warning", *self.extra_args]
         log = open(self.log_path, "ab")  # noqa: SIM115 - the server process owns it
         self.process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                        cwd=Path(__file__).resolve().parent.parent)
+                                        cwd=Path(__file__).resolve().parent.parent, preexec_fn=_die_with_parent)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.process.poll() is not None:

@@ -10,6 +10,10 @@ like with like on the same machine at the same moment:
 - uncached predict: server p50 / bare predictor median (target ≤ 1.2×)
 - pre-labeling: a project's pre-label job in images/s / the predictor's batch throughput (≥ 0.8×)
 - /api/fit p99 at 16 clients (target < 5 ms); the server's resident memory (≤ 1 GB)
+
+Clients of /api/fit, cached predict and save are paced like people (`--fit-hz`: a drag sends a fit
+every third frame; `--open-hz`: opening and saving images), with latency counted from each
+request's scheduled time. Uncached predicts are sent back to back (one client = the bare model).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from annotations.schemas import MIN_THRESHOLD  # noqa: E402
 from app.server_process import LiveServer  # noqa: E402
 from rowdetr.data.synthetic import generate  # noqa: E402
 
@@ -76,6 +81,23 @@ def timed(call) -> float:
     return elapsed
 
 
+def paced(count: int, interval_ms: float, call) -> list[float]:
+    """`call(k)` every `interval_ms`, as a labeler's browser would; latency counted from the scheduled
+    send time, so a server that falls behind pays for the queue it built (no coordinated omission)."""
+    start = time.perf_counter() + interval_ms / 1000 * np.random.default_rng().random()  # clients out of step
+    latencies = []
+    for k in range(count):
+        scheduled = start + k * interval_ms / 1000
+        delay = scheduled - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        response = call(k)
+        if response.status_code >= 400:
+            raise RuntimeError(f"{response.request.url}: {response.status_code} {response.text}")
+        latencies.append((time.perf_counter() - scheduled) * 1000)
+    return latencies
+
+
 def rss_mb(pid: int) -> tuple[float, float]:
     fields = {}
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -98,10 +120,10 @@ def bare_predictor(images: list[bytes], threads: int) -> tuple[float, float]:
     single = []
     for image in images:
         began = time.perf_counter()
-        predictor.predict(image, threshold=0.01)
+        predictor.predict(image, threshold=MIN_THRESHOLD)
         single.append((time.perf_counter() - began) * 1000)
     began = time.perf_counter()
-    predictor.predict_batch(images, threshold=0.01, batch_size=8)
+    predictor.predict_batch(images, threshold=MIN_THRESHOLD, batch_size=8)
     throughput = len(images) / (time.perf_counter() - began)
     return statistics.median(single), throughput
 
@@ -112,6 +134,10 @@ def main() -> None:
     parser.add_argument("--requests", type=int, default=200, help="requests per client count (fit, save, cached)")
     parser.add_argument("--images", type=int, default=32, help="images per uncached-predict round and pre-label job")
     parser.add_argument("--threads", type=int, default=2, help="torch threads, server and bare predictor alike")
+    parser.add_argument("--fit-hz", type=float, default=20.0,
+                        help="/api/fit requests per second per client (a drag, throttled to every 3rd frame)")
+    parser.add_argument("--open-hz", type=float, default=2.0,
+                        help="cached predicts and saves per second per client (much busier than a labeler)")
     args = parser.parse_args()
     client_counts = [int(c) for c in args.clients.split(",")]
 
@@ -133,40 +159,40 @@ def main() -> None:
             results: list[Latency] = []
             for round_index, clients in enumerate(client_counts):
                 per_client = max(1, args.requests // clients)
+                slow_per_client = max(1, per_client // 4)  # cached predicts and saves: fewer, paced slower
+                _, ids = projects[round_index]
 
                 def fit(client, index, n=per_client):
-                    return [timed(lambda: client.post("/api/fit", json=fit_body)) for _ in range(n)]
+                    return paced(n, 1000 / args.fit_hz, lambda k: client.post("/api/fit", json=fit_body))
 
-                results.append(Latency("/api/fit", clients, run_clients(live, clients, fit)))
-
-                _, ids = projects[round_index]
+                results.append(Latency(f"/api/fit @{args.fit_hz:g} Hz", clients, run_clients(live, clients, fit)))
 
                 def uncached(client, index, ids=ids, clients=clients):
                     mine = ids[index::clients]
                     return [timed(lambda i=i: client.post(f"/api/images/{i}/predict", json={})) for i in mine]
 
-                results.append(Latency("predict (uncached)", clients, run_clients(live, clients, uncached)))
+                results.append(Latency("predict uncached", clients, run_clients(live, clients, uncached)))
 
-                def cached(client, index, ids=ids, n=per_client):
-                    return [timed(lambda k=k: client.post(f"/api/images/{ids[k % len(ids)]}/predict", json={}))
-                            for k in range(n)]
+                def cached(client, index, ids=ids, n=slow_per_client):
+                    return paced(n, 1000 / args.open_hz,
+                                 lambda k: client.post(f"/api/images/{ids[k % len(ids)]}/predict", json={}))
 
-                results.append(Latency("predict (cached)", clients, run_clients(live, clients, cached)))
+                results.append(Latency(f"predict cached @{args.open_hz:g} Hz", clients,
+                                       run_clients(live, clients, cached)))
 
-                saves_per_client = max(1, per_client // 4)
-
-                def save(client, index, ids=ids, n=saves_per_client):
+                def save(client, index, ids=ids, n=slow_per_client):
                     iid = ids[index]  # one image per client: saves never conflict, each is a new revision
                     version = client.get(f"/api/images/{iid}/annotation").json()["version"]
-                    times = []
-                    for k in range(n):
+
+                    def put(k: int):
                         rows = [{"points": [[50.0 + 40 * j + k, 380.0], [60.0 + 40 * j, 190.0], [70.0 + 40 * j, 5.0]]}
                                 for j in range(12)]
-                        body = {"base_version": version + k, "rows": rows}
-                        times.append(timed(lambda body=body: client.put(f"/api/images/{iid}/annotation", json=body)))
-                    return times
+                        return client.put(f"/api/images/{iid}/annotation", json={"base_version": version + k,
+                                                                                 "rows": rows})
 
-                results.append(Latency("save (12 rows)", clients, run_clients(live, clients, save)))
+                    return paced(n, 1000 / args.open_hz, put)
+
+                results.append(Latency(f"save 12 rows @{args.open_hz:g} Hz", clients, run_clients(live, clients, save)))
 
             pid, ids = projects[-1]
             with live.client() as admin:
@@ -182,11 +208,11 @@ def main() -> None:
     single_ms, batch_rate = bare_predictor(rounds[0], args.threads)
 
     print(f"\nserver: {model_version}, SQLite, 127.0.0.1, {args.threads} torch threads; this 2-core CPU")
-    print(f"{'request':<20} {'clients':>7} {'n':>5} {'p50 ms':>8} {'p95 ms':>8} {'p99 ms':>8}")
+    print(f"{'request':<26} {'clients':>7} {'n':>5} {'p50 ms':>8} {'p95 ms':>8} {'p99 ms':>8}")
     for r in results:
-        print(f"{r.what:<20} {r.clients:>7} {len(r.samples):>5} {r.pct(50):8.2f} {r.pct(95):8.2f} {r.pct(99):8.2f}")
-    uncached_1 = next(r for r in results if r.what == "predict (uncached)" and r.clients == 1)
-    fit_16 = [r for r in results if r.what == "/api/fit" and r.clients == max(client_counts)][0]
+        print(f"{r.what:<26} {r.clients:>7} {len(r.samples):>5} {r.pct(50):8.2f} {r.pct(95):8.2f} {r.pct(99):8.2f}")
+    uncached_1 = next(r for r in results if r.what == "predict uncached" and r.clients == 1)
+    fit_16 = next(r for r in results if r.what.startswith("/api/fit") and r.clients == max(client_counts))
     print(f"\nbare predictor: {single_ms:.1f} ms per image, batch of 8: {batch_rate:.1f} images/s")
     print(f"pre-label job:  {prelabel_rate:.1f} images/s ({job['done']} images)")
     print(f"server memory:  {rss:.0f} MB resident now, {peak:.0f} MB peak")

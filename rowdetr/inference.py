@@ -64,6 +64,12 @@ class Intermediates:
     reference_points: np.ndarray  # (M, S_p * N_p, 2)
     attention_locations: np.ndarray  # (M, heads, L, P, 2) last decoder layer
     attention_weights: np.ndarray  # (M, heads, L, P)
+    # The same per decoder layer (index 0 = first layer, [-1] = the fields above), for viewers that
+    # step through the layers (rowdetr.inspect):
+    layer_sampler_points: list[np.ndarray] = field(default_factory=list)  # (M, S_p, 2)
+    layer_sampler_offsets: list[np.ndarray] = field(default_factory=list)  # (M, S_p, N_p, 2)
+    layer_attention_locations: list[np.ndarray] = field(default_factory=list)  # (M, heads, L, P, 2)
+    layer_attention_weights: list[np.ndarray] = field(default_factory=list)  # (M, heads, L, P)
 
 
 @dataclass
@@ -113,6 +119,10 @@ def _intermediates(output: RowDetrOutput, b: int) -> Intermediates:
         reference_points=np_(output.reference_points[-1]),
         attention_locations=np_(output.attention_locations[-1]),
         attention_weights=np_(output.attention_weights[-1]),
+        layer_sampler_points=[np_(t) for t in output.sampler_points],
+        layer_sampler_offsets=[np_(t) for t in output.sampler_offsets],
+        layer_attention_locations=[np_(t) for t in output.attention_locations],
+        layer_attention_weights=[np_(t) for t in output.attention_weights],
     )
 
 
@@ -124,9 +134,9 @@ def select_rows(
     order = order[scores[order] >= threshold]
     if len(order) == 0:
         return []
-    distance = pairwise_poly_opt_loss(curves[order].float(), curves[order].float())  # (n, n)
+    distance = pairwise_poly_opt_loss(curves[order].float(), curves[order].float()).cpu().numpy()  # (n, n)
     kept: list[int] = []
-    for i in range(len(order)):
+    for i in range(len(order)):  # numpy, not tensor indexing: ~100x cheaper per comparison
         if all(distance[i, j] >= duplicate_distance for j in kept):
             kept.append(i)
     return [int(order[i]) for i in kept]

@@ -396,3 +396,26 @@ def test_prelabel_job_survives_a_crash(tmp_path):
                 assert [h["version"] for h in client.get(f"/api/images/{item['id']}/history").json()] == [1]
     finally:
         live.stop()
+
+
+def test_server_on_either_database_via_db_url(tmp_path, db_url):
+    live = LiveServer(tmp_path / "data", "--db", db_url).start()
+    try:
+        with live.client() as client:
+            assert client.get("/api/health").json()["database"] == db_url.split(":")[0].split("+")[0]
+            pid = client.post("/api/projects", json={"name": "db"}).json()["id"]
+            images = upload(client, pid, {f"d{i}.png": synthetic_png(500 + i, (320, 192)) for i in range(2)}).json()
+            rows = [{"points": [[100.0, 190.0], [110.0, 100.0], [120.0, 5.0]]}]
+            saved = client.put(f"/api/images/{images[0]['id']}/annotation", json={"base_version": 0, "rows": rows})
+            assert saved.status_code == 200
+            stale = client.put(f"/api/images/{images[0]['id']}/annotation", json={"base_version": 0, "rows": []})
+            assert stale.status_code == 409
+            job = wait_for_job(client, client.post(f"/api/projects/{pid}/prelabel", json={}).json()["id"])
+            assert (job["status"], job["done"]) == ("done", 1)
+        live.stop()
+        live.start()  # the data is in the database, not in the process
+        with live.client() as client:
+            counts = client.get(f"/api/projects/{pid}").json()["counts"]
+            assert counts["in_progress"] == 1 and counts["prelabeled"] == 1
+    finally:
+        live.stop()

@@ -13,5 +13,6 @@ router = APIRouter(tags=["fit"])
 
 
 @router.post("/api/fit", response_model=FitResponse)
-def fit(body: FitRequest, _: LabelerDep) -> FitResponse:
+async def fit(body: FitRequest, _: LabelerDep) -> FitResponse:
+    """Async on purpose: a fit is a fraction of a millisecond of numpy, cheaper than a thread hop."""
     return fit_response(fit_points(body.points, body.width, body.height, body.degree))
