@@ -38,17 +38,22 @@ def free_port() -> int:
 
 
 class LiveServer:
-    def __init__(self, data_dir: Path, *extra_args: str, seed_demo: bool = False, threads: int = 1):
+    def __init__(self, data_dir: Path, *extra_args: str, seed_demo: bool = False, threads: int = 1,
+                 admin_token: str | None = ADMIN_TOKEN):
         self.data_dir = data_dir
         self.extra_args = list(extra_args) + ([] if seed_demo else ["--no-demo"])
         self.threads = threads
+        self.admin_token = admin_token  # None: let the server generate one (printed in its log)
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.process: subprocess.Popen | None = None
         self.log_path = data_dir.parent / f"{data_dir.name}-server.log"
 
     def start(self, timeout: float = 60.0) -> LiveServer:
-        env = dict(os.environ, ROWDETR_ADMIN_TOKEN=ADMIN_TOKEN, OMP_NUM_THREADS=str(self.threads))
+        env = dict(os.environ, OMP_NUM_THREADS=str(self.threads))
+        env.pop("ROWDETR_ADMIN_TOKEN", None)
+        if self.admin_token:
+            env["ROWDETR_ADMIN_TOKEN"] = self.admin_token
         command = [sys.executable, "-m", "app.cli", "serve", "--data", str(self.data_dir), "--port",
                    str(self.port), "--threads", str(self.threads), "--log-level", "warning", *self.extra_args]
         log = open(self.log_path, "ab")  # noqa: SIM115 - the server process owns it
@@ -88,5 +93,6 @@ class LiveServer:
             self.process.wait()
 
     def client(self, token: str | None = ADMIN_TOKEN) -> httpx.Client:
+        token = self.admin_token if token == ADMIN_TOKEN else token
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         return httpx.Client(base_url=self.url, headers=headers, timeout=60.0)

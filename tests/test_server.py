@@ -8,11 +8,15 @@ from __future__ import annotations
 import io
 import json
 import math
+import re
+import subprocess
+import sys
 import threading
 import time
 import zipfile
 
 import cv2
+import httpx
 import numpy as np
 import pytest
 
@@ -417,5 +421,54 @@ def test_server_on_either_database_via_db_url(tmp_path, db_url):
         with live.client() as client:
             counts = client.get(f"/api/projects/{pid}").json()["counts"]
             assert counts["in_progress"] == 1 and counts["prelabeled"] == 1
+    finally:
+        live.stop()
+
+
+def test_first_start_prints_admin_login_and_seeds_demo(tmp_path):
+    live = LiveServer(tmp_path / "data", seed_demo=True, admin_token=None).start()
+    try:
+        log = live.log()
+        match = re.search(r"log in: (http://127\.0\.0\.1:\d+)/login\?token=(\S+)", log)
+        assert match, log
+        token = match.group(2)
+        with httpx.Client(base_url=live.url, timeout=30) as browser:
+            assert browser.get("/api/projects").status_code == 401
+            landing = browser.get(f"/login?token={token}")  # the printed link: sets the cookie, opens the UI
+            assert landing.status_code == 303 and landing.headers["location"] == "/"
+            assert "rowdetr_token" in browser.cookies
+            projects = browser.get("/api/projects").json()
+            assert [(p["name"], p["image_count"]) for p in projects] == [("demo", 12)]
+            assert browser.post("/api/logout").status_code == 204
+            assert browser.get("/api/projects").status_code == 401
+            assert browser.post("/api/login", json={"token": "wrong"}).status_code == 401
+            assert browser.post("/api/login", json={"token": token}).json()["role"] == "admin"
+            assert browser.get("/api/me").json()["name"] == "admin"
+        live.stop()
+        live.start()  # a second start neither prints a new token nor seeds again
+        assert live.log().count("admin token (shown once)") == 1
+        with live.client(token) as client:
+            assert len(client.get("/api/projects").json()) == 1
+    finally:
+        live.stop()
+
+
+def test_users_add_prints_a_working_token(tmp_path):
+    data = tmp_path / "data"
+    command = [sys.executable, "-m", "app.cli", "users", "add", "maria", "--role", "reviewer", "--data", str(data)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    token = re.search(r"token: (\S+)", done.stdout).group(1)
+    again = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "already exists" in again.stderr
+    bad = subprocess.run(command[:5] + ["bob", "--role", "boss", "--data", str(data)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--role boss" in bad.stderr
+    live = LiveServer(data).start()
+    try:
+        with live.client(token) as maria:
+            me = maria.get("/api/me").json()
+            assert (me["name"], me["role"]) == ("maria", "reviewer")
+            assert maria.post("/api/projects", json={"name": "maria's"}).status_code == 201
+            assert maria.delete("/api/projects/1").status_code == 403
     finally:
         live.stop()
