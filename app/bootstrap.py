@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import logging
 
-import cv2
-
 from annotations.schemas import ProjectCreate, Role
 from annotations.store import Store
 
@@ -32,13 +30,11 @@ def seed_demo_project(store: Store, settings: Settings) -> None:
     if not settings.seed_demo or store.list_projects():
         return
     from rowdetr.data.synthetic import generate
+    from rowdetr.inference import encode_image
 
     project = store.create_project(ProjectCreate(
         name=DEMO_PROJECT, description="Synthetic field images (preset 'mixed') to try RowDetr on."))
     for index in range(settings.demo_images):
         sample = generate("mixed", 7000 + index, DEMO_SIZE)
-        ok, encoded = cv2.imencode(".jpg", sample.image, [cv2.IMWRITE_JPEG_QUALITY, 92])
-        if not ok:
-            raise RuntimeError("could not encode a demo image")
-        store.add_image(project.id, f"demo_{index:03d}.jpg", encoded.tobytes())
+        store.add_image(project.id, f"demo_{index:03d}.jpg", encode_image(sample.image, ".jpg"))
     log.info("seeded project %r with %d synthetic images", DEMO_PROJECT, settings.demo_images)

@@ -23,7 +23,7 @@ from .deps import TokenCache
 from .errors import install_error_handlers
 from .jobs import PrelabelRunner
 from .model_service import ModelService
-from .routes import fit, images, jobs, projects, system, transfer, users
+from .routes import fit, images, inspect, jobs, projects, system, transfer, users
 
 log = logging.getLogger("rowdetr.server")
 
@@ -66,7 +66,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                   description="Model-assisted crop-row labeling: projects, images, annotations with "
                               "revisions, pre-label jobs, export and import.")
     install_error_handlers(app)
-    for module in (system, users, projects, images, fit, jobs, transfer):
+    for module in (system, users, projects, images, fit, jobs, transfer, inspect):
         app.include_router(module.router)
 
     if STATIC_DIR.is_dir():

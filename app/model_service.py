@@ -12,14 +12,18 @@ one's workers keep spinning, and every pass then took twice as long as the bare 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 
 from annotations.schemas import MIN_THRESHOLD, PredictedRow, PredictResponse
 from annotations.store import Store
 from rowdetr.inference import Prediction, Predictor
+
+T = TypeVar("T")
 
 
 def _to_response(prediction: Prediction) -> PredictResponse:
@@ -57,9 +61,12 @@ class ModelService:
     def predict_files(self, paths: list[Path], batch_size: int = 8) -> list[PredictResponse]:
         """Uncached batch prediction (rows >= MIN_THRESHOLD), one response per file, in order."""
         images = [path.read_bytes() for path in paths]
-        predictions = self._thread.submit(self.predictor.predict_batch, images, threshold=MIN_THRESHOLD,
-                                          batch_size=batch_size).result()
+        predictions = self.run(self.predictor.predict_batch, images, MIN_THRESHOLD, False, batch_size)
         return [_to_response(p) for p in predictions]
+
+    def run(self, fn: Callable[..., T], *args: Any) -> T:
+        """Run `fn(*args)` on the model's thread (e.g. a predict with intermediates for inspection)."""
+        return self._thread.submit(fn, *args).result()
 
     def close(self) -> None:
         self._thread.shutdown(wait=True)

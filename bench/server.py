@@ -27,7 +27,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -35,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from annotations.schemas import MIN_THRESHOLD  # noqa: E402
 from app.server_process import LiveServer  # noqa: E402
 from rowdetr.data.synthetic import generate  # noqa: E402
+from rowdetr.inference import encode_image  # noqa: E402
 
 
 @dataclass
@@ -48,9 +48,7 @@ class Latency:
 
 
 def synthetic_jpeg(seed: int) -> bytes:
-    ok, data = cv2.imencode(".jpg", generate("mixed", seed, (640, 384)).image, [cv2.IMWRITE_JPEG_QUALITY, 92])
-    assert ok
-    return data.tobytes()
+    return encode_image(generate("mixed", seed, (640, 384)).image, ".jpg")
 
 
 def run_clients(live: LiveServer, clients: int, work) -> list[float]:

@@ -71,10 +71,66 @@ def run_train(args: argparse.Namespace) -> None:
 
 
 def run_predict(args: argparse.Namespace) -> None:
+    from rowdetr.inspect.frames import is_video
+
+    if args.every < 1:
+        raise CliError(f"--every {args.every}: must be at least 1")
+    if args.batch_size < 1:
+        raise CliError(f"--batch-size {args.batch_size}: must be at least 1")
+    has_video = any(is_video(Path(item)) and Path(item).is_file() for item in args.images)
+    if args.rerun or args.rerun_connect or has_video:
+        if args.out is None and not (args.rerun or args.rerun_connect):
+            raise CliError("give --out (JSON and overlays), --rerun FILE.rrd or --rerun-connect HOST:PORT")
+        if args.rerun_connect:
+            from rowdetr.inspect.recording import grpc_url
+
+            try:
+                grpc_url(args.rerun_connect)
+            except ValueError as error:
+                raise CliError(f"--rerun-connect: {error}") from None
+        from rowdetr.inspect.predict import predict_frames  # imports rerun: only when asked for
+
+        predict_frames(args.images, rerun_path=Path(args.rerun) if args.rerun else None,
+                       rerun_connect=args.rerun_connect, out_dir=Path(args.out) if args.out else None,
+                       checkpoint=args.model, threshold=args.threshold, batch_size=args.batch_size,
+                       every=args.every, overlays=not args.no_overlays)
+        return
+    if args.out is None:
+        raise CliError("give --out (JSON and overlays), --rerun FILE.rrd or --rerun-connect HOST:PORT")
     from rowdetr.predict_files import predict_files
 
     predict_files(args.images, Path(args.out), checkpoint=args.model, threshold=args.threshold,
                   batch_size=args.batch_size, overlays=not args.no_overlays)
+
+
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+def run_inspect(args: argparse.Namespace) -> None:
+    if not args.viser:
+        raise CliError("choose a viewer: --viser (for rerun: rowdetr predict --rerun FILE.rrd IMAGES...)")
+    if args.host not in LOOPBACK_HOSTS and not args.allow_remote:
+        raise CliError(f"--host {args.host}: only loopback by default; add --allow-remote to listen on {args.host}")
+    import time
+
+    from rowdetr.inference import Predictor
+    from rowdetr.inspect.viser_view import FrameCatalog, ViserInspector, image_loader
+    from rowdetr.predict_files import collect_images
+    from rowdetr.weights import default_checkpoint
+
+    paths = collect_images(args.images)
+    predictor = Predictor.from_checkpoint(args.model or default_checkpoint())
+    catalog = FrameCatalog({path.name: image_loader(predictor, path) for path in paths})
+    inspector = ViserInspector(catalog, host=args.host, port=args.port, threshold=args.threshold)
+    print(f"viser view of {len(paths)} images ({predictor.model_version}): {inspector.url}  (Ctrl-C to stop)",
+          flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        inspector.stop()
 
 
 def run_export(args: argparse.Namespace) -> None:
@@ -123,14 +179,29 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--backbone-weights", help="ImageNet state_dict file (torchvision/timm names)")
     trainer.set_defaults(handler=run_train)
 
-    predict = commands.add_parser("predict", help="predict rows in images; JSON and overlays")
-    predict.add_argument("images", nargs="+", help="image files or folders")
-    predict.add_argument("--out", required=True)
+    predict = commands.add_parser("predict", help="predict rows in images or videos; JSON, overlays, rerun")
+    predict.add_argument("images", nargs="+", help="image files, folders of images, or video files")
+    predict.add_argument("--out", help="folder for labels/ (JSON) and overlays/ (needed unless --rerun*)")
     predict.add_argument("--model", help="checkpoint (default: the shipped demo model)")
     predict.add_argument("--threshold", type=float, default=0.5)
     predict.add_argument("--batch-size", type=int, default=8)
     predict.add_argument("--no-overlays", action="store_true", help="write JSON only")
+    predict.add_argument("--rerun", metavar="FILE.rrd",
+                         help="also write a rerun recording: one frame per image, with the model's intermediates")
+    predict.add_argument("--rerun-connect", metavar="HOST:PORT",
+                         help="stream the same to a running rerun viewer (e.g. 127.0.0.1:9876)")
+    predict.add_argument("--every", type=int, default=1, metavar="N", help="video input: every N-th frame")
     predict.set_defaults(handler=run_predict)
+
+    inspect = commands.add_parser("inspect", help="look inside the model on images (viser view)")
+    inspect.add_argument("images", nargs="+", help="image files or folders")
+    inspect.add_argument("--viser", action="store_true", help="serve a viser view (a web page with a GUI)")
+    inspect.add_argument("--port", type=int, default=8080, help="viser port (the next free one if taken)")
+    inspect.add_argument("--host", default="127.0.0.1")
+    inspect.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --host")
+    inspect.add_argument("--model", help="checkpoint (default: the shipped demo model)")
+    inspect.add_argument("--threshold", type=float, default=0.5, help="initial threshold of the view")
+    inspect.set_defaults(handler=run_inspect)
 
     export = commands.add_parser("export", help="strip a training checkpoint down to what predicting needs")
     export.add_argument("checkpoint")

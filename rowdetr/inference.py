@@ -82,6 +82,18 @@ class Prediction:
     intermediates: Intermediates | None = None
 
 
+def encode_image(image_rgb: np.ndarray, extension: str = ".png", quality: int = 92) -> bytes:
+    """An RGB uint8 (H, W, 3) array as PNG or JPEG bytes: `decode_image`'s inverse.
+
+    OpenCV encodes BGR; this is the one place that swaps, so no caller stores red and blue reversed.
+    """
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)] if extension.lower() in (".jpg", ".jpeg") else []
+    ok, encoded = cv2.imencode(extension, cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR), params)
+    if not ok:
+        raise ValueError(f"OpenCV could not encode an image of shape {image_rgb.shape} as {extension}")
+    return encoded.tobytes()
+
+
 def decode_image(image: ImageInput) -> np.ndarray:
     """Any supported input → RGB uint8 (H, W, 3). Arrays are taken as RGB already."""
     if isinstance(image, np.ndarray):

@@ -22,12 +22,11 @@ import pytest
 
 from app.server_process import LiveServer
 from rowdetr.data.synthetic import generate
+from rowdetr.inference import encode_image
 
 
 def synthetic_png(seed: int, size: tuple[int, int] = (640, 384)) -> bytes:
-    ok, encoded = cv2.imencode(".png", generate("mixed", seed, size).image)
-    assert ok
-    return encoded.tobytes()
+    return encode_image(generate("mixed", seed, size).image)
 
 
 def upload(client, pid: int, files: dict[str, bytes]):
@@ -270,8 +269,8 @@ def test_bad_uploads_are_refused_and_store_nothing(admin, image, case):
 def test_truncated_jpeg_and_oversized_upload_are_refused(admin, image):
     pid = image["project_id"]
     before = _state(admin, pid)
-    ok, jpeg = cv2.imencode(".jpg", generate("easy", 3, (320, 192)).image)
-    truncated = upload(admin, pid, {"cut.jpg": jpeg.tobytes()[: len(jpeg) // 2]})
+    jpeg = encode_image(generate("easy", 3, (320, 192)).image, ".jpg")
+    truncated = upload(admin, pid, {"cut.jpg": jpeg[: len(jpeg) // 2]})
     assert truncated.status_code == 422 and "truncated" in truncated.json()["detail"].lower()
     rng = np.random.default_rng(0)
     noise = rng.integers(0, 255, (4200, 4200, 3), dtype=np.uint8)  # ~53 MB as PNG: over the 50 MB limit

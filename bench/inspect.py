@@ -1,0 +1,93 @@
+"""Inspect benchmark: one image's rerun recording with M = 100 queries and every attention point.
+
+    .venv/bin/python bench/inspect.py [--runs 10] [--threads 2] [--presets fast,full]
+
+For each preset (untrained weights: size and speed do not depend on them), at 640x384:
+- `predict ms`: the predict call the server makes, `Predictor.predict(image, intermediates=True)`
+  (decode, resize, forward, row extraction, intermediates to numpy), median of `--runs`;
+- `build ms`: turning that prediction into the .rrd bytes (`recording_bytes`: JPEG, curves, every
+  attention point, blueprint), median of `--runs`;
+- `size MB`: the recording's size.
+Targets (issue 6): size < 3 MB, build < 1.5 x predict.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+# This file is bench/inspect.py: run as a script, its folder would come first on sys.path and shadow
+# the standard library's `inspect`; put the repository root there instead.
+_BENCH = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _BENCH]
+sys.path.insert(0, os.path.dirname(_BENCH))
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+SIZE_TARGET_MB = 3.0
+RATIO_TARGET = 1.5
+
+
+def median_ms(fn: Callable[[], object], runs: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        began = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - began) * 1000)
+    return statistics.median(times)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--presets", default="fast,full")
+    args = parser.parse_args()
+
+    import torch
+
+    from rowdetr.data.synthetic import generate
+    from rowdetr.inference import Predictor, decode_image, encode_image
+    from rowdetr.inspect.frames import InspectFrame
+    from rowdetr.inspect.recording import recording_bytes
+    from rowdetr.model import build_model, get_config
+    from rowdetr.model.fusion import fuse_for_inference
+
+    torch.set_num_threads(args.threads)
+    data = encode_image(generate("mixed", 5, (640, 384)).image)  # as the server has it: the stored file's bytes
+    rows = []
+    for preset in args.presets.split(","):
+        torch.manual_seed(0)
+        config = get_config(preset)
+        predictor = Predictor(fuse_for_inference(build_model(config).eval()), config, f"untrained-{preset}")
+        prediction = predictor.predict(data, 0.5, intermediates=True)
+        image = decode_image(data)
+        frame = InspectFrame("bench", image, prediction)
+        weights = prediction.intermediates.attention_weights
+        predict_ms = median_ms(lambda p=predictor: p.predict(data, 0.5, intermediates=True), args.runs)
+        build_ms = median_ms(lambda frame=frame: recording_bytes(frame), args.runs)
+        size_mb = len(recording_bytes(frame)) / 1e6
+        rows.append((preset, weights.shape, predict_ms, build_ms, size_mb))
+
+    print(f"threads {args.threads}, runs {args.runs}, 640x384, untrained weights")
+    header = (f"| preset | M | attention points | predict ms | build ms | build / predict (< {RATIO_TARGET}) "
+              f"| size MB (< {SIZE_TARGET_MB:g}) |")
+    print(header)
+    print("|" + "---|" * 7)
+    failed = False
+    for preset, (M, heads, L, P), predict_ms, build_ms, size_mb in rows:
+        ratio = build_ms / predict_ms
+        ok_ratio, ok_size = ratio < RATIO_TARGET, size_mb < SIZE_TARGET_MB
+        failed |= not (ok_ratio and ok_size)
+        print(f"| {preset} | {M} | {M * heads * L * P} ({M}x{heads}x{L}x{P}) | {predict_ms:.0f} | {build_ms:.0f} "
+              f"| {ratio:.2f} {'ok' if ok_ratio else 'MISSED'} | {size_mb:.2f} {'ok' if ok_size else 'MISSED'} |")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

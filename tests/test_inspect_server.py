@@ -1,0 +1,150 @@
+"""The Inspect views through a real server process: the .rrd route, the rerun viewer's files, the viser
+launch, and the Inspect page in headless Chromium (WebGL renderer) showing the viewer's canvas.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from app.server_process import ADMIN_TOKEN, LiveServer
+from rowdetr.data.synthetic import generate
+from rowdetr.inference import encode_image
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+SCREENSHOTS = os.environ.get("ROWDETR_SCREENSHOT_DIR")  # set to save the README picture
+RRD_ROUTE = "/api/images/{iid}/inspect.rrd"
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    live = LiveServer(tmp_path_factory.mktemp("inspect-server") / "data").start()
+    yield live
+    live.stop()
+
+
+@pytest.fixture(scope="module")
+def admin(server):
+    with server.client() as client:
+        yield client
+
+
+@pytest.fixture(scope="module")
+def image(admin):
+    """An uploaded synthetic image annotated with its true rows (the ground truth); (iid, rows)."""
+    project = admin.post("/api/projects", json={"name": f"inspect{time.monotonic_ns()}"}).json()
+    sample = generate("mixed", 21, (640, 384))
+    created = admin.post(f"/api/projects/{project['id']}/images",
+                         files=[("files", ("field.png", encode_image(sample.image), "image/png"))])
+    assert created.status_code == 201, created.text
+    iid = created.json()[0]["id"]
+    rows = [np.round(row[:: max(1, len(row) // 8)], 1).tolist() for row in sample.rows]
+    saved = admin.put(f"/api/images/{iid}/annotation",
+                      json={"base_version": 0, "rows": [{"points": points} for points in rows]})
+    assert saved.status_code == 200, saved.text
+    return iid, rows
+
+
+def entity_rows(data: bytes, tmp_path: Path) -> dict[str, dict[str, list]]:
+    path = tmp_path / f"r{time.monotonic_ns()}.rrd"
+    path.write_bytes(data)
+    found: dict[str, dict[str, list]] = {}
+    for chunk in RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        columns = found.setdefault(chunk.entity_path, {})
+        for name in batch.schema.names:
+            columns.setdefault(name.split(":")[-1], []).extend(batch.column(name).to_pylist())
+    return found
+
+
+def test_inspect_rrd_is_a_recording_of_the_image(admin, image, tmp_path):
+    iid = image[0]
+    answer = admin.get(f"/api/images/{iid}/inspect.rrd", params={"threshold": 0.3})
+    assert answer.status_code == 200, answer.text
+    assert answer.headers["content-type"] == "application/octet-stream"
+    entities = entity_rows(answer.content, tmp_path)
+    assert len(entities["/encoder/proposals"]["strips"][0]) == 30  # the demo model's M
+    iid, rows = image
+    assert len(entities["/ground_truth"]["strips"][0]) == len(rows) >= 2
+    np.testing.assert_allclose(np.array(entities["/ground_truth"]["strips"][0][0]), rows[0], atol=1e-3)
+    predicted = admin.post(f"/api/images/{iid}/predict", json={"threshold": 0.3}).json()["rows"]
+    assert len(entities["/decoder/final/rows"]["strips"][0]) == len(predicted)
+    assert {f"/attention/level_{level}" for level in range(3)} <= set(entities)
+
+    subset = admin.get(f"/api/images/{iid}/inspect.rrd", params={"queries": "4,1"})
+    assert subset.status_code == 200
+    assert entity_rows(subset.content, tmp_path)["/encoder/proposals"]["class_ids"][0] == [1, 4]
+
+
+@pytest.mark.parametrize(("params", "field"), [({"threshold": 1.5}, "threshold"), ({"threshold": "x"}, "threshold"),
+                                               ({"queries": "1,a"}, "queries"), ({"queries": "30"}, "queries")])
+def test_bad_threshold_or_query_list_is_422(admin, image, params, field):
+    answer = admin.get(f"/api/images/{image[0]}/inspect.rrd", params=params)
+    assert answer.status_code == 422
+    assert field in answer.json()["detail"]
+
+
+def test_unknown_image_is_404_and_the_recording_needs_a_login(server, admin):
+    assert admin.get("/api/images/999999/inspect.rrd").status_code == 404
+    assert admin.post("/api/images/999999/viser").status_code == 404
+    with server.client(token=None) as anonymous:
+        assert anonymous.get("/api/images/1/inspect.rrd").status_code == 401
+        assert anonymous.post("/api/images/1/viser").status_code == 401
+
+
+def test_viewer_files_come_from_the_installed_rerun_package(server):
+    with server.client(token=None) as anonymous:  # public, like /static
+        index = anonymous.get("/inspect/viewer/index.html")
+        assert index.status_code == 200 and "re_viewer.js" in index.text
+        assert '<meta name="rerun-analytics" content="off"' in index.text and "fonts.googleapis" not in index.text
+        wasm = anonymous.get("/inspect/viewer/re_viewer_bg.wasm", headers={"Accept-Encoding": "gzip"})
+        assert wasm.status_code == 200 and wasm.headers["content-encoding"] == "gzip"
+        assert wasm.content[:4] == b"\0asm"  # httpx decoded it
+        assert int(wasm.headers["rerun-final-length"]) == len(wasm.content)
+        assert anonymous.get("/inspect/viewer/secret.txt").status_code == 404
+
+
+def test_viser_view_is_launched_on_loopback(admin, image):
+    iid = image[0]
+    launched = admin.post(f"/api/images/{iid}/viser")
+    assert launched.status_code == 200, launched.text
+    url = launched.json()["url"]
+    assert url.startswith("http://127.0.0.1:") and launched.json()["image"].startswith(f"{iid} ")
+    assert httpx.get(url, timeout=10).status_code == 200
+    assert admin.post(f"/api/images/{iid}/viser").json()["url"] == url  # one view per server
+
+
+def test_inspect_page_shows_the_rerun_viewer_in_headless_chromium(server, image):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        try:
+            context = browser.new_context(viewport={"width": 1400, "height": 860})
+            context.add_cookies([{"name": "rowdetr_token", "value": ADMIN_TOKEN, "url": server.url}])
+            page = context.new_page()
+            recordings = []
+            page.on("response", lambda r: recordings.append(r.status) if "/inspect.rrd" in r.url else None)
+            page.goto(f"{server.url}/static/inspect.html?image={image[0]}&threshold=0.5")
+            viewer = page.frame_locator("#viewer")
+            viewer.locator("#the_canvas_id.visible").wait_for(timeout=45_000)
+            src = page.locator("#viewer").get_attribute("src")
+            assert "renderer=webgl" in src and "inspect.rrd" in src
+            deadline = time.monotonic() + 20
+            while not recordings and time.monotonic() < deadline:
+                page.wait_for_timeout(200)
+            assert recordings == [200]  # the viewer fetched the recording with the login cookie
+            box = viewer.locator("#the_canvas_id").bounding_box()
+            assert box is not None and box["width"] > 800 and box["height"] > 500
+            assert page.locator("#message").text_content() == ""
+            if SCREENSHOTS:
+                page.wait_for_timeout(4000)
+                page.screenshot(path=str(Path(SCREENSHOTS) / "inspect_rerun.png"))
+        finally:
+            browser.close()
