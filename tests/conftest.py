@@ -47,3 +47,9 @@ def db_url(request, tmp_path):
         with admin.connect() as connection:
             connection.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
         admin.dispose()
+
+
+# ------------------------------------------------------------------------------------------------
+# Browser tests: pytest-playwright's fixtures use Debian's Chromium (tests/browser.py), never a download.
+
+from browser import browser_type_launch_args  # noqa: E402, F401
