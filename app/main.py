@@ -14,6 +14,7 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.responses import FileResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 
 from annotations.store import Store
 
@@ -62,7 +63,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             model.close()
             store.close()
 
-    app = FastAPI(title="RowDetr labeling server", version="0.1.0", lifespan=lifespan,
+    # FastAPIOffline: FastAPI whose /docs and /redoc pages load Swagger UI and ReDoc from the installed
+    # package instead of a CDN, so the API description works on a field laptop with no internet.
+    app = FastAPIOffline(title="RowDetr labeling server", version="0.1.0", lifespan=lifespan,
                   description="Model-assisted crop-row labeling: projects, images, annotations with "
                               "revisions, pre-label jobs, export and import.")
     install_error_handlers(app)

@@ -80,6 +80,16 @@ def test_health_names_model_and_database(server):
     assert health["database"] == "sqlite"
 
 
+def test_api_docs_work_offline(server):
+    with server.client(token=None) as anonymous:
+        page = anonymous.get("/docs").text
+        scripts = re.findall(r'(?:src|href)="([^"]+\.(?:js|css))"', page)
+        assert scripts and all(src.startswith("/") for src in scripts), scripts  # nothing from a CDN
+        for src in scripts:
+            assert anonymous.get(src).status_code == 200, src
+        assert "/api/images/{iid}/annotation" in anonymous.get("/openapi.json").json()["paths"]
+
+
 def test_upload_predict_edit_save_export_import(admin, project, server):
     pid = project["id"]
     files = {f"row_{i}.png": synthetic_png(100 + i) for i in range(3)}
