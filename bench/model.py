@@ -17,11 +17,11 @@ from __future__ import annotations
 import argparse
 import json
 import resource
-import statistics
 import subprocess
 import sys
-import time
 from dataclasses import asdict, dataclass
+
+from timing import median_ms  # bench/timing.py (this folder is first on sys.path)
 
 MODELS = ("resnet18", "resnet18-fast", "resnet34", "resnet34-fast", "resnet50", "resnet50-fast", "demo")
 PAPER = {"resnet18": "31 M, 6.7 ms (RTX 4090 FP32)"}
@@ -51,15 +51,6 @@ def rss_mb() -> float:
     return 0.0
 
 
-def median_ms(fn, runs: int, warmup: int = 3) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(runs):
-        began = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - began) * 1000)
-    return statistics.median(times)
 
 
 def measure(name: str, runs: int, threads: int) -> Measurement:

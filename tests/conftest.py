@@ -8,6 +8,8 @@ import sqlalchemy as sa
 from hypothesis import settings
 from sqlalchemy.pool import NullPool
 
+from app.server_process import LiveServer
+
 # Property tests run 60 examples each by default (fast enough for every commit);
 # `pytest --hypothesis-profile=thorough` runs 800.
 settings.register_profile("default", max_examples=60, deadline=None)
@@ -53,3 +55,19 @@ def db_url(request, tmp_path):
 # Browser tests: pytest-playwright's fixtures use Debian's Chromium (tests/browser.py), never a download.
 
 from browser import browser_type_launch_args  # noqa: E402, F401
+
+# ------------------------------------------------------------------------------------------------
+# A real `rowdetr serve` per test module (SQLite, demo model, 127.0.0.1), and its admin's client.
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    live = LiveServer(tmp_path_factory.mktemp("server") / "data").start()
+    yield live
+    live.stop()
+
+
+@pytest.fixture(scope="module")
+def admin(server):
+    with server.client() as client:
+        yield client

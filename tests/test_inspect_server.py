@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from app.server_process import ADMIN_TOKEN, LiveServer
+from app.server_process import ADMIN_TOKEN
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import encode_image
 
@@ -21,19 +21,6 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 SCREENSHOTS = os.environ.get("ROWDETR_SCREENSHOT_DIR")  # set to save the README picture
 RRD_ROUTE = "/api/images/{iid}/inspect.rrd"
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    live = LiveServer(tmp_path_factory.mktemp("inspect-server") / "data").start()
-    yield live
-    live.stop()
-
-
-@pytest.fixture(scope="module")
-def admin(server):
-    with server.client() as client:
-        yield client
-
 
 @pytest.fixture(scope="module")
 def image(admin):

@@ -34,19 +34,6 @@ def upload(client, pid: int, files: dict[str, bytes]):
                        files=[("files", (name, data, "image/png")) for name, data in files.items()])
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    live = LiveServer(tmp_path_factory.mktemp("server") / "data").start()
-    yield live
-    live.stop()
-
-
-@pytest.fixture(scope="module")
-def admin(server):
-    with server.client() as client:
-        yield client
-
-
 @pytest.fixture()
 def project(admin):
     name = f"p{time.monotonic_ns()}"

@@ -1,6 +1,6 @@
 """Inspect benchmark: one image's rerun recording with M = 100 queries and every attention point.
 
-    .venv/bin/python bench/inspect.py [--runs 10] [--threads 2] [--presets fast,full]
+    .venv/bin/python bench/inspect_recording.py [--runs 10] [--threads 2] [--presets fast,full]
 
 For each preset (untrained weights: size and speed do not depend on them), at 640x384:
 - `predict ms`: the predict call the server makes, `Predictor.predict(image, intermediates=True)`
@@ -13,33 +13,19 @@ Targets (issue 6): size < 3 MB, build < 1.5 x predict.
 
 from __future__ import annotations
 
-import os
 import sys
+from pathlib import Path
 
-# This file is bench/inspect.py: run as a script, its folder would come first on sys.path and shadow
-# the standard library's `inspect`; put the repository root there instead.
-_BENCH = os.path.dirname(os.path.abspath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _BENCH]
-sys.path.insert(0, os.path.dirname(_BENCH))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a script from anywhere
 
 import argparse  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
+
+from timing import median_ms  # noqa: E402  (bench/timing.py)
 
 SIZE_TARGET_MB = 3.0
 RATIO_TARGET = 1.5
 
 
-def median_ms(fn: Callable[[], object], runs: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(runs):
-        began = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - began) * 1000)
-    return statistics.median(times)
 
 
 def main() -> int:

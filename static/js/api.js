@@ -1,0 +1,75 @@
+/**
+ * The HTTP API client: one function per endpoint the UI uses. The browser is authenticated by the
+ * HTTP-only cookie POST /api/login sets, so no token is ever kept in JavaScript. Every failure is an
+ * ApiError carrying the server's "detail" (its messages name the field and the reason) and the whole
+ * body (a 409 brings the other version along).
+ */
+
+export class ApiError extends Error {
+  /** @param {number} status HTTP status, 0 when the server could not be reached */
+  constructor(status, detail, body = null) {
+    super(detail);
+    this.name = 'ApiError';
+    this.status = status;
+    this.body = body;
+  }
+}
+
+async function request(method, path, body) {
+  const init = { method, credentials: 'same-origin', headers: { Accept: 'application/json' } };
+  if (body !== undefined) {
+    init.headers['Content-Type'] = 'application/json';
+    init.body = JSON.stringify(body);
+  }
+  let response;
+  try {
+    response = await fetch(path, init);
+  } catch (error) {
+    throw new ApiError(0, `the server did not answer (${error.message})`);
+  }
+  if (response.status === 204) return null;
+  const text = await response.text();
+  let data = null;
+  try {
+    data = text ? JSON.parse(text) : null;
+  } catch {
+    data = null;
+  }
+  if (!response.ok) {
+    const detail = data && typeof data.detail === 'string' ? data.detail : `${response.status} ${response.statusText}`;
+    throw new ApiError(response.status, detail, data);
+  }
+  return data;
+}
+
+const query = (params) => {
+  const search = new URLSearchParams();
+  for (const [key, value] of Object.entries(params)) {
+    for (const item of [value].flat()) if (item !== undefined && item !== null && item !== '') search.append(key, item);
+  }
+  const text = search.toString();
+  return text ? `?${text}` : '';
+};
+
+export const api = {
+  login: (token) => request('POST', '/api/login', { token }),
+  logout: () => request('POST', '/api/logout'),
+  me: () => request('GET', '/api/me'),
+  projects: () => request('GET', '/api/projects'),
+  project: (pid) => request('GET', `/api/projects/${pid}`),
+  images: (pid, { status, limit = 50, offset = 0 } = {}) =>
+    request('GET', `/api/projects/${pid}/images${query({ status, limit, offset })}`),
+  /** The next image to work on, held for this user (404: none left). */
+  next: (pid, statuses = []) => request('GET', `/api/projects/${pid}/next${query({ status: statuses })}`),
+  release: (iid) => request('POST', `/api/images/${iid}/release`),
+  image: (iid) => request('GET', `/api/images/${iid}`),
+  imageUrl: (iid) => `/api/images/${iid}/file`,
+  predict: (iid, threshold) => request('POST', `/api/images/${iid}/predict`, { threshold }),
+  annotation: (iid) => request('GET', `/api/images/${iid}/annotation`),
+  /** PUT the rows on top of base_version; a 409 ApiError's body has `current` (the other version). */
+  save: (iid, body) => request('PUT', `/api/images/${iid}/annotation`, body),
+  history: (iid) => request('GET', `/api/images/${iid}/history`),
+  fit: (points, width, height, degree = 2) => request('POST', '/api/fit', { points, width, height, degree }),
+  prelabel: (pid, params = {}) => request('POST', `/api/projects/${pid}/prelabel`, params),
+  job: (jid) => request('GET', `/api/jobs/${jid}`),
+};

@@ -1,0 +1,48 @@
+/** Building HTML without a framework: `h('button', {class: 'primary', onclick}, 'Save')`. */
+
+/**
+ * @param {string} tag
+ * @param {Record<string, any>} [attrs]  "on*" functions become listeners, `dataset` an object, booleans toggle
+ * @param {...(Node|string|null|undefined|false)} children
+ */
+export function h(tag, attrs = {}, ...children) {
+  const node = document.createElement(tag);
+  for (const [key, value] of Object.entries(attrs || {})) {
+    if (value === undefined || value === null || value === false) continue;
+    if (key.startsWith('on') && typeof value === 'function') node.addEventListener(key.slice(2), value);
+    else if (key === 'dataset') Object.assign(node.dataset, value);
+    else if (key === 'class') node.className = value;
+    else if (value === true) node.setAttribute(key, '');
+    else node.setAttribute(key, String(value));
+  }
+  for (const child of children.flat()) {
+    if (child === null || child === undefined || child === false) continue;
+    node.append(child instanceof Node ? child : String(child));
+  }
+  return node;
+}
+
+/** Replace a node's children, skipping the null / false ones (conditional parts). */
+export function fill(node, ...children) {
+  node.replaceChildren(...children.flat().filter((c) => c !== null && c !== undefined && c !== false));
+  return node;
+}
+
+/** A toolbar button that does not take the focus from the editor when clicked with the mouse. */
+export function toolButton(label, title, onclick, attrs = {}) {
+  return h('button', { type: 'button', title, onclick, onmousedown: (e) => e.preventDefault(), ...attrs }, label);
+}
+
+export function formatTime(iso) {
+  if (!iso) return '';
+  const date = new Date(iso);
+  return Number.isNaN(date.getTime()) ? iso : date.toLocaleString();
+}
+
+export function formatSeconds(seconds) {
+  const s = Math.floor(seconds);
+  const m = Math.floor(s / 60);
+  return m >= 60
+    ? `${Math.floor(m / 60)}:${String(m % 60).padStart(2, '0')}:${String(s % 60).padStart(2, '0')}`
+    : `${m}:${String(s % 60).padStart(2, '0')}`;
+}

@@ -1,0 +1,422 @@
+/**
+ * The editor's state: one image's rows, the selection, the undo/redo stacks, the view (zoom, pan,
+ * threshold) and what the status bar says. Everything changes through `reduce(state, action)`, a
+ * pure function, and the store below is the only holder of the current state; the SVG view and the
+ * toolbar render from it.
+ *
+ * Row provenance (RowSource of the API): "model" is an untouched pre-label, "human" a row a person
+ * drew, "edited" a pre-label a person changed *or accepted as is*. Accepting keeps the points and
+ * the score and makes the row "edited": it is then a person's row, which a later pre-label job never
+ * replaces (the store keeps every non-model row), and the UI draws it as confirmed.
+ */
+
+import { addRow, batch, removeRow, replaceRow } from './commands.js';
+import { FitError, clampToImage, fitPoints, insertionIndex } from './geometry.js';
+
+/** Rows the model scores below this are never shown (the API's MIN_THRESHOLD). */
+export const MIN_THRESHOLD = 0.05;
+const UNDO_LIMIT = 500;
+
+/**
+ * @typedef {object} Row
+ * @property {string} id
+ * @property {string} label
+ * @property {number[][]} points   pixels [x, y], treated as immutable
+ * @property {'model'|'human'|'edited'} source
+ * @property {number|null} score    the model's confidence (model and edited rows)
+ * @property {import('./geometry.js').Fit|null} fit   null when the points cannot make a row
+ * @property {string|null} error    why not (such a row is flagged and not sent)
+ */
+
+/** A short random row id (the server keeps ids it is given; ours are stable across saves). */
+export function newRowId() {
+  const bytes = crypto.getRandomValues(new Uint8Array(6));
+  return Array.from(bytes, (b) => b.toString(16).padStart(2, '0')).join('');
+}
+
+/** A row value with its fit; `points` is kept as given (callers pass fresh arrays). */
+export function makeRow({ id = newRowId(), label = 'row', points, source = 'human', score = null }, size) {
+  let fit = null;
+  let error = null;
+  try {
+    fit = fitPoints(points, size.width, size.height);
+  } catch (caught) {
+    if (!(caught instanceof FitError)) throw caught;
+    error = caught.message;
+  }
+  return Object.freeze({ id, label, points, source, score, fit, error });
+}
+
+/** A row from the API or a local draft (copies the points, so nothing outside shares them). */
+export function importRow(row, size) {
+  return makeRow({ ...row, points: row.points.map(([x, y]) => [x, y]) }, size);
+}
+
+/** The same row with new points; a pre-label a person changes becomes "edited". */
+function withPoints(row, points, size) {
+  return makeRow({ ...row, points, source: row.source === 'model' ? 'edited' : row.source }, size);
+}
+
+/** What is sent and compared: the row without its derived fit. */
+export function plainRow(row) {
+  const plain = { id: row.id, label: row.label, points: row.points, source: row.source };
+  if (row.score !== null && row.score !== undefined) plain.score = row.score;
+  return plain;
+}
+
+export function rowsKey(rows) {
+  return JSON.stringify(rows.map(plainRow));
+}
+
+/** A pre-label the confidence slider hides (people's rows are never hidden). */
+export function isHidden(row, threshold) {
+  return row.source === 'model' && row.score !== null && row.score < threshold;
+}
+
+export function initialState() {
+  return {
+    image: null, // the API's Image
+    annotation: null, // the API's Annotation this editor is based on (version, status, comment, ...)
+    size: { width: 1, height: 1 },
+    rows: [],
+    selection: { rowId: null, vertex: null },
+    threshold: 0.5,
+    showRows: true,
+    draft: null, // points of a row being drawn, or null
+    drag: null, // { rowId, vertex, before, label } while a vertex is dragged
+    undo: [],
+    redo: [],
+    savedKey: '[]', // rowsKey of what the server has
+    dirty: false,
+    saving: false,
+    theirs: null, // { annotation, rows } after a 409: the version someone else saved
+    view: { zoom: 1, x: 0, y: 0 },
+    help: false,
+    message: { text: '', kind: 'info' },
+  };
+}
+
+function selectedRow(state) {
+  return state.rows.find((row) => row.id === state.selection.rowId) || null;
+}
+
+function withRows(state, rows, extra = {}) {
+  const next = { ...state, rows, ...extra };
+  next.dirty = rowsKey(rows) !== next.savedKey;
+  return next;
+}
+
+function run(state, command) {
+  const rows = command.apply(state.rows);
+  const undo = [...state.undo, command].slice(-UNDO_LIMIT);
+  const selection =
+    command.rowId !== undefined && command.rowId !== null
+      ? { rowId: command.rowId, vertex: state.selection.rowId === command.rowId ? state.selection.vertex : null }
+      : rows.some((r) => r.id === state.selection.rowId)
+        ? state.selection
+        : { rowId: null, vertex: null };
+  return withRows(state, rows, { undo, redo: [], selection, message: { text: command.label, kind: 'info' } });
+}
+
+function keepSelection(rows, selection, rowId) {
+  const id = rowId ?? selection.rowId;
+  const row = rows.find((r) => r.id === id);
+  if (!row) return { rowId: null, vertex: null };
+  const vertex =
+    id === selection.rowId && selection.vertex !== null && selection.vertex < row.points.length
+      ? selection.vertex
+      : null;
+  return { rowId: id, vertex };
+}
+
+/** Edits the reducer knows how to turn into commands, given the current state. */
+const edits = {
+  deleteVertex(state, { rowId, vertex }) {
+    const row = state.rows.find((r) => r.id === rowId);
+    if (!row || vertex === null || vertex === undefined || !row.points[vertex]) return null;
+    const points = row.points.filter((_, i) => i !== vertex);
+    return { ...replaceRow('Delete vertex', row, withPoints(row, points, state.size)), vertex: null };
+  },
+  insertVertexAfter(state, { rowId, vertex }) {
+    const row = state.rows.find((r) => r.id === rowId);
+    if (!row || row.points.length === 0) return null;
+    const at = Math.min(vertex ?? row.points.length - 1, row.points.length - 1);
+    const [a, b] =
+      at + 1 < row.points.length ? [row.points[at], row.points[at + 1]] : [row.points[at - 1], row.points[at]];
+    if (!a || !b) return null;
+    const mid = clampToImage([(a[0] + b[0]) / 2, (a[1] + b[1]) / 2], state.size.width, state.size.height);
+    const index = at + 1 < row.points.length ? at + 1 : at;
+    const points = [...row.points.slice(0, index), mid, ...row.points.slice(index)];
+    return { ...replaceRow('Insert vertex', row, withPoints(row, points, state.size)), vertex: index };
+  },
+  nudgeVertex(state, { rowId, vertex, dx, dy }) {
+    const row = state.rows.find((r) => r.id === rowId);
+    if (!row || !row.points[vertex]) return null;
+    const [x, y] = row.points[vertex];
+    const moved = clampToImage([x + dx, y + dy], state.size.width, state.size.height);
+    const points = row.points.map((p, i) => (i === vertex ? moved : p));
+    return { ...replaceRow('Move vertex', row, withPoints(row, points, state.size)), vertex };
+  },
+  deleteRow(state, { rowId }) {
+    const index = state.rows.findIndex((r) => r.id === rowId);
+    if (index < 0) return null;
+    return removeRow('Delete row', state.rows[index], index);
+  },
+  accept(state, { rowId }) {
+    const row = state.rows.find((r) => r.id === rowId);
+    if (!row || row.source !== 'model') return null;
+    return replaceRow('Accept pre-label', row, Object.freeze({ ...row, source: 'edited' }));
+  },
+  acceptVisible(state) {
+    const rows = state.rows.filter((r) => r.source === 'model' && !isHidden(r, state.threshold));
+    if (rows.length === 0) return null;
+    const label = `Accept ${rows.length} pre-label${rows.length === 1 ? '' : 's'} ≥ ${state.threshold.toFixed(2)}`;
+    return batch(
+      label,
+      rows.map((row) => replaceRow(label, row, Object.freeze({ ...row, source: 'edited' }))),
+    );
+  },
+};
+
+/**
+ * The one function every change goes through.
+ * @param {ReturnType<typeof initialState>} state
+ * @param {{type: string} & Record<string, any>} action
+ */
+export function reduce(state, action) {
+  switch (action.type) {
+    case 'loaded': {
+      // A fresh image (or a fresh base version of it): history starts over.
+      const savedKey = rowsKey(action.savedRows ?? action.rows);
+      return withRows(
+        {
+          ...state,
+          image: action.image,
+          annotation: action.annotation,
+          size: { width: action.image.width, height: action.image.height },
+          selection: { rowId: null, vertex: null },
+          draft: null,
+          drag: null,
+          undo: [],
+          redo: [],
+          savedKey,
+          theirs: null,
+          saving: false,
+          message: action.message ?? state.message,
+        },
+        action.rows,
+      );
+    }
+    case 'select':
+      if (state.draft) return state;
+      return { ...state, selection: { rowId: action.rowId ?? null, vertex: action.vertex ?? null } };
+    case 'selectStep': {
+      // Tab / Shift+Tab through the rows the labeler can see.
+      const visible = state.rows.filter((r) => !isHidden(r, state.threshold));
+      if (!visible.length) return state;
+      const at = visible.findIndex((r) => r.id === state.selection.rowId);
+      const index =
+        at < 0 ? (action.step > 0 ? 0 : visible.length - 1) : (at + action.step + visible.length) % visible.length;
+      return { ...state, selection: { rowId: visible[index].id, vertex: null } };
+    }
+    case 'vertexStep': {
+      const row = selectedRow(state);
+      if (!row || !row.points.length) return state;
+      const n = row.points.length;
+      const current = state.selection.vertex;
+      let vertex = action.step > 0 ? 0 : n - 1; // nothing selected yet: start at an end
+      if (current !== null) vertex = (current + action.step + n) % n;
+      return { ...state, selection: { rowId: row.id, vertex } };
+    }
+    case 'edit': {
+      if (state.drag || state.draft) return state;
+      const command = edits[action.edit](state, action);
+      if (!command) return state;
+      const next = run(state, command);
+      return command.vertex !== undefined
+        ? { ...next, selection: { rowId: command.rowId, vertex: command.vertex } }
+        : next;
+    }
+    case 'undo':
+    case 'redo': {
+      if (state.draft && action.type === 'undo') return reduce(state, { type: 'drawBack' }); // the last click
+      if (state.drag || state.draft) return state;
+      const [from, to] = action.type === 'undo' ? ['undo', 'redo'] : ['redo', 'undo'];
+      const command = state[from][state[from].length - 1];
+      if (!command) return { ...state, message: { text: `Nothing to ${action.type}`, kind: 'info' } };
+      const rows = action.type === 'undo' ? command.revert(state.rows) : command.apply(state.rows);
+      const verb = action.type === 'undo' ? 'Undid' : 'Redid';
+      return withRows(state, rows, {
+        [from]: state[from].slice(0, -1),
+        [to]: [...state[to], command],
+        selection: keepSelection(rows, state.selection, command.rowId),
+        message: { text: `${verb}: ${command.label}`, kind: 'info' },
+      });
+    }
+    case 'dragStart': {
+      // `row` is given when the drag starts by inserting a vertex on the curve.
+      const before = state.rows.find((r) => r.id === action.rowId);
+      if (!before || state.draft) return state;
+      const rows = action.row ? state.rows.map((r) => (r.id === before.id ? action.row : r)) : state.rows;
+      return {
+        ...state,
+        rows,
+        drag: { rowId: before.id, vertex: action.vertex, before, label: action.row ? 'Insert vertex' : 'Move vertex' },
+        selection: { rowId: before.id, vertex: action.vertex },
+      };
+    }
+    case 'dragMove': {
+      if (!state.drag) return state;
+      const row = state.rows.find((r) => r.id === state.drag.rowId);
+      const point = clampToImage(action.point, state.size.width, state.size.height);
+      const current = row.points[state.drag.vertex];
+      if (current[0] === point[0] && current[1] === point[1]) return state;
+      const moved = withPoints(
+        row,
+        row.points.map((p, i) => (i === state.drag.vertex ? point : p)),
+        state.size,
+      );
+      return { ...state, rows: state.rows.map((r) => (r === row ? moved : r)) };
+    }
+    case 'dragEnd': {
+      if (!state.drag) return state;
+      const { before, label } = state.drag;
+      const after = state.rows.find((r) => r.id === before.id);
+      const dropped = { ...state, drag: null };
+      if (after === before) return dropped;
+      // The rows already show `after`; record the command without applying it again.
+      const command = replaceRow(label, before, after);
+      return withRows(dropped, state.rows, {
+        undo: [...state.undo, command].slice(-UNDO_LIMIT),
+        redo: [],
+        message: { text: label, kind: 'info' },
+      });
+    }
+    case 'dragCancel': {
+      if (!state.drag) return state;
+      const { before } = state.drag;
+      return { ...state, drag: null, rows: state.rows.map((r) => (r.id === before.id ? before : r)) };
+    }
+    case 'drawStart':
+      if (state.drag) return state;
+      return {
+        ...state,
+        draft: [],
+        selection: { rowId: null, vertex: null },
+        message: {
+          text: 'New row: click its points, Enter finishes, Backspace removes the last point, Esc cancels',
+          kind: 'info',
+        },
+      };
+    case 'drawAdd':
+      if (!state.draft) return state;
+      return { ...state, draft: [...state.draft, clampToImage(action.point, state.size.width, state.size.height)] };
+    case 'drawBack':
+      if (!state.draft) return state;
+      return { ...state, draft: state.draft.slice(0, -1) };
+    case 'drawCancel':
+      return state.draft ? { ...state, draft: null, message: { text: 'New row cancelled', kind: 'info' } } : state;
+    case 'drawFinish': {
+      if (!state.draft) return state;
+      const row = makeRow({ points: state.draft, source: 'human' }, state.size);
+      if (row.error) return { ...state, message: { text: `Not a row yet: ${row.error}`, kind: 'warn' } };
+      return run({ ...state, draft: null }, addRow('Draw row', row));
+    }
+    case 'threshold': {
+      const threshold = Math.min(Math.max(action.value, MIN_THRESHOLD), 1);
+      const row = selectedRow(state);
+      const selection = row && isHidden(row, threshold) ? { rowId: null, vertex: null } : state.selection;
+      return { ...state, threshold, selection };
+    }
+    case 'toggleRows':
+      return {
+        ...state,
+        showRows: !state.showRows,
+        message: { text: state.showRows ? 'Rows hidden: H shows them again' : 'Rows shown', kind: 'info' },
+      };
+    case 'view':
+      return { ...state, view: { ...state.view, ...action.view } };
+    case 'help':
+      return { ...state, help: action.open ?? !state.help };
+    case 'message':
+      return { ...state, message: { text: action.text, kind: action.kind ?? 'info' } };
+    case 'saving':
+      return { ...state, saving: action.on };
+    case 'saved':
+      // The rows may have changed while the request was in flight: compare with what was sent.
+      return withRows(
+        {
+          ...state,
+          annotation: action.annotation,
+          savedKey: action.sentKey,
+          saving: false,
+          theirs: null,
+          message: { text: action.text, kind: 'ok' },
+        },
+        state.rows,
+      );
+    case 'conflict':
+      return {
+        ...state,
+        saving: false,
+        theirs: { annotation: action.annotation, rows: action.rows },
+        message: { text: action.text, kind: 'error' },
+      };
+    case 'rebase':
+      // Keep mine: the next save goes on top of the version someone else saved (theirs stays in history).
+      return {
+        ...state,
+        theirs: null,
+        annotation: { ...state.annotation, version: action.annotation.version, status: action.annotation.status },
+      };
+    case 'takeTheirs': {
+      const { annotation, rows } = state.theirs;
+      const next = run({ ...state, annotation, savedKey: rowsKey(rows), theirs: null }, action.command);
+      return {
+        ...next,
+        message: { text: `Took version ${annotation.version}; Ctrl+Z brings your rows back`, kind: 'ok' },
+      };
+    }
+    default:
+      throw new Error(`unknown action ${action.type}`);
+  }
+}
+
+/** Where a click on the selected row's curve inserts a vertex (for `dragStart`). */
+export function rowWithInsertedVertex(row, point, size) {
+  const p = clampToImage(point, size.width, size.height);
+  const index = insertionIndex(row.points, p);
+  const points = [...row.points.slice(0, index), p, ...row.points.slice(index)];
+  return { row: withPoints(row, points, size), vertex: index };
+}
+
+/**
+ * The rows a save sends, and what it leaves out.
+ * @param {boolean} finishing  submit / approve: pre-labels hidden below the slider are left out too,
+ *   so a submitted annotation is what the labeler saw
+ */
+export function rowsToSend(state, finishing) {
+  const invalid = state.rows.filter((r) => r.error);
+  const hidden = finishing ? state.rows.filter((r) => !r.error && isHidden(r, state.threshold)) : [];
+  const rows = state.rows.filter((r) => !r.error && !hidden.includes(r));
+  return { rows, invalid, hidden };
+}
+
+/** A tiny store: holds the state, runs `reduce`, tells subscribers (view, toolbar, persistence). */
+export function createStore(state = initialState()) {
+  const listeners = new Set();
+  return {
+    get state() {
+      return state;
+    },
+    dispatch(action) {
+      const previous = state;
+      state = reduce(state, action);
+      if (state !== previous) for (const listener of listeners) listener(state, previous, action);
+    },
+    subscribe(listener) {
+      listeners.add(listener);
+      return () => listeners.delete(listener);
+    },
+  };
+}

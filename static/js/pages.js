@@ -1,0 +1,344 @@
+/**
+ * The pages around the editor: log in, the project list (images per status), and a project's image
+ * queue (status filter, "next image", review queue, pre-label job with progress).
+ */
+
+import { ApiError, api } from './api.js';
+import { draftImageIds } from './drafts.js';
+import { h } from './dom.js';
+import { bindKeys } from './keys.js';
+
+export const STATUSES = ['unlabeled', 'prelabeled', 'in_progress', 'submitted', 'reviewed', 'rejected'];
+const PAGE_SIZE = 50;
+const REVIEWER = new Set(['reviewer', 'admin']);
+const statusLabel = (status) => status.replace('_', ' ');
+
+function errorText(error) {
+  if (!(error instanceof ApiError)) throw error;
+  return error.message;
+}
+
+/** The login form: a token (from the admin), kept by the server in an HTTP-only cookie. */
+export function renderLogin(root, { onLogin, notice }) {
+  const input = h('input', {
+    type: 'password',
+    name: 'token',
+    autocomplete: 'current-password',
+    required: true,
+    placeholder: 'paste your token',
+    'aria-label': 'token',
+  });
+  const message = h('p', { class: 'message', role: 'status', 'aria-live': 'polite' }, notice || '');
+  const form = h(
+    'form',
+    { class: 'login card' },
+    h('h1', {}, 'RowDetr labeling'),
+    h('label', {}, 'Token', input),
+    h('button', { type: 'submit', class: 'primary' }, 'Log in'),
+    message,
+    h(
+      'p',
+      { class: 'hint' },
+      'Ask an admin for a token (rowdetr users add NAME). The first start prints a login link for the admin.',
+    ),
+  );
+  form.addEventListener('submit', async (event) => {
+    event.preventDefault();
+    message.textContent = 'Checking…';
+    message.dataset.kind = 'info';
+    try {
+      const user = await api.login(input.value.trim());
+      onLogin(user);
+    } catch (error) {
+      message.textContent = `Not logged in: ${errorText(error)}`;
+      message.dataset.kind = 'error';
+      input.select();
+    }
+  });
+  root.replaceChildren(form);
+  input.focus();
+  return {};
+}
+
+/** Every project with its image counts per status. */
+export function renderProjects(root, { notice }) {
+  const message = h(
+    'p',
+    { class: 'message', role: 'status', 'aria-live': 'polite', dataset: { kind: notice ? 'warn' : 'info' } },
+    notice || 'Loading projects…',
+  );
+  const table = h('table', { class: 'projects' });
+  root.replaceChildren(h('div', { class: 'page' }, h('h1', {}, 'Projects'), message, table));
+  api
+    .projects()
+    .then((projects) => {
+      if (!notice)
+        message.textContent = projects.length
+          ? ''
+          : 'No projects yet: an admin or reviewer creates them through the API (POST /api/projects).';
+      table.replaceChildren(
+        h(
+          'thead',
+          {},
+          h(
+            'tr',
+            {},
+            h('th', {}, 'Project'),
+            h('th', {}, 'Images'),
+            ...STATUSES.map((s) => h('th', {}, statusLabel(s))),
+          ),
+        ),
+        h(
+          'tbody',
+          {},
+          ...projects.map((project) =>
+            h(
+              'tr',
+              { dataset: { projectId: project.id } },
+              h(
+                'td',
+                {},
+                h('a', { href: `#/p/${project.id}` }, project.name),
+                project.description ? h('div', { class: 'hint' }, project.description) : null,
+              ),
+              h('td', { class: 'num' }, project.image_count),
+              ...STATUSES.map((s) =>
+                h(
+                  'td',
+                  { class: 'num', dataset: { status: s } },
+                  project.counts[s] ? h('a', { href: `#/p/${project.id}?status=${s}` }, project.counts[s]) : '0',
+                ),
+              ),
+            ),
+          ),
+        ),
+      );
+    })
+    .catch((error) => {
+      message.textContent = `Could not list projects: ${errorText(error)}`;
+      message.dataset.kind = 'error';
+    });
+  return {};
+}
+
+/** One project's images, filtered by status, with the ways into the editor. */
+export function renderQueue(root, { pid, params, user, navigate, notice }) {
+  const status = params.get('status') || '';
+  const offset = Number(params.get('offset') || 0);
+  const reviewer = REVIEWER.has(user.role);
+  let active = true; // false once the page is left: a job's progress stops being followed
+  const message = h(
+    'p',
+    { class: 'message', role: 'status', 'aria-live': 'polite', dataset: { kind: notice ? 'warn' : 'info' } },
+    notice || '',
+  );
+  const say = (text, kind = 'info') => {
+    message.textContent = text;
+    message.dataset.kind = kind;
+  };
+  const title = h('h1', {}, `Project ${pid}`);
+  const counts = h('p', { class: 'counts' });
+  const filter = h(
+    'select',
+    {
+      'aria-label': 'status filter',
+      onchange: () => navigate(`#/p/${pid}${filter.value ? `?status=${filter.value}` : ''}`),
+    },
+    h('option', { value: '' }, 'all statuses'),
+    ...STATUSES.map((s) => h('option', { value: s, selected: s === status }, statusLabel(s))),
+  );
+  const table = h('table', { class: 'queue' });
+  const pager = h('div', { class: 'pager' });
+  const progress = h('div', { class: 'job', hidden: true }, h('progress', { max: 1, value: 0 }), h('span', {}));
+
+  async function open(statuses, mode) {
+    say('Finding the next image…');
+    try {
+      const image = await api.next(pid, statuses);
+      navigate(`#/i/${image.id}${mode === 'review' ? '?mode=review' : ''}`);
+    } catch (error) {
+      say(errorText(error), error.status === 404 ? 'info' : 'error');
+    }
+  }
+  const nextImage = () => open([], 'label');
+  const reviewNext = () => open(['submitted'], 'review');
+
+  async function followJob(job) {
+    progress.hidden = false;
+    const [bar, text] = progress.children;
+    while (true) {
+      bar.max = Math.max(job.total, 1);
+      bar.value = job.done;
+      text.textContent =
+        `Pre-label job ${job.id}: ${job.status}, ${job.done}/${job.total} images` +
+        `${job.errors ? `, ${job.errors} failed (${job.error_messages.slice(-1)[0] || ''})` : ''}`;
+      if (!['queued', 'running'].includes(job.status) || !active) break;
+      await new Promise((resolve) => setTimeout(resolve, 1000));
+      try {
+        job = await api.job(job.id);
+      } catch (error) {
+        text.textContent = `Pre-label job ${job.id}: ${errorText(error)}`;
+        return;
+      }
+    }
+    if (active) navigate(location.hash); // the statuses changed: show the queue again
+  }
+
+  async function prelabel() {
+    try {
+      await followJob(await api.prelabel(pid, { only_unlabeled: true }));
+    } catch (error) {
+      if (error instanceof ApiError && error.status === 409 && error.body && error.body.job)
+        await followJob(error.body.job);
+      else say(`Pre-label: ${errorText(error)}`, 'error');
+    }
+  }
+
+  root.replaceChildren(
+    h(
+      'div',
+      { class: 'page' },
+      h('p', { class: 'crumbs' }, h('a', { href: '#/' }, 'Projects'), ' / '),
+      title,
+      counts,
+      h(
+        'div',
+        { class: 'actions' },
+        h(
+          'button',
+          { type: 'button', class: 'primary', onclick: nextImage, title: 'The next image nobody else holds (N)' },
+          'Next image',
+        ),
+        reviewer
+          ? h('button', { type: 'button', onclick: reviewNext, title: 'The next submitted image (R)' }, 'Review queue')
+          : null,
+        reviewer
+          ? h(
+              'button',
+              { type: 'button', onclick: prelabel, title: 'Run the model on the unlabeled images' },
+              'Pre-label unlabeled',
+            )
+          : null,
+        h('label', {}, 'Show ', filter),
+      ),
+      progress,
+      message,
+      table,
+      pager,
+    ),
+  );
+
+  function loadProject() {
+    api
+      .project(pid)
+      .then((project) => {
+        title.textContent = project.name;
+        counts.replaceChildren(
+          ...STATUSES.map((s) =>
+            h(
+              'a',
+              { class: 'count', href: `#/p/${pid}?status=${s}`, dataset: { status: s } },
+              `${statusLabel(s)} `,
+              h('strong', {}, project.counts[s] || 0),
+            ),
+          ),
+        );
+      })
+      .catch((error) => say(errorText(error), 'error'));
+  }
+
+  loadProject();
+  api
+    .images(pid, { status, limit: PAGE_SIZE, offset })
+    .then((page) => {
+      const drafts = draftImageIds(user.name);
+      table.replaceChildren(
+        h(
+          'thead',
+          {},
+          h('tr', {}, ...['#', 'File', 'Status', 'Version', 'Size', 'Held by', ''].map((t) => h('th', {}, t))),
+        ),
+        h(
+          'tbody',
+          {},
+          ...page.items.map((image) =>
+            h(
+              'tr',
+              { dataset: { imageId: image.id, status: image.status } },
+              h('td', { class: 'num' }, image.id),
+              h(
+                'td',
+                {},
+                h(
+                  'a',
+                  { href: `#/i/${image.id}${image.status === 'submitted' && reviewer ? '?mode=review' : ''}` },
+                  image.filename,
+                ),
+              ),
+              h('td', {}, h('span', { class: 'badge', dataset: { status: image.status } }, statusLabel(image.status))),
+              h('td', { class: 'num' }, image.version),
+              h('td', { class: 'num' }, `${image.width}×${image.height}`),
+              h('td', {}, image.held_by ? (image.held_by === user.name ? 'you' : image.held_by) : ''),
+              h(
+                'td',
+                {},
+                drafts.has(image.id)
+                  ? h(
+                      'span',
+                      { class: 'badge draft', title: 'edits kept in this browser, not yet saved' },
+                      'unsaved draft',
+                    )
+                  : '',
+              ),
+            ),
+          ),
+        ),
+      );
+      if (!page.items.length)
+        say(
+          status
+            ? `No ${statusLabel(status)} images.`
+            : 'No images yet: upload them with POST /api/projects/{id}/images.',
+        );
+      const link = (to, text) =>
+        h('a', { href: `#/p/${pid}?${new URLSearchParams({ ...(status ? { status } : {}), offset: to })}` }, text);
+      pager.replaceChildren(
+        offset > 0 ? link(Math.max(offset - PAGE_SIZE, 0), '← previous') : '',
+        h('span', {}, page.total ? ` ${offset + 1}–${offset + page.items.length} of ${page.total} ` : ''),
+        offset + PAGE_SIZE < page.total ? link(offset + PAGE_SIZE, 'next →') : '',
+      );
+    })
+    .catch((error) => say(`Could not list images: ${errorText(error)}`, 'error'));
+
+  const unbind = bindKeys(
+    [
+      {
+        group: 'Queue',
+        keys: ['N'],
+        help: 'Next image',
+        run: () => {
+          nextImage();
+        },
+      },
+      ...(reviewer
+        ? [
+            {
+              group: 'Queue',
+              keys: ['R'],
+              help: 'Review queue',
+              run: () => {
+                reviewNext();
+              },
+            },
+          ]
+        : []),
+    ],
+    {},
+  );
+  const leave = async () => {
+    active = false;
+    unbind();
+    return null;
+  };
+  return { leave, destroy: leave };
+}

@@ -1,0 +1,693 @@
+/**
+ * The editor page: wires the state (editor.js), the SVG view, pointer and keyboard input, and the
+ * server (api.js) for one image. This is where loading, saving, conflicts, local drafts, the
+ * time-spent clock and "next image" live; the modules it wires know nothing of each other.
+ *
+ * Saving rules, in one place:
+ * - Ctrl+S and leaving the image save the rows as they are (pre-labels hidden by the slider too),
+ *   keeping the image's status (a labeler's edit of a rejected image stays rejected until submitted);
+ * - submit / approve also leave out the pre-labels hidden below the slider: what is submitted is
+ *   what the labeler saw; they refuse while a row is flagged (fewer than 2 points);
+ * - a row that cannot be fitted is flagged in red and never sent; it stays in the local draft;
+ * - until the server has an edit, it is kept in localStorage (drafts.js).
+ */
+
+import { ApiError, api } from './api.js';
+import { setRows } from './commands.js';
+import { createClock } from './clock.js';
+import { clearDraft, loadDraft, preference, saveDraft, setPreference } from './drafts.js';
+import { fill, formatSeconds, formatTime, h, toolButton } from './dom.js';
+import { MIN_THRESHOLD, createStore, importRow, isHidden, makeRow, plainRow, rowsKey, rowsToSend } from './editor.js';
+import { verticesAlong } from './geometry.js';
+import { EDITOR_KEYS, bindKeys, helpTable } from './keys.js';
+import { attachPointer, zoomedView } from './pointer.js';
+import { attachView, buildCanvas, fitView } from './view.js';
+
+const SETTABLE = ['in_progress', 'submitted', 'reviewed', 'rejected'];
+const REVIEWER = new Set(['reviewer', 'admin']);
+const HINTS = {
+  accept: 'Select a pre-label first (Tab, or click it)',
+  acceptVisible: 'No pre-label at or above the threshold to accept',
+  deleteRow: 'Select a row first (Tab, or click it)',
+  deleteVertex: 'Select a vertex first ([ and ], or click it)',
+  insertVertexAfter: 'Select a row and a vertex first (Tab, then ] )',
+  nudgeVertex: 'Select a vertex first',
+};
+
+const plural = (n, word) => `${n} ${word}${n === 1 ? '' : 's'}`;
+
+/** The status a plain save keeps: the current one when this user may set it, else in_progress. */
+function keptStatus(status, role) {
+  if (!SETTABLE.includes(status)) return 'in_progress';
+  if ((status === 'reviewed' || status === 'rejected') && !REVIEWER.has(role)) return 'in_progress';
+  return status;
+}
+
+/**
+ * Open the editor for one image inside `root`.
+ * @param {HTMLElement} root
+ * @param {{imageId: number, mode: 'label'|'review', user: {name: string, role: string},
+ *          navigate: (hash: string, notice?: string) => void, unauthorized: () => void, notice?: string}} options
+ * @returns {{leave: () => Promise<string|null>, destroy: () => void}} leave saves, gives the image back
+ *   and tears down, answering a notice for the next page when the work could not reach the server
+ */
+export function openEditor(root, { imageId, mode, user, navigate, unauthorized, notice = null }) {
+  const store = createStore();
+  const clock = createClock();
+  const reviewer = REVIEWER.has(user.role);
+  const review = mode === 'review' && reviewer;
+  let saveChain = Promise.resolve(true);
+  let closed = false;
+
+  // ---------------------------------------------------------------------------------------------
+  // The page
+
+  const svg = document.createElementNS('http://www.w3.org/2000/svg', 'svg');
+  svg.classList.add('canvas');
+  svg.setAttribute('aria-label', 'image and rows');
+  const canvas = buildCanvas(svg);
+  const slider = h('input', {
+    type: 'range',
+    min: MIN_THRESHOLD,
+    max: 1,
+    step: 0.01,
+    class: 'threshold-slider',
+    'aria-label': 'confidence threshold',
+    oninput: (e) => setThreshold(Number(e.target.value)),
+  });
+  const sliderValue = h('output', { class: 'threshold-value' });
+  const ui = {
+    title: h('span', { class: 'title' }),
+    status: h('span', { class: 'badge status-badge' }),
+    undo: toolButton('↶', 'Undo (Ctrl+Z)', () => store.dispatch({ type: 'undo' })),
+    redo: toolButton('↷', 'Redo (Ctrl+Shift+Z)', () => store.dispatch({ type: 'redo' })),
+    draw: toolButton('✎ New row', 'Draw a new row (N): click points, Enter finishes, Esc cancels', () =>
+      store.dispatch({ type: 'drawStart' }),
+    ),
+    accept: toolButton('✓ Accept', 'Accept the selected pre-label (A)', () => edit('accept')),
+    acceptAll: toolButton('✓ All ≥', 'Accept every pre-label at or above the threshold (Shift+A)', () =>
+      edit('acceptVisible'),
+    ),
+    save: toolButton('Save', 'Save (Ctrl+S)', () => save()),
+    submit: toolButton('Submit & next', 'Submit and open the next image (Ctrl+Enter)', () => finish('submitted'), {
+      class: review ? '' : 'primary',
+    }),
+    approve: reviewer
+      ? toolButton(
+          'Approve',
+          'Approve (reviewed) and open the next submitted image' + (review ? ' (Ctrl+Enter)' : ''),
+          () => finish('reviewed'),
+          { class: review ? 'primary' : '' },
+        )
+      : null,
+    reject: reviewer
+      ? toolButton('Reject…', 'Reject with a comment, then open the next submitted image', () => openReject())
+      : null,
+    help: toolButton('?', 'Keyboard shortcuts (?)', () => store.dispatch({ type: 'help' }), { class: 'help-button' }),
+    inspect: h(
+      'a',
+      { class: 'inspect-link', target: '_blank', rel: 'noopener', href: '#' },
+      'Inspect the model here ↗',
+    ),
+    counts: h('p', { class: 'counts' }),
+    selected: h('p', { class: 'selected-row' }),
+    comment: h('div', { class: 'previous-comment', hidden: true }),
+    conflict: h('section', { class: 'conflict', hidden: true, role: 'alert' }),
+    rejectForm: h('form', { class: 'reject-form', hidden: true }),
+    message: h('span', { class: 'message', role: 'status', 'aria-live': 'polite' }),
+    dirty: h('span', { class: 'dirty' }),
+    clock: h('span', { class: 'clock', title: 'active time on this image since the last save' }),
+    zoom: h('span', { class: 'zoom' }),
+    overlay: h('div', {
+      class: 'help-overlay',
+      hidden: true,
+      onclick: (e) => e.target === ui.overlay && store.dispatch({ type: 'help', open: false }),
+    }),
+  };
+  const rejectText = h('textarea', {
+    rows: 3,
+    placeholder: 'What must the labeler fix?',
+    'aria-label': 'reject comment',
+  });
+  ui.rejectForm.append(
+    h('label', {}, 'Reject with a comment', rejectText),
+    h(
+      'div',
+      { class: 'buttons' },
+      h('button', { type: 'submit', class: 'danger' }, 'Reject & next'),
+      h(
+        'button',
+        {
+          type: 'button',
+          onclick: () => {
+            ui.rejectForm.hidden = true;
+          },
+        },
+        'Cancel',
+      ),
+    ),
+  );
+  ui.rejectForm.addEventListener('submit', (event) => {
+    event.preventDefault();
+    const comment = rejectText.value.trim();
+    if (!comment) {
+      say('A rejection needs a comment: say what to fix', 'warn');
+      rejectText.focus();
+      return;
+    }
+    finish('rejected', comment);
+  });
+  rejectText.addEventListener('keydown', (event) => {
+    if (event.key !== 'Enter' || !(event.ctrlKey || event.metaKey)) return;
+    event.preventDefault();
+    event.stopPropagation(); // Ctrl+Enter here rejects; it must not also reach the editor's "approve"
+    ui.rejectForm.requestSubmit();
+  });
+  ui.overlay.append(
+    h(
+      'div',
+      { class: 'help-panel', role: 'dialog', 'aria-label': 'keyboard shortcuts' },
+      h('h2', {}, 'Keyboard shortcuts'),
+      helpTable(EDITOR_KEYS),
+      h(
+        'p',
+        { class: 'legend' },
+        h('span', { class: 'swatch src-model' }),
+        'pre-label (score) ',
+        h('span', { class: 'swatch src-edited' }),
+        'confirmed / edited pre-label ',
+        h('span', { class: 'swatch src-human' }),
+        'drawn by a person ',
+        h('span', { class: 'swatch invalid' }),
+        'flagged: not saved',
+      ),
+    ),
+  );
+
+  const queueLink = h('a', { class: 'back', href: '#/' }, '← Queue');
+  root.replaceChildren(
+    h(
+      'div',
+      { class: 'editor', dataset: { mode: review ? 'review' : 'label' } },
+      h(
+        'div',
+        { class: 'toolbar' },
+        queueLink,
+        h('span', { class: 'group' }, ui.undo, ui.redo),
+        h('span', { class: 'group' }, ui.draw, ui.accept, ui.acceptAll),
+        h(
+          'label',
+          { class: 'threshold', title: 'Hide pre-labels below this score (1-9, comma, period)' },
+          'Threshold',
+          slider,
+          sliderValue,
+        ),
+        h('span', { class: 'group right' }, ui.save, ui.submit, ui.approve, ui.reject, ui.help),
+      ),
+      h(
+        'div',
+        { class: 'workspace' },
+        h('div', { class: 'stage' }, svg),
+        h(
+          'aside',
+          { class: 'side' },
+          h('div', { class: 'image-title' }, ui.title, ui.status),
+          ui.inspect,
+          ui.conflict,
+          ui.rejectForm,
+          ui.comment,
+          ui.counts,
+          ui.selected,
+        ),
+      ),
+      h('div', { class: 'statusbar' }, ui.message, ui.dirty, ui.clock, ui.zoom),
+      ui.overlay,
+    ),
+  );
+
+  // ---------------------------------------------------------------------------------------------
+  // Actions (the keyboard table and the buttons call these)
+
+  const say = (text, kind = 'info') => store.dispatch({ type: 'message', text, kind });
+
+  function edit(name, extra = {}) {
+    const before = store.state;
+    const { rowId, vertex } = before.selection;
+    store.dispatch({ type: 'edit', edit: name, rowId, vertex, ...extra });
+    if (store.state === before && !before.drag && !before.draft) say(HINTS[name] || 'Nothing to do', 'warn');
+  }
+
+  function setThreshold(value) {
+    store.dispatch({ type: 'threshold', value: Math.round(value * 100) / 100 });
+    setPreference('threshold', store.state.threshold);
+  }
+
+  function zoomBy(factor) {
+    const box = svg.getBoundingClientRect();
+    store.dispatch({ type: 'view', view: zoomedView(store.state.view, factor, box.width / 2, box.height / 2) });
+  }
+
+  const actions = {
+    dispatch: (action) => store.dispatch(action),
+    edit,
+    save: () => {
+      save();
+    },
+    finish: () => finish(review ? 'reviewed' : 'submitted'),
+    drawing: () => Boolean(store.state.draft),
+    selection: () => store.state.selection,
+    threshold: setThreshold,
+    thresholdValue: () => store.state.threshold,
+    zoomBy,
+    fitView: () => store.dispatch({ type: 'view', view: fitView(svg, store.state.size) }),
+    arrow(event) {
+      const step = event.shiftKey ? 10 : 1;
+      const [dx, dy] = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, -1], ArrowDown: [0, 1] }[event.key];
+      if (store.state.selection.vertex !== null) {
+        edit('nudgeVertex', { dx: dx * step, dy: dy * step });
+      } else {
+        const { view } = store.state;
+        store.dispatch({ type: 'view', view: { x: view.x - dx * 40 * step, y: view.y - dy * 40 * step } });
+      }
+    },
+    escape() {
+      const state = store.state;
+      if (state.help) store.dispatch({ type: 'help', open: false });
+      else if (state.drag) store.dispatch({ type: 'dragCancel' });
+      else if (state.draft) store.dispatch({ type: 'drawCancel' });
+      else if (!ui.rejectForm.hidden) ui.rejectForm.hidden = true;
+      else store.dispatch({ type: 'select', rowId: null });
+      if (document.activeElement instanceof HTMLElement) document.activeElement.blur();
+    },
+  };
+
+  // ---------------------------------------------------------------------------------------------
+  // Loading
+
+  async function load() {
+    const [image, annotation] = await Promise.all([api.image(imageId), api.annotation(imageId)]);
+    const size = { width: image.width, height: image.height };
+    queueLink.href = `#/p/${image.project_id}`;
+    let rows = annotation.rows.map((row) => importRow(row, size));
+    let message = { text: `Version ${annotation.version} · ${plural(rows.length, 'row')}`, kind: 'info' };
+    if (annotation.version === 0 && rows.length === 0) {
+      try {
+        const prediction = await api.predict(imageId, MIN_THRESHOLD);
+        rows = prediction.rows
+          .filter((r) => r.polyline.length >= 2)
+          .map((r) =>
+            makeRow(
+              {
+                points: verticesAlong(r.polyline),
+                source: 'model',
+                score: r.score,
+              },
+              size,
+            ),
+          );
+        message = {
+          text:
+            `${plural(rows.length, 'pre-label')} from model ${prediction.model_version}: ` +
+            'A accepts one, Shift+A all above the threshold',
+          kind: 'info',
+        };
+      } catch (error) {
+        if (!(error instanceof ApiError)) throw error;
+        message = { text: `No pre-labels: ${error.message}`, kind: 'warn' };
+      }
+    }
+    if (closed) return;
+    if (image.held_by && image.held_by !== user.name) {
+      message = {
+        text: `${image.held_by} is working on this image: your saves may conflict with theirs`,
+        kind: 'warn',
+      };
+    }
+    store.dispatch({ type: 'threshold', value: preference('threshold', 0.5) });
+    const draft = loadDraft(user.name, imageId);
+    if (!draft) {
+      store.dispatch({ type: 'loaded', image, annotation, rows, message: message.text });
+      store.dispatch({ type: 'message', ...message });
+    } else {
+      const mine = draft.rows.map((row) => importRow(row, size));
+      clock.add(draft.seconds || 0);
+      store.dispatch({
+        type: 'loaded',
+        image,
+        annotation: { ...annotation, version: draft.baseVersion },
+        rows: mine,
+        savedRows: rows,
+      });
+      if (draft.baseVersion === annotation.version && !store.state.dirty) {
+        clearDraft(user.name, imageId); // the server has exactly these rows already
+        store.dispatch({ type: 'message', ...message });
+      } else if (draft.baseVersion === annotation.version) {
+        say(`Restored your unsaved edits from this browser (${formatTime(draft.savedAt)}): Ctrl+S saves them`, 'warn');
+      } else {
+        conflict(
+          annotation,
+          `This browser kept edits of version ${draft.baseVersion}, ` +
+            `but the server has version ${annotation.version} now`,
+        );
+      }
+    }
+    store.dispatch({ type: 'view', view: fitView(svg, size) });
+    if (notice) say(notice, 'warn');
+    if (annotation.comment && ['rejected', 'reviewed'].includes(annotation.status)) {
+      ui.comment.hidden = false;
+      ui.comment.replaceChildren(
+        h('strong', {}, `${annotation.status === 'rejected' ? 'Rejected' : 'Reviewed'} by ${annotation.updated_by}:`),
+        h('p', {}, annotation.comment),
+      );
+    }
+  }
+
+  // ---------------------------------------------------------------------------------------------
+  // Saving
+
+  function persistDraft(state) {
+    if (!state.image || closed) return;
+    if (!state.dirty) {
+      clearDraft(user.name, imageId);
+      return;
+    }
+    const problem = saveDraft(user.name, imageId, {
+      baseVersion: state.annotation.version,
+      rows: state.rows.map(plainRow),
+      seconds: clock.pending,
+    });
+    if (problem) say(`Warning: ${problem}; save soon (Ctrl+S)`, 'error');
+  }
+
+  function conflict(current, detail) {
+    const rows = current.rows.map((row) => importRow(row, store.state.size));
+    store.dispatch({ type: 'conflict', annotation: current, rows, text: `Not saved: ${detail}` });
+  }
+
+  function failed(error, what) {
+    if (!(error instanceof ApiError)) throw error;
+    if (error.status === 401) {
+      persistDraft(store.state);
+      unauthorized();
+      return;
+    }
+    say(`${what}: ${error.message}. Your edits are kept in this browser.`, 'error');
+  }
+
+  /** Save now, after any save in flight; resolves true when the server has the rows. */
+  function save(options = {}) {
+    saveChain = saveChain.then(
+      () => saveNow(options),
+      () => saveNow(options),
+    );
+    return saveChain;
+  }
+
+  async function saveNow({ status, comment, finishing = false } = {}) {
+    if (store.state.drag) store.dispatch({ type: 'dragEnd' });
+    const state = store.state;
+    if (!state.image) return false;
+    if (state.theirs) {
+      say('Someone else saved this image: choose "Keep mine" or "Take theirs" first', 'error');
+      return false;
+    }
+    if (state.draft) {
+      say('Finish the row you are drawing (Enter) or cancel it (Esc) first', 'warn');
+      return false;
+    }
+    const { rows, invalid, hidden } = rowsToSend(state, finishing);
+    if (finishing && invalid.length) {
+      store.dispatch({ type: 'select', rowId: invalid[0].id });
+      say(
+        `${plural(invalid.length, 'row')} flagged (${invalid[0].error}): ` +
+          `add points or delete ${invalid.length === 1 ? 'it' : 'them'} first`,
+        'error',
+      );
+      return false;
+    }
+    const target = status ?? keptStatus(state.annotation.status, user.role);
+    const seconds = clock.take();
+    const body = {
+      base_version: state.annotation.version,
+      rows: rows.map(plainRow),
+      status: target,
+      seconds_spent: seconds,
+      ...(comment ? { comment } : {}),
+    };
+    store.dispatch({ type: 'saving', on: true });
+    try {
+      const saved = await api.save(imageId, body);
+      const notes = [];
+      if (invalid.length) notes.push(`${plural(invalid.length, 'flagged row')} not sent`);
+      if (hidden.length)
+        notes.push(`${plural(hidden.length, 'pre-label')} below ${state.threshold.toFixed(2)} left out`);
+      const text = [`Saved version ${saved.version} (${saved.status.replace('_', ' ')})`, ...notes].join(' · ');
+      store.dispatch({ type: 'saved', annotation: saved, sentKey: rowsKey(rows), text });
+      if (finishing)
+        clearDraft(user.name, imageId); // moving on: the left-out rows are not work to keep
+      else persistDraft(store.state);
+      return true;
+    } catch (error) {
+      clock.giveBack(seconds);
+      store.dispatch({ type: 'saving', on: false });
+      if (error instanceof ApiError && error.status === 409 && error.body && error.body.current) {
+        conflict(error.body.current, error.message);
+      } else {
+        failed(error, 'Not saved');
+      }
+      return false;
+    }
+  }
+
+  /** Submit, approve or reject, then open the next image of the queue that status belongs to. */
+  async function finish(status, comment) {
+    // A rejection sends the rows as they are (the labeler fixes them); submit and approve send what is seen.
+    if (!(await save({ status, comment, finishing: status !== 'rejected' }))) return;
+    closed = true; // the next image opens; nothing left to save here
+    const { image } = store.state;
+    const statuses = review || status !== 'submitted' ? ['submitted'] : [];
+    try {
+      const next = await api.next(image.project_id, statuses);
+      navigate(`#/i/${next.id}${review || status !== 'submitted' ? '?mode=review' : ''}`);
+    } catch (error) {
+      if (!(error instanceof ApiError)) throw error;
+      if (error.status === 401) {
+        unauthorized();
+        return;
+      }
+      navigate(
+        `#/p/${image.project_id}`,
+        `${status === 'submitted' ? 'Submitted' : 'Saved'} ${image.filename}. ` +
+          `${error.status === 404 ? 'Queue done: ' : ''}${error.message}`,
+      );
+    }
+  }
+
+  function openReject() {
+    ui.rejectForm.hidden = false;
+    rejectText.focus();
+  }
+
+  function renderConflict(state) {
+    ui.conflict.hidden = !state.theirs;
+    if (!state.theirs) return;
+    const { annotation, rows } = state.theirs;
+    ui.conflict.replaceChildren(
+      h('h3', {}, 'Someone else saved this image'),
+      h(
+        'p',
+        {},
+        `Version ${annotation.version} by ${annotation.updated_by || 'someone'} ` +
+          `(${formatTime(annotation.updated_at)}, ` +
+          `${annotation.status.replace('_', ' ')}): ${plural(rows.length, 'row')}, drawn dotted purple. ` +
+          `Yours: ${plural(state.rows.length, 'row')}.`,
+      ),
+      h(
+        'div',
+        { class: 'buttons' },
+        h(
+          'button',
+          {
+            type: 'button',
+            class: 'primary',
+            onclick: keepMine,
+            title: `Save your rows as version ${annotation.version + 1}; theirs stays in the image's history`,
+          },
+          'Keep mine',
+        ),
+        h(
+          'button',
+          { type: 'button', onclick: takeTheirs, title: 'Load their rows; Ctrl+Z brings yours back' },
+          'Take theirs',
+        ),
+      ),
+      h(
+        'p',
+        { class: 'hint' },
+        `Keep mine: their version stays in the history (version ${annotation.version}). ` +
+          'Take theirs: Ctrl+Z gives yours back.',
+      ),
+    );
+  }
+
+  function keepMine() {
+    store.dispatch({ type: 'rebase', annotation: store.state.theirs.annotation });
+    save();
+  }
+
+  function takeTheirs() {
+    const state = store.state;
+    store.dispatch({ type: 'takeTheirs', command: setRows('Take their version', state.rows, state.theirs.rows) });
+  }
+
+  // ---------------------------------------------------------------------------------------------
+  // The toolbar, side panel and status bar, rendered from the state
+
+  let drawn = null;
+  function renderChrome() {
+    const state = store.state;
+    const last = drawn || {};
+    if (state.image && (state.image !== last.image || state.annotation !== last.annotation)) {
+      ui.title.textContent = `${state.image.filename} · #${state.image.id}`;
+      ui.status.textContent = `${state.annotation.status.replace('_', ' ')} · v${state.annotation.version}`;
+      ui.status.dataset.status = state.annotation.status;
+    }
+    ui.undo.disabled = !state.undo.length;
+    ui.redo.disabled = !state.redo.length;
+    ui.save.disabled = state.saving;
+    if (state.image && (state.image !== last.image || state.threshold !== last.threshold)) {
+      // The Inspect page (static/inspect.html): the model's queries and attention for this image.
+      ui.inspect.href = `/static/inspect.html?image=${state.image.id}&threshold=${state.threshold}`;
+    }
+    if (state.threshold !== last.threshold) {
+      slider.value = String(state.threshold);
+      sliderValue.textContent = state.threshold.toFixed(2);
+      ui.acceptAll.textContent = `✓ All ≥ ${state.threshold.toFixed(2)}`;
+    }
+    if (state.rows !== last.rows || state.threshold !== last.threshold) {
+      const count = (test) => state.rows.filter(test).length;
+      const model = count((r) => r.source === 'model');
+      const hidden = count((r) => isHidden(r, state.threshold));
+      const flagged = count((r) => r.error);
+      fill(
+        ui.counts,
+        h('strong', {}, plural(state.rows.length, 'row')),
+        h(
+          'span',
+          { class: 'src-model' },
+          plural(model, 'pre-label') + (hidden ? ` (${hidden} hidden below ${state.threshold.toFixed(2)})` : ''),
+        ),
+        h('span', { class: 'src-edited' }, `${count((r) => r.source === 'edited')} confirmed`),
+        h('span', { class: 'src-human' }, `${count((r) => r.source === 'human')} drawn`),
+        flagged ? h('span', { class: 'invalid' }, `${flagged} flagged (not saved)`) : null,
+      );
+    }
+    if (state.rows !== last.rows || state.selection !== last.selection) {
+      const row = state.rows.find((r) => r.id === state.selection.rowId);
+      ui.accept.disabled = !row || row.source !== 'model';
+      fill(
+        ui.selected,
+        ...(row
+          ? [
+              h('strong', {}, `Row ${row.id}`),
+              h('span', {}, { model: 'pre-label', edited: 'confirmed pre-label', human: 'drawn' }[row.source]),
+              row.score !== null ? h('span', {}, `score ${row.score.toFixed(2)}`) : null,
+              h(
+                'span',
+                {},
+                `${row.points.length} ${row.points.length === 1 ? 'vertex' : 'vertices'}` +
+                  (state.selection.vertex !== null ? `, #${state.selection.vertex} selected` : ''),
+              ),
+              row.fit
+                ? h('span', {}, `fit ${row.fit.rmsPx.toFixed(1)} px rms`)
+                : h('span', { class: 'invalid' }, `flagged: ${row.error}`),
+            ]
+          : [h('span', { class: 'hint' }, 'No row selected: Tab selects one, N draws one, ? shows every key')]),
+      );
+    }
+    if (state.theirs !== last.theirs || (state.theirs && state.rows !== last.rows)) renderConflict(state);
+    if (state.message !== last.message) {
+      ui.message.textContent = state.message.text;
+      ui.message.dataset.kind = state.message.kind;
+    }
+    ui.dirty.textContent = state.saving
+      ? 'saving…'
+      : state.theirs
+        ? '⚠ conflict'
+        : state.dirty
+          ? '● unsaved changes (kept in this browser)'
+          : '✓ saved';
+    ui.dirty.dataset.dirty = String(state.dirty);
+    if (state.view !== last.view) ui.zoom.textContent = `${Math.round(state.view.zoom * 100)} %`;
+    if (state.help !== last.help) ui.overlay.hidden = !state.help;
+    drawn = state;
+  }
+
+  // ---------------------------------------------------------------------------------------------
+  // Wiring
+
+  const view = attachView(canvas, store);
+  const detachPointer = attachPointer(svg, store, () => clock.activity());
+  const unbindKeys = bindKeys(EDITOR_KEYS, actions);
+  const onKeyActivity = () => clock.activity();
+  window.addEventListener('keydown', onKeyActivity, true);
+  let chromeFrame = 0;
+  const unsubscribe = store.subscribe((state, previous) => {
+    if (!chromeFrame)
+      chromeFrame = requestAnimationFrame(() => {
+        chromeFrame = 0;
+        renderChrome();
+      });
+    // Kept locally at every finished edit (a drag: when it ends), not at every frame of it.
+    const changed =
+      state.rows !== previous.rows || state.savedKey !== previous.savedKey || (previous.drag && !state.drag);
+    if (changed && !state.drag && !state.saving) persistDraft(state);
+  });
+  const tick = setInterval(() => {
+    ui.clock.textContent = `${formatSeconds(clock.pending)} on this image`;
+  }, 1000);
+  renderChrome();
+
+  load().catch((error) => {
+    if (error instanceof ApiError && error.status === 401) {
+      unauthorized();
+      return;
+    }
+    say(`Could not open image ${imageId}: ${error.message}`, 'error');
+  });
+
+  function teardown() {
+    closed = true;
+    view.destroy();
+    detachPointer();
+    unbindKeys();
+    unsubscribe();
+    window.removeEventListener('keydown', onKeyActivity, true);
+    clearInterval(tick);
+    clock.stop();
+  }
+
+  return {
+    async leave() {
+      let left = null;
+      if (!closed) {
+        if (store.state.draft) store.dispatch({ type: 'drawCancel' });
+        const state = store.state;
+        const name = state.image ? state.image.filename : `Image ${imageId}`;
+        if (state.dirty && !state.theirs && !(await save())) {
+          left =
+            `${name}: not saved to the server (${store.state.message.text}). ` +
+            'Your edits are kept in this browser and come back when you open it again.';
+        } else if (state.theirs) {
+          left =
+            `${name}: your edits conflict with a newer version; they are kept in this browser, ` +
+            'open the image again to resolve it.';
+        }
+        if (state.image) api.release(imageId).catch(() => {});
+      }
+      teardown();
+      return left;
+    },
+    destroy: teardown,
+  };
+}

@@ -1,0 +1,247 @@
+/**
+ * The SVG view: draws the editor state, and nothing else (input is pointer.js's and keys.js's).
+ *
+ * Rendering is incremental and batched: a state change schedules one render per animation frame,
+ * and a row's elements are touched only when its (immutable) value, its selection or its visibility
+ * changed. Dragging a vertex of one row among 60 x 40 therefore costs one path and one circle per
+ * frame. Zoom and pan change one transform. Handles and labels keep their screen size through the
+ * CSS variable --zoom (see app.css); setting it restyles every handle (~20 ms for 2400 of them), so
+ * during a wheel zoom it follows only once the zoom rests for ZOOM_SETTLE_MS (meanwhile the handles
+ * scale with the image).
+ *
+ * Every row is a <g data-row-id data-source>, every vertex handle a <circle data-vertex-index>.
+ */
+
+import { FitError, curvePath, curvePoint, fitPoints, polylinePath } from './geometry.js';
+import { isHidden } from './editor.js';
+
+const SVG = 'http://www.w3.org/2000/svg';
+const ZOOM_SETTLE_MS = 150;
+
+function el(tag, attrs = {}, parent = null) {
+  const node = document.createElementNS(SVG, tag);
+  for (const [key, value] of Object.entries(attrs)) node.setAttribute(key, value);
+  if (parent) parent.appendChild(node);
+  return node;
+}
+
+/** The layers of the canvas; `svg` is the <svg> element the page made. */
+export function buildCanvas(svg) {
+  const viewport = el('g', { class: 'viewport' }, svg);
+  const photo = el('image', { class: 'photo', preserveAspectRatio: 'none' }, viewport);
+  const theirs = el('g', { class: 'theirs' }, viewport);
+  const rows = el('g', { class: 'rows' }, viewport);
+  const draft = el('g', { class: 'draft' }, viewport);
+  const draftLine = el('path', { class: 'draft-line' }, draft);
+  const draftCurve = el('path', { class: 'draft-curve' }, draft);
+  const draftPoints = el('g', {}, draft);
+  return { svg, viewport, photo, theirs, rows, draft, draftLine, draftCurve, draftPoints };
+}
+
+/**
+ * Where a row's score label goes: near the camera end of its curve (λ = LABEL_AT), where rows are
+ * far apart, rather than at the horizon where they converge and the labels would overlap.
+ */
+const LABEL_AT = 0.12;
+function labelPosition(row, size) {
+  if (row.fit) return curvePoint(row.fit, LABEL_AT, size.width, size.height);
+  return row.points[0] || [0, 0];
+}
+
+function scoreText(row) {
+  if (row.score === null || row.score === undefined) return row.error ? '!' : '';
+  return row.source === 'model' ? row.score.toFixed(2) : `✓ ${row.score.toFixed(2)}`;
+}
+
+/** One row's elements, kept between renders. */
+class RowElement {
+  constructor(parent) {
+    this.g = el('g', { class: 'row' }, parent);
+    this.hit = el('path', { class: 'hit' }, this.g);
+    this.curve = el('path', { class: 'curve' }, this.g);
+    this.label = el('text', { class: 'score' }, this.g);
+    this.handles = el('g', { class: 'handles' }, this.g);
+    this.row = null;
+    this.flags = '';
+  }
+
+  update(row, size, { selected, vertex, hidden }) {
+    if (row !== this.row) {
+      const previous = this.row;
+      this.g.dataset.rowId = row.id;
+      this.g.dataset.source = row.source;
+      if (row.score === null || row.score === undefined) delete this.g.dataset.score;
+      else this.g.dataset.score = String(row.score);
+      const d = row.fit ? curvePath(row.fit, size.width, size.height) : polylinePath(row.points);
+      this.curve.setAttribute('d', d);
+      this.hit.setAttribute('d', d);
+      const [lx, ly] = labelPosition(row, size);
+      this.label.setAttribute('x', lx.toFixed(1));
+      this.label.setAttribute('y', ly.toFixed(1));
+      this.label.textContent = scoreText(row);
+      this.updateHandles(row.points, previous ? previous.points : []);
+      this.row = row;
+    }
+    const flags = `${row.source}|${row.error ? 1 : 0}|${selected}|${vertex}|${hidden}`;
+    if (flags !== this.flags) {
+      this.g.setAttribute('class', `row src-${row.source}${row.error ? ' invalid' : ''}${selected ? ' selected' : ''}`);
+      this.g.style.display = hidden ? 'none' : '';
+      if (hidden) this.g.dataset.hidden = 'true';
+      else delete this.g.dataset.hidden;
+      const old = this.handles.querySelector('.active');
+      if (old) old.classList.remove('active');
+      const current = selected && vertex !== null ? this.handles.children[vertex] : null;
+      if (current) current.classList.add('active');
+      this.flags = flags;
+    }
+  }
+
+  /** Reuse circles; only the vertices whose point object changed are written (a drag: one). */
+  updateHandles(points, previous) {
+    const circles = this.handles.children;
+    while (circles.length > points.length) this.handles.lastChild.remove();
+    for (let i = 0; i < points.length; i++) {
+      let circle = circles[i];
+      if (!circle) {
+        circle = el('circle', { class: 'vertex' }, this.handles);
+        circle.dataset.vertexIndex = String(i);
+      } else if (previous[i] === points[i]) {
+        continue;
+      }
+      circle.setAttribute('cx', String(points[i][0]));
+      circle.setAttribute('cy', String(points[i][1]));
+    }
+    if (points.length !== previous.length) this.flags = ''; // the active handle may be another circle now
+  }
+
+  remove() {
+    this.g.remove();
+  }
+}
+
+/**
+ * Render `store`'s state into the canvas from now on.
+ * @returns {{ render: () => void, destroy: () => void }}
+ */
+export function attachView(canvas, store) {
+  const elements = new Map(); // row id -> RowElement
+  let last = null; // the state drawn last
+  let frame = 0;
+  let zoomTimer = 0;
+  const setZoomVariable = (zoom) => {
+    zoomTimer = 0;
+    canvas.svg.style.setProperty('--zoom', String(zoom));
+  };
+
+  function renderRows(state) {
+    const seen = new Set();
+    const { rowId, vertex } = state.selection;
+    for (const row of state.rows) {
+      seen.add(row.id);
+      let element = elements.get(row.id);
+      if (!element) {
+        element = new RowElement(canvas.rows);
+        elements.set(row.id, element);
+      }
+      element.update(row, state.size, {
+        selected: row.id === rowId,
+        vertex: row.id === rowId ? vertex : null,
+        hidden: isHidden(row, state.threshold),
+      });
+    }
+    for (const [id, element] of elements) {
+      if (!seen.has(id)) {
+        element.remove();
+        elements.delete(id);
+      }
+    }
+    // The selected row on top, so its handles win over its neighbours'.
+    const top = rowId && elements.get(rowId);
+    if (top && canvas.rows.lastChild !== top.g) canvas.rows.appendChild(top.g);
+  }
+
+  function renderDraft(state) {
+    const points = state.draft || [];
+    canvas.draft.style.display = state.draft ? '' : 'none';
+    canvas.draftLine.setAttribute('d', polylinePath(points));
+    canvas.draftPoints.replaceChildren(...points.map(([x, y]) => el('circle', { class: 'vertex', cx: x, cy: y })));
+    let curve = '';
+    try {
+      if (points.length >= 2)
+        curve = curvePath(fitPoints(points, state.size.width, state.size.height), state.size.width, state.size.height);
+    } catch (error) {
+      if (!(error instanceof FitError)) throw error;
+    }
+    canvas.draftCurve.setAttribute('d', curve);
+  }
+
+  function renderTheirs(state) {
+    canvas.theirs.replaceChildren();
+    if (!state.theirs) return;
+    for (const row of state.theirs.rows) {
+      const d = row.fit ? curvePath(row.fit, state.size.width, state.size.height) : polylinePath(row.points);
+      const path = el('path', { class: 'their-row', d }, canvas.theirs);
+      path.dataset.theirRowId = row.id;
+      path.dataset.source = row.source;
+    }
+  }
+
+  function render() {
+    frame = 0;
+    const state = store.state;
+    const previous = last || {};
+    if (state.image !== previous.image && state.image) {
+      canvas.photo.setAttribute('href', `/api/images/${state.image.id}/file`);
+      canvas.photo.setAttribute('width', state.size.width);
+      canvas.photo.setAttribute('height', state.size.height);
+    }
+    if (state.view !== previous.view) {
+      const { zoom, x, y } = state.view;
+      canvas.viewport.setAttribute('transform', `translate(${x} ${y}) scale(${zoom})`);
+      if (!previous.view || previous.view.zoom !== zoom) {
+        clearTimeout(zoomTimer);
+        if (!previous.view || state.image !== previous.image) setZoomVariable(zoom);
+        else zoomTimer = setTimeout(setZoomVariable, ZOOM_SETTLE_MS, zoom);
+      }
+    }
+    if (
+      state.rows !== previous.rows ||
+      state.selection !== previous.selection ||
+      state.threshold !== previous.threshold
+    ) {
+      renderRows(state);
+    }
+    if (state.showRows !== previous.showRows) canvas.rows.style.display = state.showRows ? '' : 'none';
+    if (state.draft !== previous.draft) renderDraft(state);
+    if (state.theirs !== previous.theirs) renderTheirs(state);
+    canvas.svg.classList.toggle('drawing', Boolean(state.draft));
+    canvas.svg.classList.toggle('dragging', Boolean(state.drag));
+    last = state;
+  }
+
+  const unsubscribe = store.subscribe(() => {
+    if (!frame) frame = requestAnimationFrame(render);
+  });
+  render();
+  return {
+    render,
+    destroy() {
+      unsubscribe();
+      if (frame) cancelAnimationFrame(frame);
+      clearTimeout(zoomTimer);
+    },
+  };
+}
+
+/** The zoom and offset that fit a width x height image in the canvas, centred. */
+export function fitView(svg, size) {
+  const box = svg.getBoundingClientRect();
+  const zoom = Math.min(box.width / size.width, box.height / size.height) * 0.98 || 1;
+  return { zoom, x: (box.width - size.width * zoom) / 2, y: (box.height - size.height * zoom) / 2 };
+}
+
+/** Client (screen) coordinates to image pixels under the current view. */
+export function toImage(svg, view, clientX, clientY) {
+  const box = svg.getBoundingClientRect();
+  return [(clientX - box.left - view.x) / view.zoom, (clientY - box.top - view.y) / view.zoom];
+}

@@ -1,0 +1,62 @@
+"""Headless Chromium for the browser tests and bench/ui.py: Debian's /usr/bin/chromium, never a download.
+
+`launch_chromium(playwright)` starts it with the arguments these machines need (no sandbox as root, no
+GPU, nothing that phones home); `browser_type_launch_args` gives pytest-playwright's own fixtures the
+same, so a test that asks for its `page` fixture gets this browser too.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+]
+
+
+def launch_args() -> dict:
+    return {"executable_path": CHROMIUM, "args": list(CHROMIUM_ARGS), "headless": True}
+
+
+def launch_chromium(playwright):
+    return playwright.chromium.launch(**launch_args())
+
+
+@pytest.fixture(scope="session")
+def browser_type_launch_args(browser_type_launch_args):
+    """pytest-playwright's fixture, pointed at Debian's Chromium."""
+    return {**browser_type_launch_args, **launch_args()}
+
+
+# In-page helpers (JavaScript), shared by the tests and the benchmark.
+
+#: Screen position of a point `fraction` along a row's drawn curve: [x, y].
+CURVE_POINT_JS = """([rowId, fraction]) => {
+  const path = document.querySelector(`[data-row-id="${rowId}"] .curve`);
+  const p = path.getPointAtLength(path.getTotalLength() * fraction);
+  const m = path.getScreenCTM();
+  return [p.x * m.a + p.y * m.c + m.e, p.x * m.b + p.y * m.d + m.f];
+}"""
+
+#: What is under a screen point: {rowId, vertex} of the row / handle there, or nulls.
+HIT_JS = """([x, y]) => {
+  const target = document.elementFromPoint(x, y);
+  const row = target && target.closest('[data-row-id]');
+  const handle = target && target.closest('[data-vertex-index]');
+  return {rowId: row ? row.dataset.rowId : null, vertex: handle ? Number(handle.dataset.vertexIndex) : null,
+          hit: Boolean(target && target.classList.contains('hit'))};
+}"""
+
+#: Screen centre of a vertex handle: [x, y].
+VERTEX_CENTER_JS = """([rowId, index]) => {
+  const c = document.querySelector(`[data-row-id="${rowId}"] [data-vertex-index="${index}"]`);
+  const box = c.getBoundingClientRect();
+  return [box.x + box.width / 2, box.y + box.height / 2];
+}"""
+
+#: A row's vertex handles as image pixels [[cx, cy], ...], in index order.
+VERTICES_JS = """(rowId) => Array.from(
+  document.querySelectorAll(`[data-row-id="${rowId}"] [data-vertex-index]`),
+  (c) => [Number(c.getAttribute('cx')), Number(c.getAttribute('cy'))])"""
