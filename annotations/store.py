@@ -87,6 +87,10 @@ class VersionConflict(StoreError):  # noqa: N818
         self.current = current
 
 
+class HeldByOther(StoreError):  # noqa: N818
+    """Another user holds the image (they took it with "next" and their hold has not expired)."""
+
+
 class JobBusy(StoreError):  # noqa: N818
     """The project already has a queued or running job: `job`."""
 
@@ -318,17 +322,24 @@ class Store:
             record = self._image_record(s, iid)
             return self.files.path(record.sha256, record.extension)
 
-    def next_image(self, pid: int, user: str, statuses: list[Status], hold_seconds: float = 600) -> Image | None:
+    def next_image(self, pid: int, user: str, statuses: list[Status], hold_seconds: float = 600,
+                   skip: int | None = None) -> Image | None:
         """Hand `user` the next image to work on and hold it for them, so that no two labelers get the same one.
 
         The user's own unexpired hold comes first (a reload gives the same image back), then the lowest
-        id that nobody holds or whose hold has expired. None when there is nothing left.
+        id that nobody holds or whose hold has expired. `skip` gives that image back and moves on: the
+        next free image after it, wrapping around, never the skipped one. None when nothing is left.
         """
         if not statuses:
             return None
         with self._write.begin() as s:
             self._project_record(s, pid)
             now = _now()
+            order = []
+            if skip is not None:
+                s.execute(update(ImageRecord).where(ImageRecord.id == skip, ImageRecord.held_by == user)
+                          .values(held_by=None, held_until=None).execution_options(synchronize_session=False))
+                order.append(case((ImageRecord.id > skip, 0), else_=1))
             free = or_(ImageRecord.held_by.is_(None), ImageRecord.held_by == user,
                        ImageRecord.held_until.is_(None), ImageRecord.held_until <= now)
             mine_first = case((and_(ImageRecord.held_by == user, ImageRecord.held_until > now), 0), else_=1)
@@ -337,11 +348,27 @@ class Store:
             record = s.scalars(
                 select(ImageRecord)
                 .where(ImageRecord.project_id == pid, ImageRecord.status.in_([Status(x).value for x in statuses]),
-                       free)
-                .order_by(mine_first, ImageRecord.id).limit(1).with_for_update(skip_locked=True)
+                       free, ImageRecord.id != (skip if skip is not None else -1))
+                .order_by(mine_first, *order, ImageRecord.id).limit(1).with_for_update(skip_locked=True)
             ).first()
             if record is None:
                 return None
+            record.held_by = user
+            record.held_until = now + timedelta(seconds=hold_seconds)
+            s.flush()
+            return _image(record, now)
+
+    def hold_image(self, iid: int, user: str, hold_seconds: float = 600) -> Image:
+        """Hold (or keep holding) an image for `user`: an editor open longer than a hold renews it.
+
+        HeldByOther when someone else's hold has not expired: they are working on it.
+        """
+        with self._write.begin() as s:
+            record = self._image_record(s, iid, lock=True)
+            now = _now()
+            if record.held_by not in (None, user) and record.held_until is not None and record.held_until > now:
+                raise HeldByOther(f"image {iid} is held by {record.held_by} until "
+                                  f"{record.held_until.isoformat(timespec='seconds')}")
             record.held_by = user
             record.held_until = now + timedelta(seconds=hold_seconds)
             s.flush()
@@ -517,6 +544,13 @@ class Store:
         """A job's progress; NotFound if there is none."""
         with self._read() as s:
             return _job(self._job_record(s, jid))
+
+    def list_jobs(self, pid: int) -> list[Job]:
+        """A project's jobs, newest first (the queue page shows the running one's progress)."""
+        with self._read() as s:
+            self._project_record(s, pid)
+            return [_job(r) for r in s.scalars(select(JobRecord).where(JobRecord.project_id == pid)
+                                               .order_by(JobRecord.id.desc()))]
 
     def active_jobs(self) -> list[Job]:
         """The queued and running jobs, oldest first: what a starting server resumes."""

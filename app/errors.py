@@ -14,7 +14,7 @@ from fastapi.responses import JSONResponse
 from annotations.formats import FormatError
 from annotations.images import ImageRejected
 from annotations.rows import RowError
-from annotations.store import Duplicate, JobBusy, NotFound, VersionConflict
+from annotations.store import Duplicate, HeldByOther, JobBusy, NotFound, VersionConflict
 
 
 def _location(loc: tuple) -> str:
@@ -44,6 +44,7 @@ async def validation_error(request: Request, exc: RequestValidationError) -> JSO
 PLAIN_ERRORS: dict[type[Exception], tuple[int, str]] = {
     NotFound: (404, ""),
     Duplicate: (409, ""),
+    HeldByOther: (409, ""),
     ImageRejected: (422, ""),  # its message already names the field: "files[1] (x.png): truncated PNG"
     RowError: (422, ""),  # "rows[3]: needs at least 2 distinct points, got 1"
     FormatError: (422, "file: "),

@@ -184,6 +184,21 @@ def test_next_image_skips_what_another_labeler_holds(server, admin, project):
         assert nothing.status_code == 404 and "another labeler" in nothing.json()["detail"]
         assert alice.post(f"/api/images/{first['id']}/release").status_code == 204
         assert carol.get(f"/api/projects/{pid}/next").json()["id"] == first["id"]
+        # an editor kept open renews its hold; someone else's hold is a 409 naming the holder
+        assert carol.post(f"/api/images/{first['id']}/hold").json()["held_by"].startswith("carol")
+        taken = alice.post(f"/api/images/{first['id']}/hold")
+        assert taken.status_code == 409 and "carol" in taken.json()["detail"]
+
+
+def test_next_image_can_skip_to_the_following_one(server, admin, project):
+    pid = project["id"]
+    ids = [i["id"] for i in upload(admin, pid, {f"s{i}.png": synthetic_png(230 + i, (320, 192))
+                                                for i in range(3)}).json()]
+    with server.client(user_token(admin, "dana", "labeler")) as dana:
+        assert dana.get(f"/api/projects/{pid}/next").json()["id"] == ids[0]
+        assert dana.get(f"/api/projects/{pid}/next", params={"skip": ids[0]}).json()["id"] == ids[1]
+        assert dana.get(f"/api/projects/{pid}/next", params={"skip": ids[1]}).json()["id"] == ids[2]
+        assert dana.get(f"/api/projects/{pid}/next", params={"skip": ids[2]}).json()["id"] == ids[0]  # wraps
 
 
 # ------------------------------------------------------------------------------------------------
@@ -358,6 +373,7 @@ def test_prelabel_keeps_human_rows(admin, project):
     assert job["total"] == 2  # only_unlabeled: the labeled image is not a candidate
     done = wait_for_job(admin, job["id"])
     assert done["status"] == "done" and done["done"] == 2 and done["errors"] == 0
+    assert [j["id"] for j in admin.get(f"/api/projects/{pid}/jobs").json()] == [job["id"]]
     touched = admin.get(f"/api/images/{images[0]['id']}/annotation").json()
     assert touched["version"] == 1 and [r["source"] for r in touched["rows"]] == ["human"]
     for image in images[1:]:

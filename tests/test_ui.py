@@ -234,6 +234,15 @@ def test_login_projects_queue_and_next_image_skips_held_ones(server, admin, proj
     expect(page.locator(VISIBLE_MODEL_ROWS)).to_have_count(sum(s >= 0.5 for s in scores))
     labels = page.eval_on_selector_all(f"{VISIBLE_MODEL_ROWS} .score", "els => els.map(e => e.textContent)")
     assert sorted(labels) == sorted(f"{s:.2f}" for s in scores if s >= 0.5)
+
+    # Skip gives the image back and opens the next free one after it (the held first one is passed over)
+    page.get_by_role("button", name="Skip").click()
+    page.wait_for_url(lambda url: f"#/i/{opened}" not in url)
+    page.wait_for_selector(ROWS, state="attached")
+    skipped_to = int(page.url.split("#/i/")[1].split("?")[0])
+    assert skipped_to not in (opened, first_id)
+    assert admin.get(f"/api/images/{opened}").json()["held_by"] is None
+    assert admin.get(f"/api/images/{skipped_to}").json()["held_by"] == labeler["name"]
     context.close()
 
 

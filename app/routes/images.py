@@ -20,7 +20,7 @@ from annotations.schemas import (
     User,
 )
 
-from ..deps import LabelerDep, ModelDep, StoreDep
+from ..deps import LabelerDep, ModelDep, SettingsDep, StoreDep
 from ..model_service import above
 
 router = APIRouter(prefix="/api/images", tags=["images"])
@@ -46,6 +46,12 @@ def image_file(iid: int, store: StoreDep, _: LabelerDep) -> FileResponse:
     path = store.image_file(iid)
     return FileResponse(path, media_type=MEDIA_TYPES.get(path.suffix.lower(), "application/octet-stream"),
                         headers={"Cache-Control": "private, max-age=31536000, immutable"})
+
+
+@router.post("/{iid}/hold", response_model=Image)
+def hold(iid: int, store: StoreDep, settings: SettingsDep, user: LabelerDep) -> Image:
+    """Hold an image opened in the editor, or renew the hold; 409 while another labeler holds it."""
+    return store.hold_image(iid, user.name, hold_seconds=settings.hold_seconds)
 
 
 @router.post("/{iid}/release", status_code=204)

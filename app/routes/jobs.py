@@ -21,6 +21,12 @@ def start_prelabel(pid: int, store: StoreDep, model: ModelDep, runner: RunnerDep
     return job
 
 
+@router.get("/api/projects/{pid}/jobs", response_model=list[Job])
+def list_jobs(pid: int, store: StoreDep, _: LabelerDep) -> list[Job]:
+    """Every job of a project, newest first, so any page can show a running job's progress."""
+    return store.list_jobs(pid)
+
+
 @router.get("/api/jobs/{jid}", response_model=Job)
 def get_job(jid: int, store: StoreDep, _: LabelerDep) -> Job:
     return store.get_job(jid)

@@ -74,11 +74,13 @@ def list_images(pid: int, store: StoreDep, _: LabelerDep,
 
 @router.get("/{pid}/next", response_model=Image)
 def next_image(pid: int, store: StoreDep, settings: SettingsDep, user: LabelerDep,
-               status_: Annotated[list[Status] | None, Query(alias="status")] = None) -> Image:
+               status_: Annotated[list[Status] | None, Query(alias="status")] = None,
+               skip: Annotated[int | None, Query(description="give this image back and move past it")] = None
+               ) -> Image:
     """The next image to work on, held for this user so no other labeler gets it meanwhile."""
     store.get_project(pid)
     statuses = status_ or LABELING_STATUSES
-    image = store.next_image(pid, user.name, statuses, hold_seconds=settings.hold_seconds)
+    image = store.next_image(pid, user.name, statuses, hold_seconds=settings.hold_seconds, skip=skip)
     if image is None:
         wanted = ", ".join(s.value for s in statuses)
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"status: no image left with status {wanted} "

@@ -59,8 +59,11 @@ export const api = {
   project: (pid) => request('GET', `/api/projects/${pid}`),
   images: (pid, { status, limit = 50, offset = 0 } = {}) =>
     request('GET', `/api/projects/${pid}/images${query({ status, limit, offset })}`),
-  /** The next image to work on, held for this user (404: none left). */
-  next: (pid, statuses = []) => request('GET', `/api/projects/${pid}/next${query({ status: statuses })}`),
+  /** The next image to work on, held for this user (404: none left); `skip` gives that one back and moves past it. */
+  next: (pid, statuses = [], skip = null) =>
+    request('GET', `/api/projects/${pid}/next${query({ status: statuses, skip })}`),
+  /** Hold (or renew the hold on) an open image; 409 while another labeler holds it. */
+  hold: (iid) => request('POST', `/api/images/${iid}/hold`),
   release: (iid) => request('POST', `/api/images/${iid}/release`),
   image: (iid) => request('GET', `/api/images/${iid}`),
   imageUrl: (iid) => `/api/images/${iid}/file`,
@@ -72,4 +75,5 @@ export const api = {
   fit: (points, width, height, degree = 2) => request('POST', '/api/fit', { points, width, height, degree }),
   prelabel: (pid, params = {}) => request('POST', `/api/projects/${pid}/prelabel`, params),
   job: (jid) => request('GET', `/api/jobs/${jid}`),
+  jobs: (pid) => request('GET', `/api/projects/${pid}/jobs`),
 };

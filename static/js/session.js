@@ -23,6 +23,9 @@ import { EDITOR_KEYS, bindKeys, helpTable } from './keys.js';
 import { attachPointer, zoomedView } from './pointer.js';
 import { attachView, buildCanvas, fitView } from './view.js';
 
+/** How often an open editor renews its hold on the image (the server's hold lasts 10 minutes). */
+const HOLD_RENEW_MS = 4 * 60 * 1000;
+
 const SETTABLE = ['in_progress', 'submitted', 'reviewed', 'rejected'];
 const REVIEWER = new Set(['reviewer', 'admin']);
 const HINTS = {
@@ -89,6 +92,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       edit('acceptVisible'),
     ),
     save: toolButton('Save', 'Save (Ctrl+S)', () => save()),
+    skip: toolButton('Skip', 'Save, give this image back and open the next one', () => skip()),
     submit: toolButton('Submit & next', 'Submit and open the next image (Ctrl+Enter)', () => finish('submitted'), {
       class: review ? '' : 'primary',
     }),
@@ -202,7 +206,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
           slider,
           sliderValue,
         ),
-        h('span', { class: 'group right' }, ui.save, ui.submit, ui.approve, ui.reject, ui.help),
+        h('span', { class: 'group right' }, ui.save, ui.skip, ui.submit, ui.approve, ui.reject, ui.help),
       ),
       h(
         'div',
@@ -322,6 +326,8 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
         text: `${image.held_by} is working on this image: your saves may conflict with theirs`,
         kind: 'warn',
       };
+    } else {
+      renewHold();
     }
     store.dispatch({ type: 'threshold', value: preference('threshold', 0.5) });
     const draft = loadDraft(user.name, imageId);
@@ -463,23 +469,39 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   async function finish(status, comment) {
     // A rejection sends the rows as they are (the labeler fixes them); submit and approve send what is seen.
     if (!(await save({ status, comment, finishing: status !== 'rejected' }))) return;
+    const toReview = review || status !== 'submitted';
+    await openNext(toReview, null, `${status === 'submitted' ? 'Submitted' : 'Saved'} ${store.state.image.filename}.`);
+  }
+
+  /** Save what is there, give the image back, and open the next one after it in the same queue. */
+  async function skip() {
+    if (store.state.dirty && !(await save())) return;
+    await openNext(review, imageId, `Skipped ${store.state.image.filename}.`);
+  }
+
+  async function openNext(toReview, skipId, doneText) {
     closed = true; // the next image opens; nothing left to save here
     const { image } = store.state;
-    const statuses = review || status !== 'submitted' ? ['submitted'] : [];
     try {
-      const next = await api.next(image.project_id, statuses);
-      navigate(`#/i/${next.id}${review || status !== 'submitted' ? '?mode=review' : ''}`);
+      const next = await api.next(image.project_id, toReview ? ['submitted'] : [], skipId);
+      navigate(`#/i/${next.id}${toReview ? '?mode=review' : ''}`);
     } catch (error) {
       if (!(error instanceof ApiError)) throw error;
       if (error.status === 401) {
         unauthorized();
         return;
       }
-      navigate(
-        `#/p/${image.project_id}`,
-        `${status === 'submitted' ? 'Submitted' : 'Saved'} ${image.filename}. ` +
-          `${error.status === 404 ? 'Queue done: ' : ''}${error.message}`,
-      );
+      navigate(`#/p/${image.project_id}`, `${doneText} ${error.status === 404 ? 'Queue done: ' : ''}${error.message}`);
+    }
+  }
+
+  /** Keep this image held while the editor is open, so "next" does not hand it to another labeler. */
+  async function renewHold() {
+    try {
+      await api.hold(imageId);
+    } catch (error) {
+      if (!(error instanceof ApiError)) throw error;
+      if (error.status === 409) say(`${error.message}: your saves may conflict with theirs`, 'warn');
     }
   }
 
@@ -643,6 +665,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       state.rows !== previous.rows || state.savedKey !== previous.savedKey || (previous.drag && !state.drag);
     if (changed && !state.drag && !state.saving) persistDraft(state);
   });
+  const holding = setInterval(renewHold, HOLD_RENEW_MS);
   const tick = setInterval(() => {
     ui.clock.textContent = `${formatSeconds(clock.pending)} on this image`;
   }, 1000);
@@ -664,6 +687,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     unsubscribe();
     window.removeEventListener('keydown', onKeyActivity, true);
     clearInterval(tick);
+    clearInterval(holding);
     clock.stop();
   }
 
