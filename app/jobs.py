@@ -19,6 +19,7 @@ import numpy as np
 
 from annotations.schemas import Job, JobStatus, PredictResponse, Row, RowSource
 from annotations.store import Store
+from rowdetr.inference import Prediction
 
 from .model_service import ModelService
 
@@ -40,15 +41,19 @@ def vertices_along(polyline: list[list[float]], count: int = EDIT_VERTICES) -> l
     return np.stack([xs, ys], axis=1).round(2).tolist()
 
 
-def model_rows(prediction: PredictResponse, threshold: float) -> list[Row]:
-    """A prediction's rows above `threshold` as stored rows (source model, the model's own curve)."""
-    rows = []
-    for predicted in prediction.rows:
-        if predicted.score < threshold or len(predicted.polyline) < 2:
-            continue
-        rows.append(Row(id=uuid.uuid4().hex[:12], points=vertices_along(predicted.polyline), u=predicted.u,
-                        v=predicted.v, source=RowSource.model, score=round(predicted.score, 4)))
-    return rows
+def model_row(u: list[float], v: list[float], score: float, polyline) -> Row:
+    """One predicted row as a stored row: source model, the model's own curve, a few vertices to edit."""
+    return Row(id=uuid.uuid4().hex[:12], points=vertices_along(polyline), u=list(u), v=list(v),
+               source=RowSource.model, score=round(float(score), 4))
+
+
+def model_rows(prediction: PredictResponse | Prediction, threshold: float) -> list[Row]:
+    """A prediction's rows above `threshold` as stored rows: from the cache's response or the predictor's own."""
+    if isinstance(prediction, PredictResponse):
+        return [model_row(r.u, r.v, r.score, r.polyline) for r in prediction.rows
+                if r.score >= threshold and len(r.polyline) >= 2]
+    return [model_row(r.coeffs[0].tolist(), r.coeffs[1].tolist(), r.score, r.polyline) for r in prediction.rows
+            if r.score >= threshold and len(r.polyline) >= 2]
 
 
 class PrelabelRunner:
@@ -107,7 +112,7 @@ class PrelabelRunner:
                             writing.result()
                         self.store.set_job_status(job_id, JobStatus.done)
                         return
-                    predictions = self._predict(batch)
+                    predictions = self._predict(batch, job.params.threshold)
                     if writing is not None:
                         writing.result()  # batches commit in order: the cursor only moves forward
                     writing = writer.submit(self._write, job, batch, predictions)
@@ -116,7 +121,7 @@ class PrelabelRunner:
                 if writing is not None:
                     writing.result()
 
-    def _write(self, job: Job, batch: list, predictions: list[PredictResponse | Exception]) -> None:
+    def _write(self, job: Job, batch: list, predictions: list[PredictResponse | Prediction | Exception]) -> None:
         """Commit one batch: consecutive good images together, each failed image on its own."""
         model_version = self.model.model_version
         written: list[tuple[int, list[Row]]] = []  # ascending ids
@@ -129,24 +134,25 @@ class PrelabelRunner:
                 written.append((image.id, model_rows(prediction, job.params.threshold)))
         self.store.apply_prelabels(job.id, written, model_version)
 
-    def _predict(self, batch: list) -> list[PredictResponse | Exception]:
+    def _predict(self, batch: list, threshold: float) -> list[PredictResponse | Prediction | Exception]:
         """Predict a batch, answering from the cache where possible; a bad image fails alone.
 
-        Fresh predictions are not cached here: the job stores its rows as annotations, which is what
-        the editor opens, and skipping the cache write keeps the job at the predictor's speed.
+        Fresh predictions stay the predictor's own objects, made at the job's threshold, and are not
+        cached: the job stores its rows as annotations, which is what the editor opens, and skipping
+        the conversion and the cache write keeps the job at the predictor's speed.
         """
         cached = self.store.get_predictions([image.id for image in batch], self.model.model_version)
         missing = [image for image in batch if image.id not in cached]
-        fresh: dict[int, PredictResponse | Exception] = {}
+        fresh: dict[int, Prediction | Exception] = {}
         if missing:
             paths = [self.store.image_file(image.id) for image in missing]
             try:
-                answers = self.model.predict_files(paths, batch_size=self.batch_size)
+                answers = self.model.predict_raw(paths, threshold, batch_size=self.batch_size)
                 fresh = dict(zip([image.id for image in missing], answers, strict=True))
             except Exception:
                 for image, path in zip(missing, paths, strict=True):  # find the image that broke the batch
                     try:
-                        fresh[image.id] = self.model.predict_files([path], batch_size=1)[0]
+                        fresh[image.id] = self.model.predict_raw([path], threshold, batch_size=1)[0]
                     except Exception as error:
                         fresh[image.id] = error
         return [cached.get(image.id) or fresh[image.id] for image in batch]

@@ -12,6 +12,7 @@ one's workers keep spinning, and every pass then took twice as long as the bare 
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -60,9 +61,12 @@ class ModelService:
 
     def predict_files(self, paths: list[Path], batch_size: int = 8) -> list[PredictResponse]:
         """Uncached batch prediction (rows >= MIN_THRESHOLD), one response per file, in order."""
+        return [_to_response(p) for p in self.predict_raw(paths, MIN_THRESHOLD, batch_size)]
+
+    def predict_raw(self, paths: list[Path], threshold: float, batch_size: int = 8) -> list[Prediction]:
+        """The predictor's own results for files (rows >= threshold), computed on the model's thread."""
         images = [path.read_bytes() for path in paths]
-        predictions = self.run(self.predictor.predict_batch, images, MIN_THRESHOLD, False, batch_size)
-        return [_to_response(p) for p in predictions]
+        return self.run(self.predictor.predict_batch, images, threshold, False, batch_size)
 
     def run(self, fn: Callable[..., T], *args: Any) -> T:
         """Run `fn(*args)` on the model's thread (e.g. a predict with intermediates for inspection)."""
@@ -71,11 +75,20 @@ class ModelService:
     def close(self) -> None:
         self._thread.shutdown(wait=True)
 
-    def predict_image(self, image_id: int) -> PredictResponse:
-        """The cached prediction of a stored image, computed and cached on first use."""
+    async def predict_image(self, image_id: int) -> tuple[PredictResponse, bool]:
+        """The prediction of a stored image from the cache, else computed: (response, whether it is new).
+
+        Awaited on the event loop, the forward pass on the model's thread: no hop through the web
+        server's thread pool, which cost ~1 ms per hop on this machine. A new prediction is not
+        cached here: the caller caches it once the answer is on its way (`store.put_prediction`), so
+        the labeler does not wait for that write.
+        """
         cached = self.store.get_prediction(image_id, self.model_version)
         if cached is not None:
-            return cached
-        response = self.predict_files([self.store.image_file(image_id)], batch_size=1)[0]
-        self.store.put_prediction(image_id, response)
-        return response
+            return cached, False
+        path = self.store.image_file(image_id)
+        response = await asyncio.wrap_future(self._thread.submit(self._predict_file, path))
+        return response, True
+
+    def _predict_file(self, path: Path) -> PredictResponse:
+        return _to_response(self.predictor.predict(path.read_bytes(), threshold=MIN_THRESHOLD))

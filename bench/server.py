@@ -10,6 +10,7 @@ like with like on the same machine at the same moment:
 - uncached predict: server p50 / bare predictor median (target ≤ 1.2×)
 - pre-labeling: a project's pre-label job in images/s / the predictor's batch throughput (≥ 0.8×)
 - /api/fit p99 at 16 clients (target < 5 ms); the server's resident memory (≤ 1 GB)
+- /api/health, a route that does nothing, is the floor: what loopback HTTP costs on this machine
 
 Clients of /api/fit, cached predict and save are paced like people (`--fit-hz`: a drag sends a fit
 every third frame; `--open-hz`: opening and saving images), with latency counted from each
@@ -104,8 +105,15 @@ def rss_mb(pid: int) -> tuple[float, float]:
     return int(fields["VmRSS"].split()[0]) / 1024, int(fields["VmHWM"].split()[0]) / 1024
 
 
+JOB_THRESHOLD = 0.5  # the pre-label job's default threshold
+
+
 def bare_predictor(images: list[bytes], threads: int) -> tuple[float, float]:
-    """(median ms of one-image predict, batch images/s) for the demo model in this process."""
+    """(median ms of one-image predict, batch images/s) for the demo model in this process.
+
+    One image at MIN_THRESHOLD (what the server's predict computes and caches), batches of 8 at the
+    pre-label job's threshold (what a job computes).
+    """
     import torch
 
     from rowdetr.inference import Predictor
@@ -121,7 +129,7 @@ def bare_predictor(images: list[bytes], threads: int) -> tuple[float, float]:
         predictor.predict(image, threshold=MIN_THRESHOLD)
         single.append((time.perf_counter() - began) * 1000)
     began = time.perf_counter()
-    predictor.predict_batch(images, threshold=MIN_THRESHOLD, batch_size=8)
+    predictor.predict_batch(images, threshold=JOB_THRESHOLD, batch_size=8)  # what a pre-label job asks for
     throughput = len(images) / (time.perf_counter() - began)
     return statistics.median(single), throughput
 
@@ -159,6 +167,12 @@ def main() -> None:
                 per_client = max(1, args.requests // clients)
                 slow_per_client = max(1, per_client // 4)  # cached predicts and saves: fewer, paced slower
                 _, ids = projects[round_index]
+
+                def health(client, index, n=per_client):
+                    return paced(n, 1000 / args.fit_hz, lambda k: client.get("/api/health"))
+
+                results.append(Latency(f"/api/health @{args.fit_hz:g} Hz", clients,
+                                       run_clients(live, clients, health)))
 
                 def fit(client, index, n=per_client):
                     return paced(n, 1000 / args.fit_hz, lambda k: client.post("/api/fit", json=fit_body))
