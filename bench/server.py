@@ -138,7 +138,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--clients", default="1,4,16")
     parser.add_argument("--requests", type=int, default=200, help="requests per client count (fit, save, cached)")
-    parser.add_argument("--images", type=int, default=32, help="images per uncached-predict round and pre-label job")
+    parser.add_argument("--images", type=int, default=32, help="images per uncached-predict round")
+    parser.add_argument("--job-images", type=int, default=96, help="images in the pre-label job's project")
     parser.add_argument("--threads", type=int, default=2, help="torch threads, server and bare predictor alike")
     parser.add_argument("--fit-hz", type=float, default=20.0,
                         help="/api/fit requests per second per client (a drag, throttled to every 3rd frame)")
@@ -147,8 +148,9 @@ def main() -> None:
     args = parser.parse_args()
     client_counts = [int(c) for c in args.clients.split(",")]
 
-    print(f"generating {args.images * (len(client_counts) + 1)} synthetic 640x384 images ...", flush=True)
-    rounds = [[synthetic_jpeg(1000 * r + i) for i in range(args.images)] for r in range(len(client_counts) + 1)]
+    counts = [args.images] * len(client_counts) + [args.job_images]  # one project per round, the last for the job
+    print(f"generating {sum(counts)} synthetic 640x384 images ...", flush=True)
+    rounds = [[synthetic_jpeg(1000 * r + i) for i in range(count)] for r, count in enumerate(counts)]
 
     with tempfile.TemporaryDirectory() as tmp:
         live = LiveServer(Path(tmp) / "data", threads=args.threads).start()
@@ -211,13 +213,13 @@ def main() -> None:
                 began = time.perf_counter()
                 job = admin.post(f"/api/projects/{pid}/prelabel", json={}).json()
                 while (job := admin.get(f"/api/jobs/{job['id']}").json())["status"] in ("queued", "running"):
-                    time.sleep(0.02)
+                    time.sleep(0.1)  # a progress bar's polling, not a load of its own
                 prelabel_rate = job["done"] / (time.perf_counter() - began)
             rss, peak = rss_mb(live.pid)
         finally:
             live.stop()
 
-    single_ms, batch_rate = bare_predictor(rounds[0], args.threads)
+    single_ms, batch_rate = bare_predictor(rounds[-1], args.threads)
 
     print(f"\nserver: {model_version}, SQLite, 127.0.0.1, {args.threads} torch threads; this 2-core CPU")
     print(f"{'request':<26} {'clients':>7} {'n':>5} {'p50 ms':>8} {'p95 ms':>8} {'p99 ms':>8}")
