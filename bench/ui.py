@@ -38,8 +38,9 @@ from rowdetr.inference import encode_image  # noqa: E402
 
 IMAGE_SIZE = (1280, 720)
 VIEWPORT = {"width": 1280, "height": 800}
-TARGET_MEDIAN_MS = 8.0
+TARGET_MEDIAN_MS = 8.0  # the drag's target (issue 5)
 TARGET_P95_MS = 16.0
+FRAME_MS = 1000 / 60  # pan and zoom: "no visible lag" read as every frame within one 60 Hz frame (p95)
 
 #: Installed in the page: one measurement per frame that handles pointer or wheel input.
 MEASURE_JS = """() => {
@@ -179,10 +180,12 @@ def main() -> int:
     print("|---|---:|---:|---:|---:|---|---|")
     met = True
     for result in results:
-        ok = result["median"] < TARGET_MEDIAN_MS and result["p95"] < TARGET_P95_MS
-        if result is results[0]:
-            met = ok
-        target = f"median < {TARGET_MEDIAN_MS:g}, p95 < {TARGET_P95_MS:g}"
+        if result is results[0]:  # the drag
+            ok = met = result["median"] < TARGET_MEDIAN_MS and result["p95"] < TARGET_P95_MS
+            target = f"median < {TARGET_MEDIAN_MS:g}, p95 < {TARGET_P95_MS:g}"
+        else:
+            ok = result["p95"] < FRAME_MS
+            target = f"p95 < {FRAME_MS:.1f} (60 Hz)"
         print(f"| {result['name']} | {result['frames']} | {result['median']:.2f} | {result['p95']:.2f} | "
               f"{result['max']:.2f} | {target} | {'yes' if ok else 'NO'} |")
     return 0 if met or not args.check else 1
