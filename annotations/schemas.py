@@ -116,7 +116,7 @@ class Annotation(StrictModel):
 class AnnotationUpdate(StrictModel):
     """PUT /api/images/{iid}/annotation. base_version is the version the client edited."""
 
-    base_version: int = Field(ge=0)
+    base_version: int = Field(ge=0, le=2**63 - 1)
     rows: list[RowInput] = Field(max_length=MAX_ROWS_PER_IMAGE)
     status: Status | None = None
     comment: str | None = Field(default=None, max_length=2000)
@@ -147,7 +147,7 @@ class Revision(StrictModel):
 class RestoreRequest(StrictModel):
     """POST /api/images/{iid}/history/{version}/restore: saves that revision's rows as a new one."""
 
-    base_version: int = Field(ge=0)
+    base_version: int = Field(ge=0, le=2**63 - 1)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, status
+from fastapi import Depends, HTTPException, Path, Request, status
 
 from annotations.schemas import Role, User
 from annotations.store import Store
@@ -94,6 +94,12 @@ def require(role: Role) -> Callable[[User], User]:
 
     return check
 
+
+#: A database id in a path: a positive 64-bit integer (a larger one would overflow the database
+#: driver and answer 500 instead of 422 or 404).
+MAX_ID = 2**63 - 1
+Id = Annotated[int, Path(ge=1, le=MAX_ID)]
+Version = Annotated[int, Path(ge=1, le=MAX_ID)]
 
 StoreDep = Annotated[Store, Depends(get_store)]
 ModelDep = Annotated[ModelService, Depends(get_model)]

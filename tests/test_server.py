@@ -115,6 +115,7 @@ def test_upload_predict_edit_save_export_import(admin, project, server):
         exported = admin.get(f"/api/projects/{pid}/export", params={"format": fmt})
         assert exported.status_code == 200, exported.text
         assert "attachment" in exported.headers["content-disposition"]
+        assert project["name"] in exported.headers["content-disposition"]
         other = admin.post("/api/projects", json={"name": f"{project['name']}-{fmt}"}).json()
         upload(admin, other["id"], files)
         imported = admin.post(f"/api/projects/{other['id']}/import", params={"format": fmt},
@@ -126,6 +127,23 @@ def test_upload_predict_edit_save_export_import(admin, project, server):
         keys = ("id", "label", "points", "u", "v", "source", "score")
         assert [{k: r[k] for k in keys} for r in back["rows"]] == [{k: r[k] for k in keys}
                                                                    for r in annotation["rows"]], fmt
+
+
+def test_export_names_the_file_after_any_project_name(admin):
+    project = admin.post("/api/projects", json={"name": f"Feld Süd {time.monotonic_ns()} ✓"}).json()
+    exported = admin.get(f"/api/projects/{project['id']}/export", params={"format": "cvat"})
+    assert exported.status_code == 200
+    assert "filename*=UTF-8''Feld%20S%C3%BCd" in exported.headers["content-disposition"]
+
+
+def test_huge_ids_are_not_found_or_refused_not_a_server_error(admin):
+    huge = 2**70
+    for path in (f"/api/images/{huge}", f"/api/projects/{huge}/images", f"/api/jobs/{huge}",
+                 f"/api/images/1/history/{huge}"):
+        assert admin.get(path).status_code == 422, path
+    assert admin.get(f"/api/images/{2**63 - 1}").status_code == 404
+    bad = admin.put("/api/images/1/annotation", json={"base_version": huge, "rows": []})
+    assert bad.status_code == 422 and "base_version" in bad.json()["detail"]
 
 
 def test_history_keeps_every_revision_and_restores(admin, image):

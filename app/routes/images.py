@@ -20,7 +20,7 @@ from annotations.schemas import (
     User,
 )
 
-from ..deps import LabelerDep, ModelDep, SettingsDep, StoreDep
+from ..deps import Id, LabelerDep, ModelDep, SettingsDep, StoreDep, Version
 from ..model_service import above
 
 router = APIRouter(prefix="/api/images", tags=["images"])
@@ -37,32 +37,32 @@ def check_may_set(user: User, new_status: Status) -> None:
 
 
 @router.get("/{iid}", response_model=Image)
-def get_image(iid: int, store: StoreDep, _: LabelerDep) -> Image:
+def get_image(iid: Id, store: StoreDep, _: LabelerDep) -> Image:
     return store.get_image(iid)
 
 
 @router.get("/{iid}/file")
-def image_file(iid: int, store: StoreDep, _: LabelerDep) -> FileResponse:
+def image_file(iid: Id, store: StoreDep, _: LabelerDep) -> FileResponse:
     path = store.image_file(iid)
     return FileResponse(path, media_type=MEDIA_TYPES.get(path.suffix.lower(), "application/octet-stream"),
                         headers={"Cache-Control": "private, max-age=31536000, immutable"})
 
 
 @router.post("/{iid}/hold", response_model=Image)
-def hold(iid: int, store: StoreDep, settings: SettingsDep, user: LabelerDep) -> Image:
+def hold(iid: Id, store: StoreDep, settings: SettingsDep, user: LabelerDep) -> Image:
     """Hold an image opened in the editor, or renew the hold; 409 while another labeler holds it."""
     return store.hold_image(iid, user.name, hold_seconds=settings.hold_seconds)
 
 
 @router.post("/{iid}/release", status_code=204)
-def release(iid: int, store: StoreDep, user: LabelerDep) -> None:
+def release(iid: Id, store: StoreDep, user: LabelerDep) -> None:
     """Give back an image taken with "next" without submitting it."""
     store.get_image(iid)
     store.release_hold(iid, user.name)
 
 
 @router.post("/{iid}/predict", response_model=PredictResponse)
-async def predict(iid: int, store: StoreDep, model: ModelDep, _: LabelerDep, background: BackgroundTasks,
+async def predict(iid: Id, store: StoreDep, model: ModelDep, _: LabelerDep, background: BackgroundTasks,
             body: PredictRequest | None = None) -> PredictResponse:
     """The model's rows above `threshold`, cached per image and model_version (cached after answering)."""
     store.get_image(iid)
@@ -74,12 +74,12 @@ async def predict(iid: int, store: StoreDep, model: ModelDep, _: LabelerDep, bac
 
 
 @router.get("/{iid}/annotation", response_model=Annotation)
-def get_annotation(iid: int, store: StoreDep, _: LabelerDep) -> Annotation:
+def get_annotation(iid: Id, store: StoreDep, _: LabelerDep) -> Annotation:
     return store.get_annotation(iid)
 
 
 @router.put("/{iid}/annotation", response_model=Annotation)
-def save_annotation(iid: int, body: AnnotationUpdate, store: StoreDep, user: LabelerDep) -> Annotation:
+def save_annotation(iid: Id, body: AnnotationUpdate, store: StoreDep, user: LabelerDep) -> Annotation:
     """Fit every row and save a new revision; a stale base_version is a 409 and nothing is written."""
     image = store.get_image(iid)
     rows = make_rows(body.rows, image.width, image.height)
@@ -90,18 +90,18 @@ def save_annotation(iid: int, body: AnnotationUpdate, store: StoreDep, user: Lab
 
 
 @router.get("/{iid}/history", response_model=list[Revision])
-def history(iid: int, store: StoreDep, _: LabelerDep) -> list[Revision]:
+def history(iid: Id, store: StoreDep, _: LabelerDep) -> list[Revision]:
     store.get_image(iid)
     return store.history(iid)
 
 
 @router.get("/{iid}/history/{version}", response_model=Annotation)
-def revision(iid: int, version: int, store: StoreDep, _: LabelerDep) -> Annotation:
+def revision(iid: Id, version: Version, store: StoreDep, _: LabelerDep) -> Annotation:
     return store.get_revision(iid, version)
 
 
 @router.post("/{iid}/history/{version}/restore", response_model=Annotation)
-def restore(iid: int, version: int, body: RestoreRequest, store: StoreDep, user: LabelerDep) -> Annotation:
+def restore(iid: Id, version: Version, body: RestoreRequest, store: StoreDep, user: LabelerDep) -> Annotation:
     """Save an old revision's rows as a new revision (history is never rewritten)."""
     old = store.get_revision(iid, version)
     new_status = old.status if old.status in SETTABLE_STATUSES else Status.in_progress

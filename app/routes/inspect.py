@@ -26,7 +26,7 @@ from annotations.store import Store
 from rowdetr.inference import DEFAULT_THRESHOLD, Prediction, decode_image
 from rowdetr.inspect.frames import InspectFrame, QuerySelectionError, parse_queries
 
-from ..deps import LabelerDep, ModelDep, StoreDep
+from ..deps import Id, LabelerDep, ModelDep, StoreDep
 from ..model_service import ModelService
 
 router = APIRouter(tags=["inspect"])
@@ -56,7 +56,7 @@ def inspect_frame(store: Store, model: ModelService, iid: int, threshold: float)
 @router.get("/api/images/{iid}/inspect.rrd", response_class=Response,
             responses={200: {"content": {RRD_MEDIA_TYPE: {}}, "description": "a rerun recording (.rrd)"}})
 def inspect_recording(
-    iid: int, store: StoreDep, model: ModelDep, _: LabelerDep,
+    iid: Id, store: StoreDep, model: ModelDep, _: LabelerDep,
     threshold: Annotated[float, Query(ge=0.0, le=1.0, description="final rows scoring at least this")]
     = DEFAULT_THRESHOLD,
     queries: Annotated[str | None, Query(description="comma-separated query ids to include (default: all)")]
@@ -101,7 +101,7 @@ _viser_lock = threading.Lock()
 
 
 @router.post("/api/images/{iid}/viser", response_model=ViserLaunch)
-def launch_viser(iid: int, request: Request, store: StoreDep, model: ModelDep, _: LabelerDep) -> ViserLaunch:
+def launch_viser(iid: Id, request: Request, store: StoreDep, model: ModelDep, _: LabelerDep) -> ViserLaunch:
     """Add the image to the server's viser view (started on first use, 127.0.0.1 only) and give its URL."""
     from rowdetr.inspect.viser_view import FrameCatalog, ViserInspector
 

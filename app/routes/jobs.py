@@ -6,13 +6,13 @@ from fastapi import APIRouter
 
 from annotations.schemas import Job, PrelabelRequest
 
-from ..deps import LabelerDep, ModelDep, ReviewerDep, RunnerDep, StoreDep
+from ..deps import Id, LabelerDep, ModelDep, ReviewerDep, RunnerDep, StoreDep
 
 router = APIRouter(tags=["jobs"])
 
 
 @router.post("/api/projects/{pid}/prelabel", response_model=Job, status_code=202)
-def start_prelabel(pid: int, store: StoreDep, model: ModelDep, runner: RunnerDep, user: ReviewerDep,
+def start_prelabel(pid: Id, store: StoreDep, model: ModelDep, runner: RunnerDep, user: ReviewerDep,
                    body: PrelabelRequest | None = None) -> Job:
     """Queue a pre-label job; a project with a queued or running job answers 409 with that job."""
     store.get_project(pid)
@@ -22,16 +22,16 @@ def start_prelabel(pid: int, store: StoreDep, model: ModelDep, runner: RunnerDep
 
 
 @router.get("/api/projects/{pid}/jobs", response_model=list[Job])
-def list_jobs(pid: int, store: StoreDep, _: LabelerDep) -> list[Job]:
+def list_jobs(pid: Id, store: StoreDep, _: LabelerDep) -> list[Job]:
     """Every job of a project, newest first, so any page can show a running job's progress."""
     return store.list_jobs(pid)
 
 
 @router.get("/api/jobs/{jid}", response_model=Job)
-def get_job(jid: int, store: StoreDep, _: LabelerDep) -> Job:
+def get_job(jid: Id, store: StoreDep, _: LabelerDep) -> Job:
     return store.get_job(jid)
 
 
 @router.post("/api/jobs/{jid}/cancel", response_model=Job)
-def cancel_job(jid: int, store: StoreDep, _: ReviewerDep) -> Job:
+def cancel_job(jid: Id, store: StoreDep, _: ReviewerDep) -> Job:
     return store.cancel_job(jid)

@@ -9,7 +9,7 @@ from fastapi import APIRouter, File, HTTPException, Query, UploadFile, status
 from annotations.images import ImageRejected, inspect_image
 from annotations.schemas import Image, ImagePage, Project, ProjectCreate, Status
 
-from ..deps import AdminDep, LabelerDep, ReviewerDep, SettingsDep, StoreDep
+from ..deps import MAX_ID, AdminDep, Id, LabelerDep, ReviewerDep, SettingsDep, StoreDep
 
 router = APIRouter(prefix="/api/projects", tags=["projects"])
 
@@ -29,18 +29,18 @@ def list_projects(store: StoreDep, _: LabelerDep) -> list[Project]:
 
 
 @router.get("/{pid}", response_model=Project)
-def get_project(pid: int, store: StoreDep, _: LabelerDep) -> Project:
+def get_project(pid: Id, store: StoreDep, _: LabelerDep) -> Project:
     return store.get_project(pid)
 
 
 @router.delete("/{pid}", status_code=204)
-def delete_project(pid: int, store: StoreDep, _: AdminDep) -> None:
+def delete_project(pid: Id, store: StoreDep, _: AdminDep) -> None:
     store.get_project(pid)
     store.delete_project(pid)
 
 
 @router.post("/{pid}/images", response_model=list[Image], status_code=201)
-def upload_images(pid: int, files: Annotated[list[UploadFile], File(description="one or many image files")],
+def upload_images(pid: Id, files: Annotated[list[UploadFile], File(description="one or many image files")],
                   store: StoreDep, settings: SettingsDep, _: ReviewerDep) -> list[Image]:
     """Every file is checked before any is stored: one bad file rejects the upload and stores nothing."""
     store.get_project(pid)
@@ -64,18 +64,19 @@ def upload_images(pid: int, files: Annotated[list[UploadFile], File(description=
 
 
 @router.get("/{pid}/images", response_model=ImagePage)
-def list_images(pid: int, store: StoreDep, _: LabelerDep,
+def list_images(pid: Id, store: StoreDep, _: LabelerDep,
                 status_: Annotated[Status | None, Query(alias="status")] = None,
                 limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                offset: Annotated[int, Query(ge=0)] = 0) -> ImagePage:
+                offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0) -> ImagePage:
     store.get_project(pid)
     return store.list_images(pid, status_, limit, offset)
 
 
 @router.get("/{pid}/next", response_model=Image)
-def next_image(pid: int, store: StoreDep, settings: SettingsDep, user: LabelerDep,
+def next_image(pid: Id, store: StoreDep, settings: SettingsDep, user: LabelerDep,
                status_: Annotated[list[Status] | None, Query(alias="status")] = None,
-               skip: Annotated[int | None, Query(description="give this image back and move past it")] = None
+               skip: Annotated[int | None, Query(ge=1, le=MAX_ID, description="give this image back and move past it")]
+               = None
                ) -> Image:
     """The next image to work on, held for this user so no other labeler gets it meanwhile."""
     store.get_project(pid)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from typing import Annotated, Literal
+from urllib.parse import quote
 
 from fastapi import APIRouter, File, HTTPException, Query, UploadFile, status
 from fastapi.responses import Response
@@ -13,7 +14,7 @@ from annotations.formats import ImageAnnotation, export_annotations, import_anno
 from annotations.schemas import SETTABLE_STATUSES, Image, Status
 from annotations.store import Store
 
-from ..deps import LabelerDep, ReviewerDep, SettingsDep, StoreDep
+from ..deps import Id, LabelerDep, ReviewerDep, SettingsDep, StoreDep
 
 router = APIRouter(prefix="/api/projects/{pid}", tags=["transfer"])
 
@@ -36,7 +37,7 @@ def project_images(store: Store, pid: int) -> Iterator[Image]:
 
 
 @router.get("/export")
-def export(pid: int, store: StoreDep, _: LabelerDep, format: FormatName = "rowdetr") -> Response:
+def export(pid: Id, store: StoreDep, _: LabelerDep, format: FormatName = "rowdetr") -> Response:
     project = store.get_project(pid)
     images = []
     for image in project_images(store, pid):
@@ -44,13 +45,15 @@ def export(pid: int, store: StoreDep, _: LabelerDep, format: FormatName = "rowde
         images.append(ImageAnnotation(filename=image.filename, width=image.width, height=image.height,
                                       rows=annotation.rows, status=annotation.status))
     content, media_type, filename = export_annotations(format, images)
-    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in project.name)
-    return Response(content, media_type=media_type,
-                    headers={"Content-Disposition": f'attachment; filename="{safe}-{filename}"'})
+    name = f"{project.name}-{filename}"
+    ascii_name = "".join(c if c.isascii() and (c.isalnum() or c in "-_.") else "_" for c in name)
+    # filename= for old clients (ASCII), filename*= (RFC 6266) keeps a project name like "Feld Süd"
+    disposition = f"attachment; filename=\"{ascii_name}\"; filename*=UTF-8''{quote(name)}"
+    return Response(content, media_type=media_type, headers={"Content-Disposition": disposition})
 
 
 @router.post("/import", response_model=ImportResult)
-def import_file(pid: int, file: Annotated[UploadFile, File()], store: StoreDep, settings: SettingsDep,
+def import_file(pid: Id, file: Annotated[UploadFile, File()], store: StoreDep, settings: SettingsDep,
                 user: ReviewerDep, format: Annotated[FormatName, Query()] = "rowdetr") -> ImportResult:
     """Replace the rows of the images named in the file (a new revision each; history keeps the old).
 
