@@ -415,6 +415,18 @@ def test_two_pages_editing_the_same_image_get_the_conflict_and_lose_nothing(admi
 # The confidence slider
 
 
+def test_queue_page_follows_a_pre_label_job_started_elsewhere(admin, open_page):
+    pid = admin.post("/api/projects", json={"name": f"job-{time.monotonic_ns()}"}).json()["id"]
+    files = [("files", (f"tiny_{i}.png", synthetic_png(900 + i, (64, 64)), "image/png")) for i in range(150)]
+    assert admin.post(f"/api/projects/{pid}/images", files=files).status_code == 201
+    job = admin.post(f"/api/projects/{pid}/prelabel", json={}).json()  # a pipeline starts it, not this page
+    reviewer = new_user(admin, "reviewer")
+    page = open_page(reviewer, f"#/p/{pid}")
+    expect(page.locator(".job")).to_contain_text(f"Pre-label job {job['id']}: ")
+    # when it ends the queue reloads with the new counts
+    expect(page.locator(".counts a[data-status=prelabeled] strong")).to_have_text("150", timeout=60_000)
+
+
 def test_confidence_slider_hides_low_score_rows_live(admin, project, labeler, open_page):
     image_id = project["images"][0]["id"]
     scores = predicted_scores(admin, image_id)

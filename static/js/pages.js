@@ -248,6 +248,14 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
   }
 
   loadProject();
+  // A pre-label job started elsewhere (another page, a pipeline) shows its progress here too.
+  api
+    .jobs(pid)
+    .then((jobs) => {
+      const running = jobs.find((job) => ['queued', 'running'].includes(job.status));
+      if (running && active) followJob(running);
+    })
+    .catch(() => {}); // the queue works without it
   api
     .images(pid, { status, limit: PAGE_SIZE, offset })
     .then((page) => {
