@@ -22,7 +22,7 @@ import secrets
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-from sqlalchemy import and_, case, delete, func, or_, select, update
+from sqlalchemy import and_, bindparam, case, delete, func, or_, select, tuple_, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
@@ -117,7 +117,9 @@ def prelabel_statuses(params: PrelabelRequest) -> tuple[Status, ...]:
 def merge_model_rows(current: list[Row], model_rows: list[Row]) -> list[Row]:
     """Every row a person made, exactly as it is, then the new model rows (the old ones are dropped)."""
     kept = [row for row in current if row.source != RowSource.model]
-    return kept + [row.model_copy(update={"source": RowSource.model}) for row in model_rows]
+    # a copy only where the source must change: model_copy costs ~0.15 ms a row, most of a batch's write
+    return kept + [row if row.source == RowSource.model else row.model_copy(update={"source": RowSource.model})
+                   for row in model_rows]
 
 
 def token_hash(token: str) -> str:
@@ -611,40 +613,73 @@ class Store:
     def apply_prelabels(self, jid: int, items: list[tuple[int, list[Row]]], model_version: str) -> list[bool]:
         """`apply_prelabel` for a batch of (image id, model rows), ascending ids, in ONE transaction.
 
-        One commit per batch instead of one per image: the job keeps up with the predictor's batch
-        throughput, and the cursor still moves exactly as far as the rows that were committed.
+        One commit, one read of the images and their current revisions, one UPDATE and one INSERT
+        statement per batch instead of per image: the job keeps up with the predictor, and the
+        cursor still moves exactly as far as the rows that were committed.
         """
         now = _now()
-        wrote = []
         with self._write.begin() as s:
             job = self._job_record(s, jid, lock=True)  # job first, then images: the order delete_project uses
-            params = PrelabelRequest.model_validate(job.params)
-            for iid, model_rows in items:
-                if not JobStatus(job.status).active or iid <= job.cursor_image_id:
-                    wrote.append(False)
+            if not JobStatus(job.status).active:
+                return [False] * len(items)
+            todo = [(iid, rows) for iid, rows in items if iid > job.cursor_image_id]
+            ids = [iid for iid, _ in todo]
+            images = {r.id: r for r in s.scalars(select(ImageRecord).where(ImageRecord.id.in_(ids))
+                                                 .order_by(ImageRecord.id).with_for_update())}
+            for iid in ids:
+                if iid not in images:
+                    raise NotFound(f"image {iid} does not exist")
+                if images[iid].project_id != job.project_id:
+                    raise NotFound(f"image {iid} is not in project {job.project_id} of job {jid}")
+            allowed = prelabel_statuses(PrelabelRequest.model_validate(job.params))
+            eligible = [iid for iid in ids if Status(images[iid].status) in allowed]
+            current = self._current_annotations(s, [images[iid] for iid in eligible])
+            updates, revisions = [], []
+            for iid, model_rows in todo:
+                if iid not in current:
                     continue
-                wrote.append(self._apply_one(s, job, params, iid, model_rows, model_version, now))
-                job.cursor_image_id = iid
-                job.done += 1
-            job.updated_at = now
-        return wrote
+                annotation = current[iid]
+                rows = merge_model_rows(annotation.rows, model_rows)
+                status = annotation.status
+                if status in (Status.unlabeled, Status.prelabeled) and all(r.source == RowSource.model for r in rows):
+                    status = Status.prelabeled
+                if annotation.version != 0 and rows == annotation.rows and status == annotation.status:
+                    continue
+                image = images[iid]
+                release = status in RELEASING_STATUSES
+                updates.append({"b_id": iid, "b_version": annotation.version, "new_version": annotation.version + 1,
+                                "new_status": status.value, "new_held_by": None if release else image.held_by,
+                                "new_held_until": None if release else image.held_until})
+                revisions.append({"image_id": iid, "version": annotation.version + 1, "status": status.value,
+                                  "rows": [row.model_dump(mode="json") for row in rows], "row_count": len(rows),
+                                  "updated_by": f"model:{model_version}", "updated_at": now, "comment": None,
+                                  "seconds_spent": None, "job_id": jid, "model_version": model_version})
+            if updates:  # the images are locked (or, on SQLite, this is the only writer): versions cannot move
+                connection = s.connection()
+                table = ImageRecord.__table__
+                connection.execute(table.update()
+                                   .where(table.c.id == bindparam("b_id"), table.c.version == bindparam("b_version"))
+                                   .values(version=bindparam("new_version"), status=bindparam("new_status"),
+                                           held_by=bindparam("new_held_by"), held_until=bindparam("new_held_until")),
+                                   updates)
+                connection.execute(RevisionRecord.__table__.insert(), revisions)
+            if todo:
+                job.cursor_image_id = todo[-1][0]
+                job.done += len(todo)
+                job.updated_at = now
+        written = {u["b_id"] for u in updates}
+        return [iid in written for iid, _ in items]
 
-    def _apply_one(self, s: Session, job: JobRecord, params: PrelabelRequest, iid: int, model_rows: list[Row],
-                   model_version: str, now: datetime) -> bool:
-        image = self._image_record(s, iid, lock=True)
-        if image.project_id != job.project_id:
-            raise NotFound(f"image {iid} is not in project {job.project_id} of job {job.id}")
-        if Status(image.status) not in prelabel_statuses(params):
-            return False
-        current = self._current_annotation(s, image)
-        rows = merge_model_rows(current.rows, model_rows)
-        status = current.status
-        if status in (Status.unlabeled, Status.prelabeled) and all(r.source == RowSource.model for r in rows):
-            status = Status.prelabeled
-        if current.version != 0 and rows == current.rows and status == current.status:
-            return False
-        return self._compare_and_swap(s, iid, current.version, rows, status, f"model:{model_version}", now,
-                                      job_id=job.id, model_version=model_version) is not None
+    def _current_annotations(self, s: Session, images: list[ImageRecord]) -> dict[int, Annotation]:
+        """The current annotation of each image, with one query for all those that have one."""
+        out = {r.id: Annotation(image_id=r.id, version=0, status=Status(r.status), rows=[])
+               for r in images if r.version == 0}
+        versioned = [(r.id, r.version) for r in images if r.version != 0]
+        if versioned:
+            for record in s.scalars(select(RevisionRecord).where(
+                    tuple_(RevisionRecord.image_id, RevisionRecord.version).in_(versioned))):
+                out[record.image_id] = _annotation(record)
+        return out
 
     def fail_prelabel(self, jid: int, iid: int, reason: str) -> Job:
         """Record that one image could not be pre-labeled, and go on past it."""

@@ -6,6 +6,7 @@ kept on `app.state`, so tests can start as many independent servers as they like
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -55,6 +56,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.settings, app.state.store, app.state.model, app.state.runner = settings, store, model, runner
         app.state.tokens = TokenCache(store)
         runner.start()
+        # Everything made so far (torch, the model, the app) lives as long as the server. Freezing it
+        # takes it out of the garbage collector's full passes, which otherwise walk that whole heap
+        # every few thousand allocations: a pre-label batch's writes took 2.8 ms an image with it,
+        # 0.9 ms without it.
+        gc.collect()
+        gc.freeze()
         log.info("serving model %s on %s (%s)", model.model_version, store.kind, settings.data_dir)
         try:
             yield
