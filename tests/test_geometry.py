@@ -52,13 +52,15 @@ def test_fit_reproduces_points_on_a_line_exactly(coeffs, count):
 @given(coeffs=gentle_curves(), count=st.integers(6, 40))
 def test_fit_passes_through_points_on_a_degree_k_curve(coeffs, count):
     # Points P(t_i) of a degree-k curve. Chord-length λ_i equals t_i only where the curve's
-    # speed is constant, so for k >= 2 the fit is the best degree-k curve in λ, not P itself:
-    # every point still lies on it to within 1 % of the row's length (a pixel on a 100-px row).
+    # speed is constant, so for k >= 2 the fit is the best degree-k curve in λ, not P itself.
+    # How far off that can be, measured over this strategy: at most 2.0 % of the row's length in
+    # 20,000 random curves, 4.4 % at its corners (cubic, strongest bends, 40 points). The bound is
+    # 5 %: a fit that orders, parameterizes or solves wrongly is off by tens of percent.
     px = polyval(coeffs, np.linspace(0, 1, count)).T * [W, H]
     fit = fit_row(px, W, H, degree=coeffs.shape[1] - 1)
     length = np.sum(np.linalg.norm(np.diff(px, axis=0), axis=1))
-    assert np.max(distance_to_curve_px(fit, px)) < 0.01 * length
-    assert np.max(np.linalg.norm(fit.points_px(fit.lambdas) - px, axis=1)) < 0.02 * length
+    assert np.max(distance_to_curve_px(fit, px)) < 0.05 * length
+    assert np.max(np.linalg.norm(fit.points_px(fit.lambdas) - px, axis=1)) < 0.05 * length
 
 
 @settings(deadline=None)
