@@ -39,7 +39,7 @@ from .db import (
     UserRecord,
     make_engine,
 )
-from .images import MAX_BYTES, MAX_PIXELS, ImageFiles, inspect_image
+from .images import MAX_BYTES, MAX_PIXELS, ImageFiles, ImageInfo, inspect_image
 from .schemas import (
     Annotation,
     Image,
@@ -273,11 +273,16 @@ class Store:
     # --------------------------------------------------------------------------------------------
     # Images
 
-    def add_image(self, pid: int, filename: str, data: bytes) -> Image:
-        """Store an upload (ImageRejected if it is not a usable image); the same bytes twice are one image."""
+    def add_image(self, pid: int, filename: str, data: bytes, info: ImageInfo | None = None) -> Image:
+        """Store an upload (ImageRejected if it is not a usable image); the same bytes twice are one image.
+
+        `info` is `inspect_image(data)` when the caller has already checked these bytes (an upload of
+        many files checks them all before storing any): the image is then not decoded twice.
+        """
         with self._read() as s:
             self._project_record(s, pid)
-        info = inspect_image(data, self.max_bytes, self.max_pixels)
+        if info is None:
+            info = inspect_image(data, self.max_bytes, self.max_pixels)
         path = self.files.put(data, info)  # a no-op when the file is there (from this or another project)
         existing = self._image_by_sha256(pid, info.sha256)
         if existing is not None:

@@ -127,12 +127,14 @@ class PrelabelRunner:
         written: list[tuple[int, list[Row]]] = []  # ascending ids
         for image, prediction in zip(batch, predictions, strict=True):
             if isinstance(prediction, Exception):
-                self.store.apply_prelabels(job.id, written, model_version)
+                if written:
+                    self.store.apply_prelabels(job.id, written, model_version)
                 written = []
                 self.store.fail_prelabel(job.id, image.id, str(prediction))
             else:
                 written.append((image.id, model_rows(prediction, job.params.threshold)))
-        self.store.apply_prelabels(job.id, written, model_version)
+        if written:
+            self.store.apply_prelabels(job.id, written, model_version)
 
     def _predict(self, batch: list, threshold: float) -> list[PredictResponse | Prediction | Exception]:
         """Predict a batch, answering from the cache where possible; a bad image fails alone.

@@ -59,10 +59,6 @@ class ModelService:
     def model_version(self) -> str:
         return self.predictor.model_version
 
-    def predict_files(self, paths: list[Path], batch_size: int = 8) -> list[PredictResponse]:
-        """Uncached batch prediction (rows >= MIN_THRESHOLD), one response per file, in order."""
-        return [_to_response(p) for p in self.predict_raw(paths, MIN_THRESHOLD, batch_size)]
-
     def predict_raw(self, paths: list[Path], threshold: float, batch_size: int = 8) -> list[Prediction]:
         """The predictor's own results for files (rows >= threshold), computed on the model's thread."""
         images = [path.read_bytes() for path in paths]

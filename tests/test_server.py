@@ -402,7 +402,7 @@ def test_prelabel_keeps_human_rows(admin, project):
     job = admin.post(f"/api/projects/{pid}/prelabel", json={"only_unlabeled": False, "overwrite_human": True}).json()
     wait_for_job(admin, job["id"])
     merged = admin.get(f"/api/images/{images[0]['id']}/annotation").json()
-    assert merged["rows"][0] == touched["rows"][0] or touched["rows"][0] in merged["rows"]
+    assert touched["rows"][0] in merged["rows"]
     assert any(r["source"] == "model" for r in merged["rows"])
 
 

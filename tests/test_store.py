@@ -448,6 +448,27 @@ def test_resumed_job_writes_each_image_once(store, db_url, tmp_path):
         restarted.close()
 
 
+def test_one_batch_writes_what_qualifies_and_moves_the_cursor_past_all(store):
+    pid = store.create_project(ProjectCreate(name="field")).id
+    ids = add_images(store, pid, 4)
+    human = [row("h", HUMAN, x=10)]
+    store.save_annotation(ids[1], 0, human, Status.in_progress, "ana")  # a person's work: not a candidate
+    store.save_annotation(ids[3], 0, [row("old", MODEL)], Status.prelabeled, "model:m0")
+    job = store.create_job(pid, PrelabelRequest(only_unlabeled=False, overwrite_human=True), "admin", "m1")
+    batch = [(iid, model_rows_for(iid)) for iid in ids]
+    assert store.apply_prelabels(job.id, batch, "m1") == [True, True, True, True]
+    merged = store.get_annotation(ids[1])
+    assert merged.rows[0] == human[0] and [r.id for r in merged.rows[1:]] == [f"m{ids[1]}a", f"m{ids[1]}b"]
+    assert merged.status == Status.in_progress  # kept: a person's status is not the job's to change
+    refreshed = store.get_annotation(ids[3])
+    assert [r.id for r in refreshed.rows] == [f"m{ids[3]}a", f"m{ids[3]}b"] and refreshed.version == 2
+    assert [store.get_annotation(i).status for i in (ids[0], ids[2])] == [Status.prelabeled] * 2
+    after = store.get_job(job.id)
+    assert after.done == 4 and store.prelabel_candidates(job.id, 10) == []
+    assert store.apply_prelabels(job.id, batch, "m1") == [False] * 4  # a replayed batch writes nothing
+    assert store.get_annotation(ids[0]).version == 1
+
+
 def test_cancelled_job_stops_and_stays_cancelled(store):
     pid = store.create_project(ProjectCreate(name="field")).id
     ids = add_images(store, pid, 3)

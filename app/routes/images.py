@@ -30,8 +30,13 @@ MEDIA_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
                ".tif": "image/tiff", ".tiff": "image/tiff", ".webp": "image/webp"}
 
 
+def may_set(user: User, new_status: Status) -> bool:
+    """Reviewed and rejected are a reviewer's verdicts; every other settable status is anyone's."""
+    return new_status not in REVIEW_STATUSES or user.role.rank >= Role.reviewer.rank
+
+
 def check_may_set(user: User, new_status: Status) -> None:
-    if new_status in REVIEW_STATUSES and user.role.rank < Role.reviewer.rank:
+    if not may_set(user, new_status):
         raise HTTPException(status.HTTP_403_FORBIDDEN, f"status: only reviewers may set {new_status.value}; "
                             f"{user.name} is a {user.role.value}")
 
@@ -104,8 +109,7 @@ def revision(iid: Id, version: Version, store: StoreDep, _: LabelerDep) -> Annot
 def restore(iid: Id, version: Version, body: RestoreRequest, store: StoreDep, user: LabelerDep) -> Annotation:
     """Save an old revision's rows as a new revision (history is never rewritten)."""
     old = store.get_revision(iid, version)
-    new_status = old.status if old.status in SETTABLE_STATUSES else Status.in_progress
-    if new_status in REVIEW_STATUSES and user.role.rank < Role.reviewer.rank:
-        new_status = Status.in_progress
+    keep = old.status in SETTABLE_STATUSES and may_set(user, old.status)
+    new_status = old.status if keep else Status.in_progress
     return store.save_annotation(iid, body.base_version, old.rows, new_status, user.name,
                                  comment=f"restored version {version}")

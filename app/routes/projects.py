@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, File, HTTPException, Query, UploadFile, status
 
-from annotations.images import ImageRejected, inspect_image
+from annotations.images import ImageInfo, ImageRejected, inspect_image
 from annotations.schemas import Image, ImagePage, Project, ProjectCreate, Status
 
 from ..deps import MAX_ID, AdminDep, Id, LabelerDep, ReviewerDep, SettingsDep, StoreDep
@@ -47,7 +47,7 @@ def upload_images(pid: Id, files: Annotated[list[UploadFile], File(description="
     if len(files) > MAX_FILES_PER_UPLOAD:
         raise HTTPException(status.HTTP_413_REQUEST_ENTITY_TOO_LARGE,
                             f"files: {len(files)} files in one upload, the limit is {MAX_FILES_PER_UPLOAD}")
-    contents: list[tuple[str, bytes]] = []
+    checked: list[tuple[str, bytes, ImageInfo]] = []
     for index, upload in enumerate(files):
         name = upload.filename or f"image-{index}"
         data = upload.file.read(settings.max_upload_bytes + 1)
@@ -56,11 +56,11 @@ def upload_images(pid: Id, files: Annotated[list[UploadFile], File(description="
                                 f"files[{index}] ({name}): larger than the limit of "
                                 f"{settings.max_upload_bytes / 2**20:g} MB per image")
         try:
-            inspect_image(data, max_bytes=settings.max_upload_bytes, max_pixels=settings.max_pixels)
+            info = inspect_image(data, max_bytes=settings.max_upload_bytes, max_pixels=settings.max_pixels)
         except ImageRejected as error:
             raise ImageRejected(f"files[{index}] ({name})", error.reason) from error
-        contents.append((name, data))
-    return [store.add_image(pid, name, data) for name, data in contents]
+        checked.append((name, data, info))
+    return [store.add_image(pid, name, data, info) for name, data, info in checked]
 
 
 @router.get("/{pid}/images", response_model=ImagePage)
