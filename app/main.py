@@ -55,13 +55,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         runner = PrelabelRunner(store, model, batch_size=settings.prelabel_batch)
         app.state.settings, app.state.store, app.state.model, app.state.runner = settings, store, model, runner
         app.state.tokens = TokenCache(store)
-        runner.start()
         # Everything made so far (torch, the model, the app) lives as long as the server. Freezing it
         # takes it out of the garbage collector's full passes, which otherwise walk that whole heap
-        # every few thousand allocations: a pre-label batch's writes took 2.8 ms an image with it,
-        # 0.9 ms without it.
+        # every few thousand allocations: a pre-label batch's writes took 2.8 ms an image before
+        # freezing, 0.9 ms after.
         gc.collect()
         gc.freeze()
+        runner.start()
         log.info("serving model %s on %s (%s)", model.model_version, store.kind, settings.data_dir)
         try:
             yield
@@ -73,8 +73,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # FastAPIOffline: FastAPI whose /docs and /redoc pages load Swagger UI and ReDoc from the installed
     # package instead of a CDN, so the API description works on a field laptop with no internet.
     app = FastAPIOffline(title="RowDetr labeling server", version="0.1.0", lifespan=lifespan,
-                  description="Model-assisted crop-row labeling: projects, images, annotations with "
-                              "revisions, pre-label jobs, export and import.")
+                         description="Model-assisted crop-row labeling: projects, images, annotations with "
+                                     "revisions, pre-label jobs, export and import.")
     install_error_handlers(app)
     for module in (system, users, projects, images, fit, jobs, transfer, inspect):
         app.include_router(module.router)
