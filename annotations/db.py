@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from datetime import UTC, datetime
 
+import pydantic_core
 import sqlalchemy as sa
 from sqlalchemy import JSON, Float, ForeignKey, Index, String, Text, UniqueConstraint, event
 from sqlalchemy.engine import Engine, make_url
@@ -149,6 +150,16 @@ class JobRecord(Base):
     updated_at: Mapped[datetime]
 
 
+def _to_json(value: object) -> str:
+    return pydantic_core.to_json(value).decode()
+
+
+#: JSON columns (rows of revisions and predictions) are written and read by pydantic-core's Rust codec:
+#: 5-7x faster than the json module when dumping a revision's rows, which a pre-label job does for
+#: every image. Floats round-trip exactly either way.
+JSON_CODEC = {"json_serializer": _to_json, "json_deserializer": pydantic_core.from_json}
+
+
 def make_engine(url: str) -> Engine:
     """An engine for a SQLite or PostgreSQL URL ("postgresql://" means the psycopg 3 driver)."""
     parsed = make_url(url)
@@ -160,11 +171,11 @@ def make_engine(url: str) -> Engine:
             raise ValueError("an in-memory SQLite database cannot be shared between threads: use a file, "
                              "e.g. sqlite:///rowdetr.db")
         engine = sa.create_engine(parsed, connect_args={"check_same_thread": False,
-                                                        "timeout": SQLITE_BUSY_TIMEOUT_S})
+                                                        "timeout": SQLITE_BUSY_TIMEOUT_S}, **JSON_CODEC)
         _configure_sqlite(engine)
         return engine
     if parsed.get_backend_name() == "postgresql":
-        return sa.create_engine(parsed, pool_pre_ping=True)
+        return sa.create_engine(parsed, pool_pre_ping=True, **JSON_CODEC)
     raise ValueError(f"unsupported database URL {parsed.render_as_string()!r} (sqlite:/// or postgresql+psycopg://)")
 
 

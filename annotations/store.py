@@ -325,9 +325,17 @@ class Store:
 
     def image_file(self, iid: int) -> Path:
         """Where the image's bytes are, to serve them or to predict."""
+        return self.image_files([iid])[iid]
+
+    def image_files(self, iids: list[int]) -> dict[int, Path]:
+        """Where each image's bytes are, in one query (a pre-label batch); NotFound if one is missing."""
         with self._read() as s:
-            record = self._image_record(s, iid)
-            return self.files.path(record.sha256, record.extension)
+            found = {r.id: self.files.path(r.sha256, r.extension) for r in s.execute(
+                select(ImageRecord.id, ImageRecord.sha256, ImageRecord.extension).where(ImageRecord.id.in_(iids)))}
+        for iid in iids:
+            if iid not in found:
+                raise NotFound(f"image {iid} does not exist")
+        return found
 
     def next_image(self, pid: int, user: str, statuses: list[Status], hold_seconds: float = 600,
                    skip: int | None = None) -> Image | None:
@@ -486,9 +494,23 @@ class Store:
         with self._read() as s:
             records = s.scalars(select(PredictionRecord).where(PredictionRecord.image_id.in_(iids),
                                                                PredictionRecord.model_version == model_version))
-            return {r.image_id: PredictResponse(model_version=r.model_version, elapsed_ms=r.elapsed_ms, cached=True,
-                                                rows=[PredictedRow.model_validate(row) for row in r.rows])
-                    for r in records}
+            return {r.image_id: _prediction(r) for r in records}
+
+    def prediction_or_file(self, iid: int, model_version: str) -> tuple[PredictResponse | None, Path]:
+        """An image's cached prediction (None if there is none yet) and its file, in one query.
+
+        What "predict" needs before it may run the model; NotFound if there is no such image.
+        """
+        with self._read() as s:
+            found = s.execute(
+                select(ImageRecord.sha256, ImageRecord.extension, PredictionRecord)
+                .outerjoin(PredictionRecord, and_(PredictionRecord.image_id == ImageRecord.id,
+                                                  PredictionRecord.model_version == model_version))
+                .where(ImageRecord.id == iid)).first()
+            if found is None:
+                raise NotFound(f"image {iid} does not exist")
+            sha256, extension, record = found
+            return (None if record is None else _prediction(record)), self.files.path(sha256, extension)
 
     def put_prediction(self, iid: int, prediction: PredictResponse) -> None:
         """Cache a prediction (replacing the one of the same model version)."""
@@ -712,6 +734,11 @@ class Store:
 
 # ------------------------------------------------------------------------------------------------
 # Records to schemas
+
+
+def _prediction(record: PredictionRecord) -> PredictResponse:
+    return PredictResponse(model_version=record.model_version, elapsed_ms=record.elapsed_ms, cached=True,
+                           rows=[PredictedRow.model_validate(row) for row in record.rows])
 
 
 def _user(record: UserRecord) -> User:

@@ -4,7 +4,7 @@ A job's state lives in the database, not in this thread: a batch's rows and the 
 committed together (`Store.apply_prelabels`), so after a crash or restart `start()` picks up every
 queued or running job and continues after the last image it finished, writing no image twice.
 While one batch is written (a second thread), the next is predicted, so the job runs at the
-predictor's batch speed. Cancellation is checked between batches.
+predictor's batch speed. Cancellation is seen between batches (a cancelled job has no next images).
 """
 
 from __future__ import annotations
@@ -93,9 +93,6 @@ class PrelabelRunner:
                 log.exception("pre-label job %d failed", job_id)
                 self.store.set_job_status(job_id, JobStatus.failed, message=f"{type(error).__name__}: {error}")
 
-    def _cancelled(self, job_id: int) -> bool:
-        return self.store.get_job(job_id).status == JobStatus.cancelled
-
     def _run(self, job_id: int) -> None:
         job = self.store.get_job(job_id)
         if not job.status.active:
@@ -105,7 +102,8 @@ class PrelabelRunner:
         after: int | None = None  # the last image handed to the writer
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="prelabel-write") as writer:
             try:
-                while not self._stop.is_set() and not self._cancelled(job_id):
+                while not self._stop.is_set():
+                    # No images once the job is cancelled, too: then "done" below leaves it cancelled.
                     batch = self.store.prelabel_candidates(job_id, self.batch_size, after=after)
                     if not batch:
                         if writing is not None:
@@ -147,7 +145,8 @@ class PrelabelRunner:
         missing = [image for image in batch if image.id not in cached]
         fresh: dict[int, Prediction | Exception] = {}
         if missing:
-            paths = [self.store.image_file(image.id) for image in missing]
+            files = self.store.image_files([image.id for image in missing])
+            paths = [files[image.id] for image in missing]
             try:
                 answers = self.model.predict_raw(paths, threshold, batch_size=self.batch_size)
                 fresh = dict(zip([image.id for image in missing], answers, strict=True))

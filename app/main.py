@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -29,6 +30,7 @@ from .routes import fit, images, inspect, jobs, projects, system, transfer, user
 
 log = logging.getLogger("rowdetr.server")
 
+GIL_SWITCH_INTERVAL_S = 0.0005
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
 
@@ -61,6 +63,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # freezing, 0.9 ms after.
         gc.collect()
         gc.freeze()
+        # Torch releases the GIL inside each operator and takes it back between them. While another
+        # thread runs Python (a pre-label batch's writes, a request), the model thread waits up to the
+        # switch interval for the GIL after every operator: 5 ms by default, 0.5 ms here. Pre-labeling
+        # went from 68-74 to 79-80 images/s with nothing else changed.
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         runner.start()
         log.info("serving model %s on %s (%s)", model.model_version, store.kind, settings.data_dir)
         try:

@@ -13,6 +13,7 @@ one's workers keep spinning, and every pass then took twice as long as the bare 
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -25,6 +26,7 @@ from annotations.store import Store
 from rowdetr.inference import Prediction, Predictor
 
 T = TypeVar("T")
+log = logging.getLogger("rowdetr.model")
 
 
 def _to_response(prediction: Prediction) -> PredictResponse:
@@ -71,20 +73,27 @@ class ModelService:
     def close(self) -> None:
         self._thread.shutdown(wait=True)
 
-    async def predict_image(self, image_id: int) -> tuple[PredictResponse, bool]:
-        """The prediction of a stored image from the cache, else computed: (response, whether it is new).
+    async def predict_image(self, image_id: int) -> PredictResponse:
+        """The prediction of a stored image: from the cache, else computed and then cached.
 
         Awaited on the event loop, the forward pass on the model's thread: no hop through the web
-        server's thread pool, which cost ~1 ms per hop on this machine. A new prediction is not
-        cached here: the caller caches it once the answer is on its way (`store.put_prediction`), so
-        the labeler does not wait for that write.
+        server's thread pool, which cost ~1 ms per hop on this machine. The cache write is queued on
+        the model's thread behind the forward pass: the labeler does not wait for it, and it never
+        runs beside the next forward pass. Run beside it (in the thread pool), the write's Python
+        work took the GIL and a core from torch and slowed every back-to-back predict by ~7 ms.
         """
-        cached = self.store.get_prediction(image_id, self.model_version)
+        cached, path = self.store.prediction_or_file(image_id, self.model_version)
         if cached is not None:
-            return cached, False
-        path = self.store.image_file(image_id)
+            return cached
         response = await asyncio.wrap_future(self._thread.submit(self._predict_file, path))
-        return response, True
+        self._thread.submit(self._cache, image_id, response)
+        return response
 
     def _predict_file(self, path: Path) -> PredictResponse:
         return _to_response(self.predictor.predict(path.read_bytes(), threshold=MIN_THRESHOLD))
+
+    def _cache(self, image_id: int, response: PredictResponse) -> None:
+        try:
+            self.store.put_prediction(image_id, response)
+        except Exception:  # e.g. the image was deleted meanwhile: the answer was given, only the cache misses
+            log.exception("could not cache the prediction of image %d", image_id)

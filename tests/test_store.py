@@ -327,6 +327,24 @@ def test_predictions_are_cached_per_model_version(store):
         store.put_prediction(99, PredictResponse(model_version="m1", rows=[], elapsed_ms=1.0))
 
 
+def test_predict_looks_up_cache_and_file_together(store):
+    """What a predict request reads before it runs the model: the cached answer of this model version, and the file."""
+    pid = store.create_project(ProjectCreate(name="field")).id
+    first, second = add_images(store, pid, 2)
+    assert store.prediction_or_file(first, "m1") == (None, store.image_file(first))
+    predicted = PredictedRow(u=[0.1, 0.5], v=[-0.8, 0.9], score=0.8, polyline=[[32.0, 43.0], [38.0, 5.0]])
+    store.put_prediction(first, PredictResponse(model_version="m1", rows=[predicted], elapsed_ms=12.0))
+    cached, path = store.prediction_or_file(first, "m1")
+    assert cached.rows == [predicted] and cached.cached and path.read_bytes() == store.image_file(first).read_bytes()
+    assert store.prediction_or_file(first, "m2")[0] is None  # another model's answer is not this one's
+    assert store.prediction_or_file(second, "m1")[0] is None
+    assert store.image_files([second, first]) == {first: store.image_file(first), second: store.image_file(second)}
+    with pytest.raises(NotFound, match="image 99"):
+        store.prediction_or_file(99, "m1")
+    with pytest.raises(NotFound, match="image 99"):
+        store.image_files([first, 99])
+
+
 # ------------------------------------------------------------------------------------------------
 # Jobs
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, BackgroundTasks, HTTPException, status
+from fastapi import APIRouter, HTTPException, status
 from fastapi.responses import FileResponse
 
 from annotations.rows import make_rows
@@ -67,15 +67,10 @@ def release(iid: Id, store: StoreDep, user: LabelerDep) -> None:
 
 
 @router.post("/{iid}/predict", response_model=PredictResponse)
-async def predict(iid: Id, store: StoreDep, model: ModelDep, _: LabelerDep, background: BackgroundTasks,
-            body: PredictRequest | None = None) -> PredictResponse:
+async def predict(iid: Id, model: ModelDep, _: LabelerDep, body: PredictRequest | None = None) -> PredictResponse:
     """The model's rows above `threshold`, cached per image and model_version (cached after answering)."""
-    store.get_image(iid)
     threshold = (body or PredictRequest()).threshold
-    response, fresh = await model.predict_image(iid)
-    if fresh:
-        background.add_task(store.put_prediction, iid, response)
-    return above(response, threshold)
+    return above(await model.predict_image(iid), threshold)
 
 
 @router.get("/{iid}/annotation", response_model=Annotation)
