@@ -513,24 +513,31 @@ class Store:
             return (None if record is None else _prediction(record)), self.files.path(sha256, extension)
 
     def put_prediction(self, iid: int, prediction: PredictResponse) -> None:
-        """Cache a prediction (replacing the one of the same model version)."""
-        self.put_predictions([(iid, prediction)])
+        """Cache a prediction (replacing the one of the same model version); NotFound if there is no such image."""
+        if not self.put_predictions([(iid, prediction)]):
+            raise NotFound(f"image {iid} does not exist")
 
-    def put_predictions(self, items: list[tuple[int, PredictResponse]]) -> None:
-        """Cache many predictions in one transaction (a pre-label batch)."""
+    def put_predictions(self, items: list[tuple[int, PredictResponse]]) -> int:
+        """Cache many predictions in one transaction and one statement; how many were written.
+
+        An image deleted since it was predicted is passed over: a cache write that loses that race is
+        not an error, and it must not cost the other images their entries.
+        """
         insert = sqlite.insert if self.kind == "sqlite" else postgresql.insert
+        now = _now()
         with self._write.begin() as s:
-            for iid, prediction in items:
-                self._image_record(s, iid)
-                values = {"image_id": iid, "model_version": prediction.model_version,
-                          "elapsed_ms": prediction.elapsed_ms, "created_at": _now(),
-                          "rows": [row.model_dump(mode="json") for row in prediction.rows]}
-                statement = insert(PredictionRecord).values(**values)
+            existing = set(s.scalars(select(ImageRecord.id).where(ImageRecord.id.in_([iid for iid, _ in items]))))
+            values = [{"image_id": iid, "model_version": prediction.model_version, "elapsed_ms": prediction.elapsed_ms,
+                       "created_at": now, "rows": [row.model_dump(mode="json") for row in prediction.rows]}
+                      for iid, prediction in items if iid in existing]
+            if values:
+                statement = insert(PredictionRecord.__table__)
                 statement = statement.on_conflict_do_update(
                     index_elements=["image_id", "model_version"],
                     set_={"rows": statement.excluded.rows, "elapsed_ms": statement.excluded.elapsed_ms,
                           "created_at": statement.excluded.created_at})
-                s.execute(statement)
+                s.execute(statement, values)
+        return len(values)
 
     # --------------------------------------------------------------------------------------------
     # Jobs (their state; the thread that runs them is the server's)

@@ -9,7 +9,9 @@ predictor's batch speed. Cancellation is seen between batches (a cancelled job h
 
 from __future__ import annotations
 
+import itertools
 import logging
+import math
 import queue
 import threading
 import uuid
@@ -28,23 +30,39 @@ log = logging.getLogger("rowdetr.jobs")
 EDIT_VERTICES = 8  # vertices a pre-labelled row gets: few enough to drag, enough to follow a curve
 
 
-def vertices_along(polyline: list[list[float]], count: int = EDIT_VERTICES) -> list[list[float]]:
-    """`count` points evenly spaced by arc length along a polyline (both ends included)."""
-    points = np.asarray(polyline, dtype=np.float64)
+def vertices_along(polyline: np.ndarray | list[list[float]], count: int = EDIT_VERTICES) -> list[list[float]]:
+    """`count` points evenly spaced by arc length along a polyline (both ends included), rounded to 0.01 px.
+
+    Plain Python, not numpy: a row's polyline has ~25 points, where numpy's per-call cost made this
+    ~50 µs a row, most of what writing a pre-label batch cost; this takes ~10 µs.
+    """
+    points = polyline.tolist() if isinstance(polyline, np.ndarray) else polyline
     if len(points) <= count:
-        return points.round(2).tolist()
-    steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(steps)])
-    targets = np.linspace(0.0, arc[-1], count)
-    xs = np.interp(targets, arc, points[:, 0])
-    ys = np.interp(targets, arc, points[:, 1])
-    return np.stack([xs, ys], axis=1).round(2).tolist()
+        return [[round(x, 2), round(y, 2)] for x, y in points]
+    arc = [0.0]
+    for (x0, y0), (x1, y1) in itertools.pairwise(points):
+        arc.append(arc[-1] + math.hypot(x1 - x0, y1 - y0))
+    vertices = []
+    segment = 0  # points[segment] -> points[segment + 1] holds the target
+    for k in range(count):
+        target = arc[-1] * k / (count - 1)
+        while segment < len(points) - 2 and arc[segment + 1] < target:
+            segment += 1
+        span = arc[segment + 1] - arc[segment]
+        t = (target - arc[segment]) / span if span > 0 else 0.0
+        (x0, y0), (x1, y1) = points[segment], points[segment + 1]
+        vertices.append([round(x0 + t * (x1 - x0), 2), round(y0 + t * (y1 - y0), 2)])
+    return vertices
 
 
 def model_row(u: list[float], v: list[float], score: float, polyline) -> Row:
-    """One predicted row as a stored row: source model, the model's own curve, a few vertices to edit."""
-    return Row(id=uuid.uuid4().hex[:12], points=vertices_along(polyline), u=list(u), v=list(v),
-               source=RowSource.model, score=round(float(score), 4))
+    """One predicted row as a stored row: source model, the model's own curve, a few vertices to edit.
+
+    Built without validation (`model_construct`): every value is the model's own float, and
+    validating ~10 rows an image was a fifth of a pre-label batch's write time.
+    """
+    return Row.model_construct(id=uuid.uuid4().hex[:12], label="row", points=vertices_along(polyline), u=list(u),
+                               v=list(v), source=RowSource.model, score=round(float(score), 4))
 
 
 def model_rows(prediction: PredictResponse | Prediction, threshold: float) -> list[Row]:

@@ -8,14 +8,22 @@ passes (on a CPU two concurrent passes are slower than two in a row), and it kee
 OpenMP worker team: each further thread that calls torch starts a team of its own while the first
 one's workers keep spinning, and every pass then took twice as long as the bare predictor's
 (measured: 16 ms in the loading thread, 33 ms from a second thread).
+
+New predictions are cached by that thread too, when it has nothing else to do: written beside a
+forward pass (in the web server's thread pool) a cache write took the GIL and a core from torch,
+and written right after each one it delayed the next back-to-back predict by its ~3 ms. So writes
+wait until the model has been idle for `CACHE_IDLE_S`, or until `CACHE_BATCH` are pending, and go to
+the database in one transaction. Until then the pending answers are served from memory.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import queue
+import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -26,6 +34,9 @@ from annotations.store import Store
 from rowdetr.inference import Prediction, Predictor
 
 T = TypeVar("T")
+
+CACHE_IDLE_S = 0.05  # write pending predictions once the model has had nothing to do this long
+CACHE_BATCH = 32  # ... or once this many are pending
 log = logging.getLogger("rowdetr.model")
 
 
@@ -46,8 +57,11 @@ def above(response: PredictResponse, threshold: float) -> PredictResponse:
 class ModelService:
     def __init__(self, checkpoint: Path, store: Store, torch_threads: int | None = None):
         self.store = store
-        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="model")
-        self.predictor: Predictor = self._thread.submit(self._load, checkpoint, torch_threads).result()
+        self._tasks: queue.Queue[tuple[Callable, tuple, Future] | None] = queue.Queue()
+        self._pending: dict[int, PredictResponse] = {}  # image id -> new prediction not yet in the database
+        self._thread = threading.Thread(target=self._serve, name="model", daemon=True)
+        self._thread.start()
+        self.predictor: Predictor = self._submit(self._load, checkpoint, torch_threads).result()
 
     @staticmethod
     def _load(checkpoint: Path, torch_threads: int | None) -> Predictor:
@@ -68,32 +82,64 @@ class ModelService:
 
     def run(self, fn: Callable[..., T], *args: Any) -> T:
         """Run `fn(*args)` on the model's thread (e.g. a predict with intermediates for inspection)."""
-        return self._thread.submit(fn, *args).result()
+        return self._submit(fn, *args).result()
 
     def close(self) -> None:
-        self._thread.shutdown(wait=True)
+        """Finish the queued work, write the pending predictions, stop the thread."""
+        self._tasks.put(None)
+        self._thread.join()
 
     async def predict_image(self, image_id: int) -> PredictResponse:
-        """The prediction of a stored image: from the cache, else computed and then cached.
+        """The prediction of a stored image: from the cache, else computed (and cached later).
 
         Awaited on the event loop, the forward pass on the model's thread: no hop through the web
-        server's thread pool, which cost ~1 ms per hop on this machine. The cache write is queued on
-        the model's thread behind the forward pass: the labeler does not wait for it, and it never
-        runs beside the next forward pass. Run beside it (in the thread pool), the write's Python
-        work took the GIL and a core from torch and slowed every back-to-back predict by ~7 ms.
+        server's thread pool, which cost ~1 ms per hop on this machine.
         """
+        pending = self._pending.get(image_id)
+        if pending is not None:
+            return pending.model_copy(update={"cached": True})
         cached, path = self.store.prediction_or_file(image_id, self.model_version)
         if cached is not None:
             return cached
-        response = await asyncio.wrap_future(self._thread.submit(self._predict_file, path))
-        self._thread.submit(self._cache, image_id, response)
+        return await asyncio.wrap_future(self._submit(self._predict_file, image_id, path))
+
+    def _submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:
+        future: Future[T] = Future()
+        self._tasks.put((fn, args, future))
+        return future
+
+    def _serve(self) -> None:
+        """The model's thread: run tasks in order; write pending predictions when idle or when many."""
+        while True:
+            try:
+                task = self._tasks.get(timeout=CACHE_IDLE_S if self._pending else None)
+            except queue.Empty:
+                self._write_pending()
+                continue
+            if task is None:
+                self._write_pending()
+                return
+            fn, args, future = task
+            if future.set_running_or_notify_cancel():
+                try:
+                    future.set_result(fn(*args))
+                except BaseException as error:  # the caller gets it; the thread goes on
+                    future.set_exception(error)
+            if len(self._pending) >= CACHE_BATCH:
+                self._write_pending()
+
+    def _predict_file(self, image_id: int, path: Path) -> PredictResponse:
+        response = _to_response(self.predictor.predict(path.read_bytes(), threshold=MIN_THRESHOLD))
+        self._pending[image_id] = response
         return response
 
-    def _predict_file(self, path: Path) -> PredictResponse:
-        return _to_response(self.predictor.predict(path.read_bytes(), threshold=MIN_THRESHOLD))
-
-    def _cache(self, image_id: int, response: PredictResponse) -> None:
+    def _write_pending(self) -> None:
+        if not self._pending:
+            return
+        items = list(self._pending.items())
         try:
-            self.store.put_prediction(image_id, response)
-        except Exception:  # e.g. the image was deleted meanwhile: the answer was given, only the cache misses
-            log.exception("could not cache the prediction of image %d", image_id)
+            self.store.put_predictions(items)  # images deleted meanwhile are passed over
+        except Exception:  # the answers were given: only the cache misses them
+            log.exception("could not cache %d predictions", len(items))
+        for image_id, _ in items:
+            self._pending.pop(image_id, None)

@@ -327,6 +327,17 @@ def test_predictions_are_cached_per_model_version(store):
         store.put_prediction(99, PredictResponse(model_version="m1", rows=[], elapsed_ms=1.0))
 
 
+def test_cache_write_passes_over_images_deleted_meanwhile(store):
+    keep = store.create_project(ProjectCreate(name="keep")).id
+    gone = store.create_project(ProjectCreate(name="gone")).id
+    kept, deleted = add_images(store, keep, 1)[0], add_images(store, gone, 1, first_seed=5)[0]
+    store.delete_project(gone)
+    answers = [(iid, PredictResponse(model_version="m1", rows=[], elapsed_ms=float(iid))) for iid in (kept, deleted)]
+    assert store.put_predictions(answers) == 1
+    assert store.get_prediction(kept, "m1").elapsed_ms == float(kept)
+    assert store.get_predictions([kept, deleted], "m1").keys() == {kept}
+
+
 def test_predict_looks_up_cache_and_file_together(store):
     """What a predict request reads before it runs the model: the cached answer of this model version, and the file."""
     pid = store.create_project(ProjectCreate(name="field")).id

@@ -1,0 +1,81 @@
+"""The server's model thread with the shipped demo model: answers first, caches when idle, loses nothing."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from annotations.schemas import ProjectCreate
+from annotations.store import NotFound, Store
+from app import model_service
+from app.model_service import ModelService
+from rowdetr.data.synthetic import generate
+from rowdetr.inference import encode_image
+from rowdetr.weights import default_checkpoint
+
+
+@pytest.fixture
+def store(tmp_path):
+    store = Store(f"sqlite:///{tmp_path / 'rowdetr.db'}", tmp_path / "images")
+    yield store
+    store.close()
+
+
+def add_field_images(store: Store, name: str, count: int) -> list[int]:
+    pid = store.create_project(ProjectCreate(name=name)).id
+    return [store.add_image(pid, f"{i}.jpg", encode_image(generate("mixed", i, (320, 192)).image, ".jpg")).id
+            for i in range(count)]
+
+
+def test_new_predictions_are_answered_then_cached(store, monkeypatch):
+    monkeypatch.setattr(model_service, "CACHE_IDLE_S", 3600.0)  # only a full batch or close() writes
+    monkeypatch.setattr(model_service, "CACHE_BATCH", 3)
+    ids = add_field_images(store, "field", 4)
+    model = ModelService(default_checkpoint(), store, torch_threads=1)
+    try:
+        first = asyncio.run(model.predict_image(ids[0]))
+        assert not first.cached and first.rows
+        again = asyncio.run(model.predict_image(ids[0]))  # pending: from memory, not a second forward pass
+        assert again.cached and again.rows == first.rows and again.elapsed_ms == first.elapsed_ms
+        assert store.get_prediction(ids[0], model.model_version) is None  # not written yet
+        for iid in ids[1:3]:
+            asyncio.run(model.predict_image(iid))
+        model.run(lambda: None)  # the model thread has passed the third answer: the batch is written
+        assert store.get_predictions(ids[:3], model.model_version).keys() == set(ids[:3])
+        fourth = asyncio.run(model.predict_image(ids[3]))
+    finally:
+        model.close()
+    stored = store.get_prediction(ids[3], model.model_version)  # close() writes what is pending
+    assert stored.rows == fourth.rows and stored.cached
+
+
+def test_an_idle_model_writes_its_pending_predictions(store, monkeypatch):
+    monkeypatch.setattr(model_service, "CACHE_IDLE_S", 0.01)
+    iid = add_field_images(store, "field", 1)[0]
+    model = ModelService(default_checkpoint(), store, torch_threads=1)
+    try:
+        answer = asyncio.run(model.predict_image(iid))
+        for _ in range(200):
+            if store.get_prediction(iid, model.model_version) is not None:
+                break
+            asyncio.run(asyncio.sleep(0.01))
+        assert store.get_prediction(iid, model.model_version).rows == answer.rows
+    finally:
+        model.close()
+
+
+def test_a_deleted_image_does_not_cost_the_others_their_cache(store, monkeypatch):
+    monkeypatch.setattr(model_service, "CACHE_IDLE_S", 3600.0)
+    kept = add_field_images(store, "keep", 1)[0]
+    gone = add_field_images(store, "gone", 1)[0]
+    model = ModelService(default_checkpoint(), store, torch_threads=1)
+    try:
+        asyncio.run(model.predict_image(kept))
+        asyncio.run(model.predict_image(gone))
+        store.delete_project(store.get_image(gone).project_id)
+    finally:
+        model.close()
+    assert store.get_prediction(kept, model.model_version) is not None
+    with pytest.raises(NotFound):
+        store.get_image(gone)
