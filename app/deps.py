@@ -47,19 +47,21 @@ class TokenCache:
         return user
 
 
-def get_store(request: Request) -> Store:
+# The getters are async on purpose: FastAPI runs a plain `def` dependency in its thread pool, a hop of
+# ~0.3 ms on this machine for what is an attribute read.
+async def get_store(request: Request) -> Store:
     return request.app.state.store
 
 
-def get_model(request: Request) -> ModelService:
+async def get_model(request: Request) -> ModelService:
     return request.app.state.model
 
 
-def get_runner(request: Request) -> PrelabelRunner:
+async def get_runner(request: Request) -> PrelabelRunner:
     return request.app.state.runner
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 

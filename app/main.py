@@ -83,7 +83,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          description="Model-assisted crop-row labeling: projects, images, annotations with "
                                      "revisions, pre-label jobs, export and import.")
     install_error_handlers(app)
-    for module in (system, users, projects, images, fit, jobs, transfer, inspect):
+    # Routes are matched in order, one regular expression after another: the ones a labeler's
+    # browser calls many times a second (a fit per dragged frame, the image's own routes) go first.
+    for module in (fit, images, system, projects, jobs, users, transfer, inspect):
         app.include_router(module.router)
 
     if STATIC_DIR.is_dir():

@@ -75,10 +75,18 @@ def _validate(points_px: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 def _unique_points(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distinct points in a canonical (lexicographic) order, and each input's index among them."""
-    keys = np.round(normalized / DUPLICATE_TOLERANCE) * DUPLICATE_TOLERANCE
-    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-    return normalized[first], inverse.reshape(-1)
+    """Distinct points in a canonical (lexicographic) order, and each input's index among them.
+
+    The rounded (u, v) pairs are sorted by u, then v (`np.lexsort`), rather than by `np.unique(axis=0)`,
+    which views each row as one opaque value and took ~35 µs for 20 points, a sixth of a fit.
+    """
+    keys = np.round(normalized / DUPLICATE_TOLERANCE)
+    order = np.lexsort((keys[:, 1], keys[:, 0]))
+    sorted_keys = keys[order]
+    starts = np.concatenate([[True], np.any(sorted_keys[1:] != sorted_keys[:-1], axis=1)])
+    inverse = np.empty(len(keys), dtype=np.int64)
+    inverse[order] = np.cumsum(starts) - 1
+    return normalized[order[starts]], inverse
 
 
 def _path_length(points: np.ndarray) -> float:

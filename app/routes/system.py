@@ -18,8 +18,10 @@ class LoginRequest(StrictModel):
 
 
 @router.get("/api/health", response_model=Health, tags=["system"])
-def health(store: StoreDep, model: ModelDep) -> Health:
-    """The only route open without a token: for load balancers and for checking which model runs."""
+async def health(store: StoreDep, model: ModelDep) -> Health:
+    """The only route open without a token: for load balancers and for checking which model runs.
+
+    Async: it reads nothing from the database, so it need not wait for a thread-pool worker."""
     return Health(status="ok", model_version=model.model_version, database=store.kind)
 
 
