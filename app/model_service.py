@@ -12,7 +12,7 @@ one's workers keep spinning, and every pass then took twice as long as the bare 
 New predictions are cached by that thread too, when it has nothing else to do: written beside a
 forward pass (in the web server's thread pool) a cache write took the GIL and a core from torch,
 and written right after each one it delayed the next back-to-back predict by its ~3 ms. So writes
-wait until the model has been idle for `CACHE_IDLE_S`, or until `CACHE_BATCH` are pending, and go to
+wait until the model has been idle for `CACHE_IDLE_S`, or until `CACHE_BATCH` (256) are pending, and go to
 the database in one transaction. Until then the pending answers are served from memory.
 """
 
@@ -36,7 +36,7 @@ from rowdetr.inference import Prediction, Predictor
 T = TypeVar("T")
 
 CACHE_IDLE_S = 0.05  # write pending predictions once the model has had nothing to do this long
-CACHE_BATCH = 32  # ... or once this many are pending
+CACHE_BATCH = 256  # ... or once this many are pending (flushing 32 at a time cost back-to-back predicts ~3 ms)
 log = logging.getLogger("rowdetr.model")
 
 
