@@ -22,9 +22,9 @@ OPENMP_SPIN_COUNT = "20000"
 
 
 def tune_openmp() -> None:
-    """Set the OpenMP spin count for the server; it has to happen before torch (and libgomp) load."""
+    """Set the OpenMP spin count for the server; libgomp reads it once, when torch loads."""
     if "torch" in sys.modules:
-        raise RuntimeError("tune_openmp() must run before torch is imported")
+        print("warning: torch is already loaded, GOMP_SPINCOUNT cannot be set for the server", file=sys.stderr)
     os.environ.setdefault("GOMP_SPINCOUNT", OPENMP_SPIN_COUNT)
 
 

@@ -95,12 +95,12 @@ class ModelService:
         Awaited on the event loop, the forward pass on the model's thread: no hop through the web
         server's thread pool, which cost ~1 ms per hop on this machine.
         """
+        cached, path = self.store.prediction_or_file(image_id, self.model_version)  # NotFound for a deleted image
+        if cached is not None:
+            return cached
         pending = self._pending.get(image_id)
         if pending is not None:
             return pending.model_copy(update={"cached": True})
-        cached, path = self.store.prediction_or_file(image_id, self.model_version)
-        if cached is not None:
-            return cached
         return await asyncio.wrap_future(self._submit(self._predict_file, image_id, path))
 
     def _submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:

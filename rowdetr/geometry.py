@@ -83,7 +83,8 @@ def _unique_points(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     keys = np.round(normalized / DUPLICATE_TOLERANCE)
     order = np.lexsort((keys[:, 1], keys[:, 0]))
     sorted_keys = keys[order]
-    starts = np.concatenate([[True], np.any(sorted_keys[1:] != sorted_keys[:-1], axis=1)])
+    starts = np.ones(len(keys), dtype=bool)  # where a new distinct point begins in sorted order
+    starts[1:] = np.any(sorted_keys[1:] != sorted_keys[:-1], axis=1)
     inverse = np.empty(len(keys), dtype=np.int64)
     inverse[order] = np.cumsum(starts) - 1
     return normalized[order[starts]], inverse

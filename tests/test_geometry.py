@@ -213,3 +213,8 @@ def test_polyline_crossings_count_a_shared_vertex_once_and_find_both_arms():
     np.testing.assert_allclose(np.sort(xs[0][np.isfinite(xs[0])]), [5, 15])
     assert np.sum(np.isfinite(xs[1])) == 1 and xs[1][0] == 10
     assert np.sum(np.isfinite(xs[2])) == 0
+
+
+def test_no_points_is_a_clear_error_too():
+    with pytest.raises(RowGeometryError, match="at least 3 distinct points, got 0"):
+        fit_row(np.zeros((0, 2)), W, H)

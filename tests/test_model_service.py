@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import pytest
 
@@ -59,7 +60,7 @@ def test_an_idle_model_writes_its_pending_predictions(store, monkeypatch):
         for _ in range(200):
             if store.get_prediction(iid, model.model_version) is not None:
                 break
-            asyncio.run(asyncio.sleep(0.01))
+            time.sleep(0.01)
         assert store.get_prediction(iid, model.model_version).rows == answer.rows
     finally:
         model.close()
@@ -74,6 +75,8 @@ def test_a_deleted_image_does_not_cost_the_others_their_cache(store, monkeypatch
         asyncio.run(model.predict_image(kept))
         asyncio.run(model.predict_image(gone))
         store.delete_project(store.get_image(gone).project_id)
+        with pytest.raises(NotFound):  # its pending answer is not served for an image that is gone
+            asyncio.run(model.predict_image(gone))
     finally:
         model.close()
     assert store.get_prediction(kept, model.model_version) is not None
