@@ -52,7 +52,9 @@ def _check_points(points: Sequence[Sequence[float]], width: int, height: int) ->
         if len(point) != 2:
             raise RowError(f"point {i} must be [x, y], got {list(point)!r}")
         x, y = point
-        if not all(isinstance(c, numbers.Real) and not isinstance(c, bool | np.bool_) for c in (x, y)):
+        # Floats (what JSON and the API's schema give) pass at once; the ABC check is ~10x slower.
+        if not (type(x) is float and type(y) is float) and not all(
+                isinstance(c, numbers.Real) and not isinstance(c, bool | np.bool_) for c in (x, y)):
             raise RowError(f"point {i} must be two numbers, got {list(point)!r}")
         if not (math.isfinite(x) and math.isfinite(y)):
             raise RowError(f"point {i} is not finite: [{x!r}, {y!r}]")

@@ -8,7 +8,7 @@ reviewer may, a reviewer what a labeler may.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Request, status
@@ -73,8 +73,8 @@ def request_token(request: Request) -> str | None:
     return request.cookies.get(TOKEN_COOKIE) or None
 
 
-async def current_user(request: Request) -> User:
-    """Runs on the event loop (no thread hop): a cached lookup is a dict access."""
+def current_user(request: Request) -> User:
+    """The request's user, or 401. Called on the event loop (no thread hop): a cached lookup is a dict access."""
     token = request_token(request)
     if token is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "authentication required: send 'Authorization: "
@@ -85,10 +85,13 @@ async def current_user(request: Request) -> User:
     return user
 
 
-def require(role: Role) -> Callable[[User], User]:
+def require(role: Role) -> Callable[[Request], Awaitable[User]]:
     """A dependency that lets through users of `role` or above, and answers 403 to the others."""
 
-    async def check(user: Annotated[User, Depends(current_user)]) -> User:
+    async def check(request: Request) -> User:
+        # current_user is called, not a sub-dependency: each level of dependencies costs ~50 µs of FastAPI's
+        # solving, on every request (a fit per dragged frame).
+        user = current_user(request)
         if user.role.rank < role.rank:
             raise HTTPException(status.HTTP_403_FORBIDDEN, f"this needs the {role.value} role; "
                                 f"{user.name} is a {user.role.value}")

@@ -104,13 +104,11 @@ def _greedy_path(points: np.ndarray) -> np.ndarray:
     distances = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
     start = int(np.unravel_index(np.argmax(distances), distances.shape)[0])
     order = [start]
-    visited = np.zeros(n, dtype=bool)
-    visited[start] = True
+    distances[:, start] = np.inf  # a visited point is never the nearest again (no mask rebuilt per step)
     for _ in range(n - 1):
-        row = np.where(visited, np.inf, distances[order[-1]])
-        nxt = int(np.argmin(row))
+        nxt = int(np.argmin(distances[order[-1]]))
         order.append(nxt)
-        visited[nxt] = True
+        distances[:, nxt] = np.inf
     return np.asarray(order)
 
 
