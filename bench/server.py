@@ -1,6 +1,6 @@
 """Server benchmark: latency under concurrent clients, pre-labeling throughput, resident memory.
 
-    .venv/bin/python bench/server.py [--clients 1,4,16] [--requests 200] [--images 32] [--rounds 3]
+    .venv/bin/python bench/server.py [--clients 1,4,16] [--seconds 3] [--images 32] [--rounds 3]
 
 Starts a real `rowdetr serve` (demo model, SQLite, 127.0.0.1) in a child process and drives it with
 N clients on loopback (`bench/loadgen.py`: coroutines on one event loop, one keep-alive connection
@@ -131,8 +131,8 @@ async def latency_rounds(live: LiveServer, args, client_counts: list[int], proje
 async def one_client_count(live: LiveServer, args, clients: int, ids: list[int]) -> list[Latency]:
     fit_body = json.dumps({"points": [[100.0 + 3 * i, 380.0 - 19 * i] for i in range(20)],
                            "width": 640, "height": 384}).encode()
-    per_client = max(1, args.requests // clients)
-    slow_per_client = max(1, per_client // 4)  # cached predicts and saves: fewer, paced slower
+    per_client = max(1, round(args.seconds * args.fit_hz))  # every client sends for the same time
+    slow_per_client = max(1, round(args.seconds * args.open_hz))  # cached predicts and saves, paced slower
     fit_interval, open_interval = 1000 / args.fit_hz, 1000 / args.open_hz
 
     async def health(c: Connection, index: int) -> list[float]:
@@ -206,7 +206,8 @@ async def jobs_versus_bare(live: LiveServer, predictor: Predictor, projects: lis
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--clients", default="1,4,16")
-    parser.add_argument("--requests", type=int, default=200, help="requests per client count (fit, save, cached)")
+    parser.add_argument("--seconds", type=float, default=3.0,
+                        help="how long each paced client sends (16 clients x 3 s x 20 Hz = 960 fits: a steady p99)")
     parser.add_argument("--images", type=int, default=32, help="images per uncached-predict round")
     parser.add_argument("--job-images", type=int, default=96, help="images in each pre-label job's project")
     parser.add_argument("--rounds", type=int, default=3, help="alternating server / bare predictor rounds")
