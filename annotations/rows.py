@@ -13,7 +13,6 @@ file all give the same curve for the same points. The rules here are stricter th
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import numbers
 import uuid
@@ -22,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from annotations.schemas import MAX_ROWS_PER_IMAGE, FitResponse, Row, RowInput
-from rowdetr.geometry import DEFAULT_DEGREE, RowFit, RowGeometryError, _unique_points, fit_row
+from rowdetr.geometry import DEFAULT_DEGREE, RowFit, RowGeometryError, fit_row
 
 ID_LENGTH = 12  # hex digits of a new row id: short enough to read, 48 bits against collisions in one image
 
@@ -72,20 +71,10 @@ def fit_points(points: list[list[float]], width: int, height: int, degree: int =
     if isinstance(degree, bool) or not isinstance(degree, int | np.integer) or degree < 1:
         raise RowError(f"degree must be an integer >= 1, got {degree!r}")
     _check_size(width, height)
-    array = _check_points(points, width, height)
-    # The same notion of "distinct" as fit_row's (its tolerance, on normalized coordinates).
-    distinct = len(_unique_points(array / np.array([width, height], dtype=np.float64))[0]) if len(array) else 0
-    if distinct < 2:
-        raise RowError(f"needs at least 2 distinct points, got {distinct}")
-    fitted_degree = min(int(degree), distinct - 1)
     try:
-        fit = fit_row(array, int(width), int(height), fitted_degree)
+        return fit_row(_check_points(points, width, height), int(width), int(height), int(degree), lower_degree=True)
     except RowGeometryError as error:
         raise RowError(str(error)) from error
-    if fitted_degree < degree:
-        padding = np.zeros((2, int(degree) - fitted_degree), dtype=np.float64)
-        fit = dataclasses.replace(fit, coeffs=np.concatenate([padding, fit.coeffs], axis=1))
-    return fit
 
 
 def fit_response(fit: RowFit) -> FitResponse:

@@ -18,6 +18,7 @@ Only numpy is imported here: the server and the metrics use this module without 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,8 @@ DEFAULT_DEGREE = 2
 OUTSIDE_MARGIN = 0.25
 # Points closer than this (normalized units) are the same point: a double click, not a vertex.
 DUPLICATE_TOLERANCE = 1e-9
+# λ at which a curve is evaluated before it is re-sampled at equal arc length.
+_DENSE_LAMBDAS = np.linspace(0.0, 1.0, 512)
 # Two roots in λ closer than this are one tangent touch of the image row.
 ROOT_MERGE_TOLERANCE = 1e-5
 
@@ -45,8 +48,8 @@ def polyval(coeffs: np.ndarray, lam: np.ndarray) -> np.ndarray:
     coeffs = np.asarray(coeffs, dtype=np.float64)
     lam = np.asarray(lam, dtype=np.float64)
     result = np.zeros(coeffs.shape[:-1] + lam.shape)
-    for c in np.moveaxis(coeffs, -1, 0):
-        result = result * lam + c[..., None]
+    for power in range(coeffs.shape[-1]):  # Horner's rule
+        result = result * lam + coeffs[..., power, None]
     return result
 
 
@@ -74,42 +77,73 @@ def _validate(points_px: np.ndarray, width: int, height: int) -> np.ndarray:
     return normalized
 
 
-def _unique_points(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distinct points in a canonical (lexicographic) order, and each input's index among them.
+def _distinct_points(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct points in the order they first appear, each input's index among them, and the input
+    index where each distinct point first appears.
 
-    The rounded (u, v) pairs are sorted by u, then v (`np.lexsort`), rather than by `np.unique(axis=0)`,
-    which views each row as one opaque value and took ~35 µs for 20 points, a sixth of a fit.
+    Points whose coordinates round to the same multiple of DUPLICATE_TOLERANCE are one point (a double
+    click). A dict over the rounded pairs: a row has tens of points, where numpy's sorting-based
+    distinct search costs more in calls than the work itself.
     """
-    keys = np.round(normalized / DUPLICATE_TOLERANCE)
-    order = np.lexsort((keys[:, 1], keys[:, 0]))
-    sorted_keys = keys[order]
-    starts = np.ones(len(keys), dtype=bool)  # where a new distinct point begins in sorted order
-    starts[1:] = np.any(sorted_keys[1:] != sorted_keys[:-1], axis=1)
-    inverse = np.empty(len(keys), dtype=np.int64)
-    inverse[order] = np.cumsum(starts) - 1
-    return normalized[order[starts]], inverse
+    keys = np.round(normalized / DUPLICATE_TOLERANCE).tolist()
+    index_of: dict[tuple[float, float], int] = {}
+    first_seen: list[int] = []
+    input_to_point: list[int] = []
+    for i, (u, v) in enumerate(keys):
+        index = index_of.setdefault((u, v), len(first_seen))
+        if index == len(first_seen):
+            first_seen.append(i)
+        input_to_point.append(index)
+    first = np.asarray(first_seen, dtype=np.int64)
+    return normalized[first], np.asarray(input_to_point, dtype=np.int64), first
 
 
 def _path_length(points: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
-def _greedy_path(points: np.ndarray) -> np.ndarray:
-    """Order points into a path by nearest neighbours, starting at one end of the diameter.
+def _pairwise_distances(points: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.sum(np.square(points[:, None, :] - points[None, :, :]), axis=-1))
+
+
+def _greedy_path(distances: np.ndarray) -> tuple[list[int], float]:
+    """Order points into a path by nearest neighbours, starting at one end of the diameter; its length.
 
     For points along a row the two points farthest apart are its ends; walking to the nearest
-    unvisited point from there recovers the row's order. Deterministic for a given point set.
+    unvisited point from there recovers the row's order. Deterministic for a given point set: ties
+    go to the lower index. The walk is plain Python over the distance matrix's rows: per step a
+    numpy argmin costs more in call overhead than scanning a row of tens of numbers.
     """
-    n = len(points)
-    distances = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
-    start = int(np.unravel_index(np.argmax(distances), distances.shape)[0])
-    order = [start]
-    distances[:, start] = np.inf  # a visited point is never the nearest again (no mask rebuilt per step)
-    for _ in range(n - 1):
-        nxt = int(np.argmin(distances[order[-1]]))
-        order.append(nxt)
-        distances[:, nxt] = np.inf
-    return np.asarray(order)
+    n = len(distances)
+    start = int(np.argmax(distances)) // n
+    rows = distances.tolist()
+    remaining = [i for i in range(n) if i != start]  # ascending, so min() breaks ties to the lower index
+    order, length = [start], 0.0
+    while remaining:
+        row = rows[order[-1]]
+        nearest = min(remaining, key=row.__getitem__)
+        remaining.remove(nearest)
+        order.append(nearest)
+        length += row[nearest]
+    return order, length
+
+
+def _order_and_steps(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`order_along_row`'s order, and the distance between consecutive points in that order."""
+    n = len(normalized)
+    distances = _pairwise_distances(normalized)
+    given = np.arange(n)
+    given_steps = distances[given[:-1], given[1:]]
+    greedy, greedy_length = _greedy_path(distances)
+    if float(np.sum(given_steps)) <= greedy_length * (1 + 1e-9):
+        order, steps = given, given_steps
+    else:
+        order = np.asarray(greedy)
+        steps = distances[order[:-1], order[1:]]
+    first, last = normalized[order[0]], normalized[order[-1]]
+    if (last[1], -last[0]) > (first[1], -first[0]):
+        order, steps = order[::-1], steps[::-1]
+    return order, steps
 
 
 def order_along_row(normalized: np.ndarray) -> np.ndarray:
@@ -119,22 +153,21 @@ def order_along_row(normalized: np.ndarray) -> np.ndarray:
     labeler's polyline, however it bends); a shuffled set of points is put in path order.
     The result is oriented so that the first point has the larger v (ties: smaller u).
     """
-    given = np.arange(len(normalized))
-    greedy = _greedy_path(normalized)
-    order = given if _path_length(normalized) <= _path_length(normalized[greedy]) * (1 + 1e-9) else greedy
-    first, last = normalized[order[0]], normalized[order[-1]]
-    if (last[1], -last[0]) > (first[1], -first[0]):
-        order = order[::-1]
-    return order
+    return _order_and_steps(np.asarray(normalized, dtype=np.float64))[0]
+
+
+def _lambdas_from_steps(steps: np.ndarray) -> np.ndarray:
+    total = float(np.sum(steps))
+    if total <= 0:
+        raise RowGeometryError("the row has zero length")
+    lambdas = np.zeros(len(steps) + 1)
+    np.cumsum(steps, out=lambdas[1:])
+    return lambdas / total
 
 
 def chord_lambdas(ordered: np.ndarray) -> np.ndarray:
     """Normalized cumulative chord length of ordered points: 0 at the first, 1 at the last."""
-    steps = np.linalg.norm(np.diff(ordered, axis=0), axis=1)
-    total = float(np.sum(steps))
-    if total <= 0:
-        raise RowGeometryError("the row has zero length")
-    return np.concatenate([[0.0], np.cumsum(steps) / total])
+    return _lambdas_from_steps(np.linalg.norm(np.diff(ordered, axis=0), axis=1))
 
 
 def vandermonde(lam: np.ndarray, degree: int) -> np.ndarray:
@@ -178,12 +211,14 @@ class RowCurve:
         The curve is sampled densely in λ, then re-sampled at equal arc length in pixels, so a
         curve whose speed varies along λ still gets evenly spaced vertices.
         """
-        dense = self.sample_px(512)
-        steps = np.linalg.norm(np.diff(dense, axis=0), axis=1)
-        arc = np.concatenate([[0.0], np.cumsum(steps)])
-        count = int(np.clip(np.ceil(arc[-1] / max(step_px, 1e-6)) + 1, 2, max_points))
-        targets = np.linspace(0.0, arc[-1], count)
-        return np.column_stack([np.interp(targets, arc, dense[:, 0]), np.interp(targets, arc, dense[:, 1])])
+        dense = polyval(self.coeffs, _DENSE_LAMBDAS) * self.scale[:, None]  # (2, n): x row, y row
+        arc = np.zeros(len(_DENSE_LAMBDAS))
+        np.cumsum(np.sqrt(np.sum(np.square(np.diff(dense, axis=1)), axis=0)), out=arc[1:])
+        length = float(arc[-1])
+        count = min(max(math.ceil(length / max(step_px, 1e-6)) + 1, 2), max_points)
+        targets = np.arange(count) * (length / (count - 1))  # np.linspace(0, length, count), fewer calls
+        targets[-1] = length
+        return np.column_stack([np.interp(targets, arc, dense[0]), np.interp(targets, arc, dense[1])])
 
     def lambdas_at_y(self, ys_px: np.ndarray) -> np.ndarray:
         """Every λ ∈ [0, 1] where V(λ) = y / H, for each y: (m, k), NaN where there is none.
@@ -260,41 +295,40 @@ def solve_polynomial_in_unit_interval(coeffs: np.ndarray, targets: np.ndarray) -
     return roots
 
 
-def fit_row(points_px: np.ndarray, width: int, height: int, degree: int = DEFAULT_DEGREE) -> RowFit:
+def fit_row(points_px: np.ndarray, width: int, height: int, degree: int = DEFAULT_DEGREE, *,
+            lower_degree: bool = False) -> RowFit:
     """Fit U(λ), V(λ) of `degree` to a row's pixel points by least squares.
 
     Raises `RowGeometryError` for input that cannot describe a row: non-finite numbers, points
-    far outside the image, fewer than degree + 1 distinct points, zero length.
+    far outside the image, fewer than degree + 1 distinct points, zero length. With `lower_degree`,
+    two distinct points are enough: fewer than degree + 1 are fitted with the highest degree they
+    allow and the coefficients get zero leading terms, so they still have degree + 1 columns (a
+    labeler's two-click straight row is a valid degree-2 row).
     """
-    if not isinstance(degree, int | np.integer) or degree < 1:
+    if isinstance(degree, bool) or not isinstance(degree, int | np.integer) or degree < 1:
         raise RowGeometryError(f"degree must be an integer >= 1, got {degree!r}")
     normalized = _validate(points_px, width, height)
-    distinct, inverse = _unique_points(normalized)
-    if len(distinct) < degree + 1:
-        raise RowGeometryError(
-            f"a degree-{degree} row needs at least {degree + 1} distinct points, got {len(distinct)}"
-        )
     # Work on distinct points in the order they first appear, so a labeler's order is kept.
-    first_seen = np.unique(inverse, return_index=True)[1]
-    appearance = np.argsort(first_seen)  # distinct index, in order of first appearance
-    points = distinct[appearance]
-    input_to_point = np.argsort(appearance)[inverse]
-    order = order_along_row(points)
-    lam_ordered = chord_lambdas(points[order])
+    points, input_to_point, first_seen = _distinct_points(normalized)
+    fitted_degree = min(int(degree), len(points) - 1) if lower_degree else int(degree)
+    if lower_degree and len(points) < 2:
+        raise RowGeometryError(f"needs at least 2 distinct points, got {len(points)}")
+    if len(points) < fitted_degree + 1:
+        raise RowGeometryError(
+            f"a degree-{degree} row needs at least {degree + 1} distinct points, got {len(points)}"
+        )
+    order, steps = _order_and_steps(points)
+    lam_ordered = _lambdas_from_steps(steps)
     lam_of_point = np.empty(len(points))
     lam_of_point[order] = lam_ordered
-    design = vandermonde(lam_ordered, degree)
-    coeffs, *_ = np.linalg.lstsq(design, points[order], rcond=None)  # (k+1, 2)
-    coeffs = coeffs.T.copy()  # (2, k+1)
+    design = vandermonde(lam_ordered, fitted_degree)
+    coeffs = np.zeros((2, int(degree) + 1))
+    coeffs[:, int(degree) - fitted_degree:] = np.linalg.lstsq(design, points[order], rcond=None)[0].T
     lambdas = lam_of_point[input_to_point]
-    fitted = polyval(coeffs, lambdas).T
-    scale = np.array([width, height], dtype=np.float64)
-    residual_px = (fitted - normalized) * scale
-    rms = float(np.sqrt(np.mean(np.sum(residual_px**2, axis=1))))
-    input_order = first_seen[appearance][order]
-    return RowFit(
-        coeffs=coeffs, width=int(width), height=int(height), lambdas=lambdas, rms_px=rms, order=input_order
-    )
+    residual_px = (polyval(coeffs, lambdas).T - normalized) * np.array([width, height], dtype=np.float64)
+    rms = math.sqrt(float(np.mean(np.sum(np.square(residual_px), axis=1))))
+    return RowFit(coeffs=coeffs, width=int(width), height=int(height), lambdas=lambdas, rms_px=rms,
+                  order=first_seen[order])
 
 
 def curve_from_coeffs(coeffs: np.ndarray, width: int, height: int) -> RowCurve:

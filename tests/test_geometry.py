@@ -218,3 +218,27 @@ def test_polyline_crossings_count_a_shared_vertex_once_and_find_both_arms():
 def test_no_points_is_a_clear_error_too():
     with pytest.raises(RowGeometryError, match="at least 3 distinct points, got 0"):
         fit_row(np.zeros((0, 2)), W, H)
+
+
+def test_lower_degree_fits_what_few_points_allow_and_pads_the_coefficients():
+    straight = fit_row(np.array([[100.0, 380.0], [300.0, 20.0], [100.0, 380.0]]), W, H, degree=3, lower_degree=True)
+    assert straight.coeffs.shape == (2, 4)
+    np.testing.assert_array_equal(straight.coeffs[:, :2], 0.0)  # a line: no squared or cubed term
+    np.testing.assert_allclose(straight.coeffs[:, 2:], [[200 / W, 100 / W], [-360 / H, 380 / H]], atol=1e-12)
+    assert straight.lambdas.tolist() == [0.0, 1.0, 0.0] and straight.rms_px < 1e-9
+    with pytest.raises(RowGeometryError, match="needs at least 2 distinct points, got 1"):
+        fit_row(np.array([[5.0, 5.0], [5.0, 5.0]]), W, H, lower_degree=True)
+
+
+def test_a_shuffled_curve_is_put_back_in_order_along_the_row():
+    lam = np.linspace(0, 1, 25)
+    curve = np.column_stack([320 + 200 * np.sin(2.5 * lam), 380 - 360 * lam])  # bends sideways
+    shuffled = np.random.default_rng(3).permutation(len(lam))
+    fit = fit_row(curve[shuffled], W, H)
+    np.testing.assert_array_equal(shuffled[fit.order], np.arange(len(lam)))  # camera end first, in row order
+    np.testing.assert_allclose(fit.lambdas, chord_lambda(curve)[shuffled], atol=1e-12)
+
+
+def chord_lambda(points_px: np.ndarray) -> np.ndarray:
+    steps = np.linalg.norm(np.diff(points_px / [W, H], axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(steps)]) / steps.sum()
