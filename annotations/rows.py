@@ -78,8 +78,12 @@ def fit_points(points: list[list[float]], width: int, height: int, degree: int =
 
 
 def fit_response(fit: RowFit) -> FitResponse:
-    """What /api/fit returns: the curve, each point's λ, the curve drawn in pixels and how well it fits."""
-    return FitResponse(
+    """What /api/fit returns: the curve, each point's λ, the curve drawn in pixels and how well it fits.
+
+    Built unvalidated (`model_construct`): every value is a float numpy just made, and validating the
+    ~200 numbers again was a tenth of a fit.
+    """
+    return FitResponse.model_construct(
         u=fit.coeffs[0].tolist(),
         v=fit.coeffs[1].tolist(),
         lambdas=fit.lambdas.tolist(),

@@ -24,6 +24,7 @@ from .bootstrap import ensure_admin, seed_demo_project
 from .config import Settings
 from .deps import TokenCache
 from .errors import install_error_handlers
+from .fast_fit import FastFit
 from .jobs import PrelabelRunner
 from .model_service import ModelService
 from .routes import fit, images, inspect, jobs, projects, system, transfer, users
@@ -83,6 +84,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          description="Model-assisted crop-row labeling: projects, images, annotations with "
                                      "revisions, pre-label jobs, export and import.")
     install_error_handlers(app)
+    app.add_middleware(FastFit)  # a successful /api/fit skips the layers below it (app/fast_fit.py)
     # Routes are matched in order, one regular expression after another: the ones a labeler's
     # browser calls many times a second (a fit per dragged frame, the image's own routes) go first.
     for module in (fit, images, system, projects, jobs, users, transfer, inspect):

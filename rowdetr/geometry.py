@@ -18,6 +18,7 @@ Only numpy is imported here: the server and the metrics use this module without 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -64,12 +65,12 @@ def _validate(points_px: np.ndarray, width: int, height: int) -> np.ndarray:
         raise RowGeometryError(f"points must be numbers: {error}") from error
     if points.ndim != 2 or points.shape[1] != 2:
         raise RowGeometryError(f"points must have shape (n, 2), got {points.shape}")
-    if not np.all(np.isfinite(points)):
-        raise RowGeometryError("points contain NaN or infinite coordinates")
     normalized = points / np.array([width, height], dtype=np.float64)
-    outside = np.any((normalized < -OUTSIDE_MARGIN) | (normalized > 1 + OUTSIDE_MARGIN), axis=1)
-    if np.any(outside):
-        first = int(np.argmax(outside))
+    near = (normalized >= -OUTSIDE_MARGIN) & (normalized <= 1 + OUTSIDE_MARGIN)  # False for NaN too
+    if not near.all():
+        if not np.isfinite(points).all():
+            raise RowGeometryError("points contain NaN or infinite coordinates")
+        first = int(np.argmin(near.all(axis=1)))
         raise RowGeometryError(
             f"point {first} ({points[first, 0]:g}, {points[first, 1]:g}) lies far outside the "
             f"{width}x{height} image"
@@ -85,7 +86,10 @@ def _distinct_points(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     click). A dict over the rounded pairs: a row has tens of points, where numpy's sorting-based
     distinct search costs more in calls than the work itself.
     """
-    keys = np.round(normalized / DUPLICATE_TOLERANCE).tolist()
+    keys = (normalized / DUPLICATE_TOLERANCE).round().tolist()
+    if len(set(map(tuple, keys))) == len(keys):  # the usual case: no point given twice
+        every = np.arange(len(keys))
+        return normalized, every, every
     index_of: dict[tuple[float, float], int] = {}
     first_seen: list[int] = []
     input_to_point: list[int] = []
@@ -103,45 +107,44 @@ def _path_length(points: np.ndarray) -> float:
 
 
 def _pairwise_distances(points: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.sum(np.square(points[:, None, :] - points[None, :, :]), axis=-1))
+    du = points[:, 0, None] - points[:, 0]  # per coordinate: summing an axis of length 2 is slow in numpy
+    dv = points[:, 1, None] - points[:, 1]
+    return np.sqrt(du * du + dv * dv)
 
 
-def _greedy_path(distances: np.ndarray) -> tuple[list[int], float]:
-    """Order points into a path by nearest neighbours, starting at one end of the diameter; its length.
+def _greedy_path(distances: np.ndarray) -> np.ndarray:
+    """Order points into a path by nearest neighbours, starting at one end of the diameter.
 
     For points along a row the two points farthest apart are its ends; walking to the nearest
     unvisited point from there recovers the row's order. Deterministic for a given point set: ties
-    go to the lower index. The walk is plain Python over the distance matrix's rows: per step a
-    numpy argmin costs more in call overhead than scanning a row of tens of numbers.
+    go to the lower index. Each point's neighbours are sorted once (a stable sort keeps that tie
+    rule); the walk then takes the first unvisited one, which along a row is almost always among
+    the first few: cheaper than a numpy argmin per step, whose call costs more than the scan.
     """
     n = len(distances)
-    start = int(np.argmax(distances)) // n
-    rows = distances.tolist()
-    remaining = [i for i in range(n) if i != start]  # ascending, so min() breaks ties to the lower index
-    order, length = [start], 0.0
-    while remaining:
-        row = rows[order[-1]]
-        nearest = min(remaining, key=row.__getitem__)
-        remaining.remove(nearest)
+    start = int(distances.argmax()) // n
+    neighbours = np.argsort(distances, axis=1, kind="stable").tolist()
+    visited = [False] * n
+    visited[start] = True
+    order = [start]
+    for _ in range(n - 1):
+        nearest = next(j for j in neighbours[order[-1]] if not visited[j])
+        visited[nearest] = True
         order.append(nearest)
-        length += row[nearest]
-    return order, length
+    return np.asarray(order)
 
 
 def _order_and_steps(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`order_along_row`'s order, and the distance between consecutive points in that order."""
-    n = len(normalized)
     distances = _pairwise_distances(normalized)
-    given = np.arange(n)
-    given_steps = distances[given[:-1], given[1:]]
-    greedy, greedy_length = _greedy_path(distances)
-    if float(np.sum(given_steps)) <= greedy_length * (1 + 1e-9):
-        order, steps = given, given_steps
-    else:
-        order = np.asarray(greedy)
-        steps = distances[order[:-1], order[1:]]
-    first, last = normalized[order[0]], normalized[order[-1]]
-    if (last[1], -last[0]) > (first[1], -first[0]):
+    order = np.arange(len(normalized))
+    steps = np.diagonal(distances, 1)  # the given order: point i to point i + 1
+    greedy = _greedy_path(distances)
+    greedy_steps = distances[greedy[:-1], greedy[1:]]
+    if float(steps.sum()) > float(greedy_steps.sum()) * (1 + 1e-9):
+        order, steps = greedy, greedy_steps
+    (first_u, first_v), (last_u, last_v) = normalized[order[[0, -1]]].tolist()
+    if (last_v, -last_u) > (first_v, -first_u):
         order, steps = order[::-1], steps[::-1]
     return order, steps
 
@@ -157,12 +160,13 @@ def order_along_row(normalized: np.ndarray) -> np.ndarray:
 
 
 def _lambdas_from_steps(steps: np.ndarray) -> np.ndarray:
-    total = float(np.sum(steps))
+    total = float(steps.sum())
     if total <= 0:
         raise RowGeometryError("the row has zero length")
     lambdas = np.zeros(len(steps) + 1)
     np.cumsum(steps, out=lambdas[1:])
-    return lambdas / total
+    lambdas /= total
+    return lambdas
 
 
 def chord_lambdas(ordered: np.ndarray) -> np.ndarray:
@@ -173,6 +177,14 @@ def chord_lambdas(ordered: np.ndarray) -> np.ndarray:
 def vandermonde(lam: np.ndarray, degree: int) -> np.ndarray:
     """(n, k+1) design matrix, highest power first."""
     return np.vander(np.asarray(lam, dtype=np.float64), degree + 1)
+
+
+@functools.cache
+def _dense_powers(degree: int) -> np.ndarray:
+    """(k+1, n) powers of the dense λ, highest first: evaluating a curve there is one matrix product."""
+    powers = vandermonde(_DENSE_LAMBDAS, degree).T.copy()
+    powers.flags.writeable = False
+    return powers
 
 
 @dataclass(frozen=True)
@@ -211,9 +223,10 @@ class RowCurve:
         The curve is sampled densely in λ, then re-sampled at equal arc length in pixels, so a
         curve whose speed varies along λ still gets evenly spaced vertices.
         """
-        dense = polyval(self.coeffs, _DENSE_LAMBDAS) * self.scale[:, None]  # (2, n): x row, y row
+        dense = (self.coeffs @ _dense_powers(self.degree)) * self.scale[:, None]  # (2, n): x row, y row
+        delta = dense[:, 1:] - dense[:, :-1]
         arc = np.zeros(len(_DENSE_LAMBDAS))
-        np.cumsum(np.sqrt(np.sum(np.square(np.diff(dense, axis=1)), axis=0)), out=arc[1:])
+        np.cumsum(np.sqrt((delta * delta).sum(axis=0)), out=arc[1:])
         length = float(arc[-1])
         count = min(max(math.ceil(length / max(step_px, 1e-6)) + 1, 2), max_points)
         targets = np.arange(count) * (length / (count - 1))  # np.linspace(0, length, count), fewer calls
@@ -319,14 +332,14 @@ def fit_row(points_px: np.ndarray, width: int, height: int, degree: int = DEFAUL
         )
     order, steps = _order_and_steps(points)
     lam_ordered = _lambdas_from_steps(steps)
-    lam_of_point = np.empty(len(points))
-    lam_of_point[order] = lam_ordered
+    position = np.argsort(order)[input_to_point]  # each input's place along the row
     design = vandermonde(lam_ordered, fitted_degree)
+    solution = np.linalg.lstsq(design, points[order], rcond=None)[0]  # (fitted_degree + 1, 2)
     coeffs = np.zeros((2, int(degree) + 1))
-    coeffs[:, int(degree) - fitted_degree:] = np.linalg.lstsq(design, points[order], rcond=None)[0].T
-    lambdas = lam_of_point[input_to_point]
-    residual_px = (polyval(coeffs, lambdas).T - normalized) * np.array([width, height], dtype=np.float64)
-    rms = math.sqrt(float(np.mean(np.sum(np.square(residual_px), axis=1))))
+    coeffs[:, int(degree) - fitted_degree:] = solution.T
+    lambdas = lam_ordered[position]
+    residual_px = ((design @ solution)[position] - normalized) * np.array([width, height], dtype=np.float64)
+    rms = math.sqrt(float((residual_px * residual_px).sum()) / len(residual_px))
     return RowFit(coeffs=coeffs, width=int(width), height=int(height), lambdas=lambdas, rms_px=rms,
                   order=first_seen[order])
 

@@ -19,6 +19,7 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from users import user_token
 
 from app.server_process import LiveServer
 from rowdetr.data.synthetic import generate
@@ -47,12 +48,6 @@ def image(admin, project):
     response = upload(admin, project["id"], {"field.png": synthetic_png(11)})
     assert response.status_code == 201, response.text
     return response.json()[0]
-
-
-def user_token(admin, name: str, role: str) -> str:
-    response = admin.post("/api/users", json={"name": f"{name}{time.monotonic_ns()}", "role": role})
-    assert response.status_code == 201, response.text
-    return response.json()["token"]
 
 
 # ------------------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from browser import CHROMIUM, CURVE_POINT_JS, HIT_JS, VERTEX_CENTER_JS, VERTICES_JS, launch_chromium
 from playwright.sync_api import Page, expect, sync_playwright
+from users import new_user
 
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import encode_image
@@ -56,12 +57,6 @@ def project(admin):
     uploaded = admin.post(f"/api/projects/{pid}/images", files=files)
     assert uploaded.status_code == 201, uploaded.text
     return {"id": pid, "name": response.json()["name"], "images": uploaded.json()}
-
-
-def new_user(admin, role: str = "labeler", name: str | None = None) -> dict:
-    response = admin.post("/api/users", json={"name": name or f"{role}{time.monotonic_ns()}", "role": role})
-    assert response.status_code == 201, response.text
-    return {"name": response.json()["user"]["name"], "token": response.json()["token"]}
 
 
 @pytest.fixture()

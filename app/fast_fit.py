@@ -1,0 +1,85 @@
+"""POST /api/fit answered in front of FastAPI's layers, for the requests that succeed.
+
+A labeler's browser sends a fit for every third frame of a vertex drag; sixteen labelers at once send
+hundreds a second. The fit itself is ~0.6 ms of numpy on this machine, FastAPI's middleware, routing and
+dependency solving around it ~0.6 ms more (health, a route that does nothing, costs ~0.3 ms in-app).
+This ASGI middleware answers a fit that succeeds straight from the request: token, body, fit, answer,
+with the same code the route uses (`deps.request_token`, the token cache, `FitRequest`, `fit_points`,
+`fit_response`). Anything else, a missing token, a body that does not validate, points that cannot be
+fitted, is handed on to the FastAPI route with its body replayed, so every error is the route's own,
+in the API's one error format, and the route (app/routes/fit.py) is what /docs describes.
+"""
+
+from __future__ import annotations
+
+from starlette.requests import Request
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from annotations.rows import fit_points, fit_response
+from annotations.schemas import FitRequest
+
+from .deps import request_token
+
+FIT_PATH = "/api/fit"
+#: A fit body this size or larger goes the long way (500 points of two long floats are ~25 kB).
+MAX_FAST_BODY_BYTES = 256 * 1024
+JSON_HEADERS = [(b"content-type", b"application/json")]
+
+
+class FastFit:
+    def __init__(self, app: ASGIApp):
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] != FIT_PATH or scope["method"] != "POST":
+            await self.app(scope, receive, send)
+            return
+        messages, body = await _read_body(receive, MAX_FAST_BODY_BYTES)
+        answer = _answer(scope, body) if body is not None else None
+        if answer is None:  # the route answers: an error, or a body too big to take here
+            await self.app(scope, _replay(messages, receive), send)
+            return
+        await send({"type": "http.response.start", "status": 200,
+                    "headers": [*JSON_HEADERS, (b"content-length", str(len(answer)).encode())]})
+        await send({"type": "http.response.body", "body": answer})
+
+
+def _answer(scope: Scope, body: bytes) -> bytes | None:
+    """The JSON of a successful fit, or None where the route must answer (it gives the error)."""
+    request = Request(scope)
+    if not request.headers.get("content-type", "").startswith("application/json"):
+        return None
+    token = request_token(request)
+    if token is None or scope["app"].state.tokens.user(token) is None:  # every role may fit
+        return None
+    try:
+        fit = FitRequest.model_validate_json(body)
+        return fit_response(fit_points(fit.points, fit.width, fit.height, fit.degree)).model_dump_json().encode()
+    except ValueError:  # pydantic's ValidationError and RowError both are
+        return None
+
+
+async def _read_body(receive: Receive, limit: int) -> tuple[list[Message], bytes | None]:
+    """The messages read, and the whole body (None: it is `limit` bytes or more, or the client left)."""
+    messages: list[Message] = []
+    size = 0
+    while True:
+        message = await receive()
+        messages.append(message)
+        if message["type"] != "http.request":
+            return messages, None
+        size += len(message.get("body", b""))
+        if size >= limit:
+            return messages, None
+        if not message.get("more_body", False):
+            return messages, b"".join(m.get("body", b"") for m in messages)
+
+
+def _replay(messages: list[Message], receive: Receive) -> Receive:
+    """A receive that gives the messages already read again, then what the client sends after them."""
+    pending = list(messages)
+
+    async def replayed() -> Message:
+        return pending.pop(0) if pending else await receive()
+
+    return replayed
