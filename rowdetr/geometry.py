@@ -134,15 +134,40 @@ def _greedy_path(distances: np.ndarray) -> np.ndarray:
     return np.asarray(order)
 
 
+@functools.cache
+def _beyond_next(n: int) -> np.ndarray:
+    """(n, n) mask of the pairs (i, j) with j >= i + 2: the points after each point's successor."""
+    mask = np.triu(np.ones((n, n), dtype=bool), 2)
+    mask.flags.writeable = False
+    return mask
+
+
+def _greedy_walks_given_order(distances: np.ndarray) -> bool:
+    """Whether the greedy walk would visit the points in the given order.
+
+    It does when it starts at point 0 and each point's successor is at least as near as every point
+    after it (ties go to the lower index, the successor): true of most drawn rows, and a few array
+    operations instead of the walk.
+    """
+    n = len(distances)
+    if n < 3:
+        return True  # two points: the walk starts at 0 (argmax finds row 0 first) and ends at 1
+    if int(distances.argmax()) // n != 0:
+        return False
+    beyond = np.where(_beyond_next(n), distances, np.inf).min(axis=1)[:-2]
+    return bool((np.diagonal(distances, 1)[:-1] <= beyond).all())
+
+
 def _order_and_steps(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`order_along_row`'s order, and the distance between consecutive points in that order."""
     distances = _pairwise_distances(normalized)
     order = np.arange(len(normalized))
     steps = np.diagonal(distances, 1)  # the given order: point i to point i + 1
-    greedy = _greedy_path(distances)
-    greedy_steps = distances[greedy[:-1], greedy[1:]]
-    if float(steps.sum()) > float(greedy_steps.sum()) * (1 + 1e-9):
-        order, steps = greedy, greedy_steps
+    if not _greedy_walks_given_order(distances):  # else the walk's path is the given one: keep it
+        greedy = _greedy_path(distances)
+        greedy_steps = distances[greedy[:-1], greedy[1:]]
+        if float(steps.sum()) > float(greedy_steps.sum()) * (1 + 1e-9):
+            order, steps = greedy, greedy_steps
     (first_u, first_v), (last_u, last_v) = normalized[order[[0, -1]]].tolist()
     if (last_v, -last_u) > (first_v, -first_u):
         order, steps = order[::-1], steps[::-1]

@@ -9,6 +9,9 @@ from hypothesis import strategies as st
 
 from rowdetr.geometry import (
     RowGeometryError,
+    _greedy_path,
+    _greedy_walks_given_order,
+    _pairwise_distances,
     curve_from_coeffs,
     fit_row,
     polyline_x_at_y,
@@ -242,3 +245,20 @@ def test_a_shuffled_curve_is_put_back_in_order_along_the_row():
 def chord_lambda(points_px: np.ndarray) -> np.ndarray:
     steps = np.linalg.norm(np.diff(points_px / [W, H], axis=0), axis=1)
     return np.concatenate([[0.0], np.cumsum(steps)]) / steps.sum()
+
+
+@settings(deadline=None, max_examples=300)
+@given(
+    points=st.lists(st.tuples(st.integers(0, 12), st.integers(0, 12)), min_size=2, max_size=25, unique=True),
+    along=st.booleans(),
+)
+def test_the_greedy_shortcut_only_claims_orders_the_walk_would_take(points, along):
+    """`_greedy_walks_given_order` lets fit_row skip the walk; it must never claim a walk it would not take.
+
+    Grid points give many equal distances (ties go to the lower index); sorting them along a line
+    makes the claim true often enough to test both answers.
+    """
+    array = np.array(sorted(points, key=lambda p: p[0] + 0.37 * p[1]) if along else points, dtype=float) / 12
+    distances = _pairwise_distances(array)
+    if _greedy_walks_given_order(distances):
+        np.testing.assert_array_equal(_greedy_path(distances), np.arange(len(array)))
