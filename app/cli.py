@@ -44,7 +44,9 @@ def run_serve(args: argparse.Namespace) -> None:
     settings = Settings(data_dir=Path(args.data), db_url=args.db, model_path=args.model,
                         seed_demo=not args.no_demo, public_url=f"http://{args.host}:{args.port}",
                         torch_threads=args.threads, prelabel_batch=args.prelabel_batch)
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+    # Access lines are logged at info: below that level uvicorn would still format each one's fields.
+    access_log = args.log_level.lower() in ("trace", "debug", "info")
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level, access_log=access_log)
 
 
 def run_users_add(args: argparse.Namespace) -> None:

@@ -19,11 +19,12 @@ from annotations.rows import fit_points, fit_response
 from annotations.schemas import FitRequest
 
 from .deps import request_token
+from .responses import JSON_MEDIA_TYPE
 
 FIT_PATH = "/api/fit"
 #: A fit body this size or larger goes the long way (500 points of two long floats are ~25 kB).
 MAX_FAST_BODY_BYTES = 256 * 1024
-JSON_HEADERS = [(b"content-type", b"application/json")]
+JSON_HEADERS = [(b"content-type", JSON_MEDIA_TYPE.encode())]
 
 
 class FastFit:
@@ -47,7 +48,7 @@ class FastFit:
 def _answer(scope: Scope, body: bytes) -> bytes | None:
     """The JSON of a successful fit, or None where the route must answer (it gives the error)."""
     request = Request(scope)
-    if not request.headers.get("content-type", "").startswith("application/json"):
+    if not request.headers.get("content-type", "").startswith(JSON_MEDIA_TYPE):
         return None
     token = request_token(request)
     if token is None or scope["app"].state.tokens.user(token) is None:  # every role may fit

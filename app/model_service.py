@@ -41,12 +41,13 @@ log = logging.getLogger("rowdetr.model")
 
 
 def _to_response(prediction: Prediction) -> PredictResponse:
-    rows = []
-    for row in prediction.rows:
-        rows.append(PredictedRow(u=row.coeffs[0].tolist(), v=row.coeffs[1].tolist(), score=float(row.score),
-                                 polyline=np.round(row.polyline, 2).tolist()))
-    return PredictResponse(model_version=prediction.model_version, rows=rows,
-                           elapsed_ms=round(prediction.elapsed_ms, 2))
+    """The predictor's rows as the API's answer, built unvalidated: every value is a float the model just
+    made (validating a dozen rows of ~25 points cost ~0.4 ms an uncached predict)."""
+    rows = [PredictedRow.model_construct(u=row.coeffs[0].tolist(), v=row.coeffs[1].tolist(), score=float(row.score),
+                                         polyline=np.round(row.polyline, 2).tolist())
+            for row in prediction.rows]
+    return PredictResponse.model_construct(model_version=prediction.model_version, rows=rows,
+                                           elapsed_ms=round(prediction.elapsed_ms, 2), cached=False)
 
 
 def above(response: PredictResponse, threshold: float) -> PredictResponse:

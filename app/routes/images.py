@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Response, status
 from fastapi.responses import FileResponse
 
 from annotations.rows import make_rows
@@ -22,6 +22,7 @@ from annotations.schemas import (
 
 from ..deps import Id, LabelerDep, ModelDep, SettingsDep, StoreDep, Version
 from ..model_service import above
+from ..responses import json_response
 
 router = APIRouter(prefix="/api/images", tags=["images"])
 
@@ -67,10 +68,14 @@ def release(iid: Id, store: StoreDep, user: LabelerDep) -> None:
 
 
 @router.post("/{iid}/predict", response_model=PredictResponse)
-async def predict(iid: Id, model: ModelDep, _: LabelerDep, body: PredictRequest | None = None) -> PredictResponse:
-    """The model's rows above `threshold`, cached per image and model_version (cached after answering)."""
+async def predict(iid: Id, model: ModelDep, _: LabelerDep, body: PredictRequest | None = None) -> Response:
+    """The model's rows above `threshold`, cached per image and model_version (cached after answering).
+
+    The answer is a PredictResponse the server made itself, serialized as it is: FastAPI's check of the
+    response model would validate every row's polyline again (~0.4 ms an image).
+    """
     threshold = (body or PredictRequest()).threshold
-    return above(await model.predict_image(iid), threshold)
+    return json_response(above(await model.predict_image(iid), threshold))
 
 
 @router.get("/{iid}/annotation", response_model=Annotation)
