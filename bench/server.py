@@ -5,8 +5,9 @@
 Starts a real `rowdetr serve` (demo model, SQLite, 127.0.0.1) in a child process and drives it with
 N clients on loopback (`bench/loadgen.py`: coroutines on one event loop, one keep-alive connection
 each, so the clients take as little of the two cores as they can). The bare `Predictor` runs in this
-process, in rounds that alternate with the server's, so each ratio compares like with like on the
-same machine at the same moment (this VM's speed drifts by 10-20 % from minute to minute):
+process, alternating with the server's (image by image for single predicts, job by job for
+pre-labeling), so each ratio compares like with like on the same machine at the same moment (this
+VM's speed drifts by 10-20 % from minute to minute):
 
 - uncached predict: server p50 / bare predictor median, one image at a time (target ≤ 1.2×)
 - pre-labeling: pre-label jobs' images/s (the job's own start and end times) / the predictor's
@@ -83,14 +84,11 @@ def load_predictor(threads: int, warmup: list[bytes]) -> Predictor:
     return predictor
 
 
-def bare_single_ms(predictor: Predictor, images: list[bytes]) -> list[float]:
-    """One image at a time at MIN_THRESHOLD: what the server's predict computes and caches."""
-    times = []
-    for image in images:
-        began = time.perf_counter()
-        predictor.predict(image, threshold=MIN_THRESHOLD)
-        times.append((time.perf_counter() - began) * 1000)
-    return times
+def bare_single_ms(predictor: Predictor, image: bytes) -> float:
+    """One image at MIN_THRESHOLD: what the server's predict computes and caches."""
+    began = time.perf_counter()
+    predictor.predict(image, threshold=MIN_THRESHOLD)
+    return (time.perf_counter() - began) * 1000
 
 
 def bare_batch_seconds(predictor: Predictor, images: list[bytes]) -> float:
@@ -169,13 +167,18 @@ async def one_client_count(live: LiveServer, args, clients: int, ids: list[int])
 
 async def uncached_versus_bare(live: LiveServer, predictor: Predictor, rounds: list[list[int]],
                                images: list[bytes]) -> tuple[list[float], list[float]]:
-    """Alternate rounds: the bare predictor on `images`, then the server on the same images (new ids)."""
+    """Image by image, the bare predictor and then the server on the same image (a new id each round).
+
+    Pairing each server predict with a bare one a moment before it leaves the VM's drift out of the
+    ratio (alternating rounds of 32 images still gave 1.07x and 1.38x in two runs of one version).
+    """
     server_ms, bare_ms = [], []
     connection = await Connection(live.port, live.admin_token).open()
     try:
         for ids in rounds:
-            bare_ms += bare_single_ms(predictor, images)
-            server_ms += [await timed(connection.request("POST", f"/api/images/{i}/predict", b"{}")) for i in ids]
+            for image, iid in zip(images, ids, strict=True):
+                bare_ms.append(bare_single_ms(predictor, image))
+                server_ms.append(await timed(connection.request("POST", f"/api/images/{iid}/predict", b"{}")))
     finally:
         await connection.close()
     return server_ms, bare_ms
@@ -210,7 +213,7 @@ def main() -> None:
                         help="how long each paced client sends (16 clients x 3 s x 20 Hz = 960 fits: a steady p99)")
     parser.add_argument("--images", type=int, default=32, help="images per uncached-predict round")
     parser.add_argument("--job-images", type=int, default=96, help="images in each pre-label job's project")
-    parser.add_argument("--rounds", type=int, default=3, help="alternating server / bare predictor rounds")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of uncached predicts and of pre-label jobs")
     parser.add_argument("--threads", type=int, default=2, help="torch threads, server and bare predictor alike")
     parser.add_argument("--fit-hz", type=float, default=20.0,
                         help="/api/fit requests per second per client (a drag, throttled to every 3rd frame)")
@@ -247,7 +250,7 @@ def main() -> None:
         print(f"{r.what:<26} {r.clients:>7} {len(r.samples):>5} {r.pct(50):8.2f} {r.pct(95):8.2f} {r.pct(99):8.2f}")
     fit_16 = next(r for r in results if r.what.startswith("/api/fit") and r.clients == max(client_counts))
     uncached, single_ms = statistics.median(server_ms), statistics.median(bare_ms)
-    print(f"\n{args.rounds} alternating rounds of {args.images} images, one at a time:")
+    print(f"\n{args.rounds} rounds of {args.images} images, server and bare predictor alternating image by image:")
     print(f"  server uncached predict {uncached:.1f} ms p50, bare predictor {single_ms:.1f} ms median")
     print(f"{args.rounds} alternating rounds of {args.job_images} images (after a warm-up job):")
     print(f"  pre-label jobs {prelabel_rate:.1f} images/s, bare predictor in batches of {JOB_BATCH} "
