@@ -16,18 +16,21 @@ from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from annotations.rows import fit_points, fit_response
-from annotations.schemas import FitRequest
+from annotations.schemas import FitRequest, Role
 
 from .deps import request_token
 from .responses import JSON_MEDIA_TYPE
 
 FIT_PATH = "/api/fit"
+FIT_ROLE = Role.labeler  # as the route's LabelerDep
 #: A fit body this size or larger goes the long way (500 points of two long floats are ~25 kB).
 MAX_FAST_BODY_BYTES = 256 * 1024
 JSON_HEADERS = [(b"content-type", JSON_MEDIA_TYPE.encode())]
 
 
 class FastFit:
+    """The middleware: `app.add_middleware(FastFit)`; every other request passes through untouched."""
+
     def __init__(self, app: ASGIApp):
         self.app = app
 
@@ -51,7 +54,8 @@ def _answer(scope: Scope, body: bytes) -> bytes | None:
     if not request.headers.get("content-type", "").startswith(JSON_MEDIA_TYPE):
         return None
     token = request_token(request)
-    if token is None or scope["app"].state.tokens.user(token) is None:  # every role may fit
+    user = None if token is None else scope["app"].state.tokens.user(token)
+    if user is None or user.role.rank < FIT_ROLE.rank:  # the route's own check gives the 401 or 403
         return None
     try:
         fit = FitRequest.model_validate_json(body)
