@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from annotations.schemas import MAX_ROWS_PER_IMAGE, FitResponse, Row, RowInput
+from annotations.schemas import MAX_ROWS_PER_IMAGE, FitRequest, FitResponse, Row, RowInput
 from rowdetr.geometry import DEFAULT_DEGREE, RowFit, RowGeometryError, fit_row
 
 ID_LENGTH = 12  # hex digits of a new row id: short enough to read, 48 bits against collisions in one image
@@ -75,6 +75,11 @@ def fit_points(points: list[list[float]], width: int, height: int, degree: int =
         return fit_row(_check_points(points, width, height), int(width), int(height), int(degree), lower_degree=True)
     except RowGeometryError as error:
         raise RowError(str(error)) from error
+
+
+def answer_fit(request: FitRequest) -> FitResponse:
+    """/api/fit's answer to a request (RowError where the points cannot be fitted)."""
+    return fit_response(fit_points(request.points, request.width, request.height, request.degree))
 
 
 def fit_response(fit: RowFit) -> FitResponse:

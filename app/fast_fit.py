@@ -1,13 +1,13 @@
 """POST /api/fit answered in front of FastAPI's layers, for the requests that succeed.
 
 A labeler's browser sends a fit for every third frame of a vertex drag; sixteen labelers at once send
-hundreds a second. The fit itself is ~0.6 ms of numpy on this machine, FastAPI's middleware, routing and
-dependency solving around it ~0.6 ms more (health, a route that does nothing, costs ~0.3 ms in-app).
+hundreds a second. The fit itself is ~0.3 ms of numpy on this machine, FastAPI's middleware, routing and
+dependency solving around it ~0.5 ms more (health, a route that does nothing, costs ~0.3 ms in-app).
 This ASGI middleware answers a fit that succeeds straight from the request: token, body, fit, answer,
-with the same code the route uses (`deps.request_token`, the token cache, `FitRequest`, `fit_points`,
-`fit_response`). Anything else, a missing token, a body that does not validate, points that cannot be
-fitted, is handed on to the FastAPI route with its body replayed, so every error is the route's own,
-in the API's one error format, and the route (app/routes/fit.py) is what /docs describes.
+with the same code the route uses (`deps.request_token`, the token cache, `FitRequest`, `answer_fit`).
+Anything else, a missing token, a body that does not validate, points that cannot be fitted, is handed
+on to the FastAPI route with its body replayed, so every error is the route's own, in the API's one
+error format, and the route (app/routes/fit.py) is what /docs describes.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from __future__ import annotations
 from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from annotations.rows import fit_points, fit_response
+from annotations.rows import answer_fit
 from annotations.schemas import FitRequest, Role
 
 from .deps import request_token
@@ -59,7 +59,7 @@ def _answer(scope: Scope, body: bytes) -> bytes | None:
         return None
     try:
         fit = FitRequest.model_validate_json(body)
-        return fit_response(fit_points(fit.points, fit.width, fit.height, fit.degree)).model_dump_json().encode()
+        return answer_fit(fit).model_dump_json().encode()
     except ValueError:  # pydantic's ValidationError and RowError both are
         return None
 

@@ -134,7 +134,7 @@ def _greedy_path(distances: np.ndarray) -> np.ndarray:
     return np.asarray(order)
 
 
-@functools.cache
+@functools.lru_cache(maxsize=64)  # bounded: a 500-point row's mask alone is 250 kB
 def _beyond_next(n: int) -> np.ndarray:
     """(n, n) mask of the pairs (i, j) with j >= i + 2: the points after each point's successor."""
     mask = np.triu(np.ones((n, n), dtype=bool), 2)
@@ -158,8 +158,14 @@ def _greedy_walks_given_order(distances: np.ndarray) -> bool:
     return bool((np.diagonal(distances, 1)[:-1] <= beyond).all())
 
 
-def _order_and_steps(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`order_along_row`'s order, and the distance between consecutive points in that order."""
+def order_along_row(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices that put distinct points in order along the row, camera end first, and the distance
+    between consecutive points in that order.
+
+    The given order is kept when it is already as short a path as the greedy ordering (a
+    labeler's polyline, however it bends); a shuffled set of points is put in path order.
+    The result is oriented so that the first point has the larger v (ties: smaller u).
+    """
     distances = _pairwise_distances(normalized)
     order = np.arange(len(normalized))
     steps = np.diagonal(distances, 1)  # the given order: point i to point i + 1
@@ -174,16 +180,6 @@ def _order_and_steps(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return order, steps
 
 
-def order_along_row(normalized: np.ndarray) -> np.ndarray:
-    """Indices that put distinct points in order along the row, camera end first.
-
-    The given order is kept when it is already as short a path as the greedy ordering (a
-    labeler's polyline, however it bends); a shuffled set of points is put in path order.
-    The result is oriented so that the first point has the larger v (ties: smaller u).
-    """
-    return _order_and_steps(np.asarray(normalized, dtype=np.float64))[0]
-
-
 def _lambdas_from_steps(steps: np.ndarray) -> np.ndarray:
     total = float(steps.sum())
     if total <= 0:
@@ -192,11 +188,6 @@ def _lambdas_from_steps(steps: np.ndarray) -> np.ndarray:
     np.cumsum(steps, out=lambdas[1:])
     lambdas /= total
     return lambdas
-
-
-def chord_lambdas(ordered: np.ndarray) -> np.ndarray:
-    """Normalized cumulative chord length of ordered points: 0 at the first, 1 at the last."""
-    return _lambdas_from_steps(np.linalg.norm(np.diff(ordered, axis=0), axis=1))
 
 
 def vandermonde(lam: np.ndarray, degree: int) -> np.ndarray:
@@ -355,7 +346,7 @@ def fit_row(points_px: np.ndarray, width: int, height: int, degree: int = DEFAUL
         raise RowGeometryError(
             f"a degree-{degree} row needs at least {degree + 1} distinct points, got {len(points)}"
         )
-    order, steps = _order_and_steps(points)
+    order, steps = order_along_row(points)
     lam_ordered = _lambdas_from_steps(steps)
     position = np.argsort(order)[input_to_point]  # each input's place along the row
     design = vandermonde(lam_ordered, fitted_degree)

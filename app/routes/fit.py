@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from annotations.rows import fit_points, fit_response
+from annotations.rows import answer_fit
 from annotations.schemas import FitRequest, FitResponse
 
 from ..deps import LabelerDep
@@ -15,4 +15,4 @@ router = APIRouter(tags=["fit"])
 @router.post("/api/fit", response_model=FitResponse)
 async def fit(body: FitRequest, _: LabelerDep) -> FitResponse:
     """Async on purpose: a fit is a fraction of a millisecond of numpy, cheaper than a thread hop."""
-    return fit_response(fit_points(body.points, body.width, body.height, body.degree))
+    return answer_fit(body)
