@@ -32,7 +32,7 @@ def run_serve(args: argparse.Namespace) -> None:
     tune_openmp()
     import uvicorn
 
-    from .main import create_app
+    from .main import create_server
 
     if args.host not in ("127.0.0.1", "localhost", "::1") and not args.allow_remote:
         raise CliError(f"--host {args.host}: only loopback by default; add --allow-remote to listen on "
@@ -46,7 +46,8 @@ def run_serve(args: argparse.Namespace) -> None:
                         torch_threads=args.threads, prelabel_batch=args.prelabel_batch)
     # Access lines are logged at info: below that level uvicorn would still format each one's fields.
     access_log = args.log_level.lower() in ("trace", "debug", "info")
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level, access_log=access_log)
+    uvicorn.run(create_server(settings), host=args.host, port=args.port, log_level=args.log_level,
+                access_log=access_log)
 
 
 def run_users_add(args: argparse.Namespace) -> None:

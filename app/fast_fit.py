@@ -1,13 +1,14 @@
-"""POST /api/fit answered in front of FastAPI's layers, for the requests that succeed.
+"""POST /api/fit answered in front of FastAPI, for the requests that succeed.
 
-A labeler's browser sends a fit for every third frame of a vertex drag; sixteen labelers at once send
-hundreds a second. The fit itself is ~0.3 ms of numpy on this machine, FastAPI's middleware, routing and
-dependency solving around it ~0.5 ms more (health, a route that does nothing, costs ~0.3 ms in-app).
-This ASGI middleware answers a fit that succeeds straight from the request: token, body, fit, answer,
-with the same code the route uses (`deps.request_token`, the token cache, `FitRequest`, `answer_fit`).
-Anything else, a missing token, a body that does not validate, points that cannot be fitted, is handed
-on to the FastAPI route with its body replayed, so every error is the route's own, in the API's one
-error format, and the route (app/routes/fit.py) is what /docs describes.
+A tool that previews rows through the server (the browser fits locally, static/js/geometry.js) sends
+a fit per few frames of a drag; sixteen of them at once send hundreds a second. The fit itself is
+~0.3 ms of numpy on this machine, FastAPI's middleware, routing and dependency solving around it ~0.5 ms
+more (health, a route that does nothing, costs ~0.3 ms in-app). `FastFit` wraps the whole FastAPI app
+(uvicorn serves `FastFit(app)`, see `app.main.create_server`) and answers a fit that succeeds straight
+from the request: token, body, fit, answer, with the same code the route uses (`deps.request_token`, the
+token cache, `FitRequest`, `answer_fit`). Anything else, a missing token, a body that does not validate,
+points that cannot be fitted, is handed on to the FastAPI route with its body replayed, so every error is
+the route's own, in the API's one error format, and the route (app/routes/fit.py) is what /docs describes.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from annotations.rows import answer_fit
 from annotations.schemas import FitRequest, Role
 
-from .deps import request_token
+from .deps import TokenCache, request_token
 from .responses import JSON_MEDIA_TYPE
 
 FIT_PATH = "/api/fit"
@@ -29,7 +30,12 @@ JSON_HEADERS = [(b"content-type", JSON_MEDIA_TYPE.encode())]
 
 
 class FastFit:
-    """The middleware: `app.add_middleware(FastFit)`; every other request passes through untouched."""
+    """`FastFit(app)`: the app's own ASGI callable with the fast path in front; other requests pass untouched.
+
+    It stands outside FastAPI (not `app.add_middleware`), so a fit skips Starlette's error, body-limit
+    and telemetry layers too: ~0.1 ms of this machine's ~1 ms per fit. `app.state.tokens` is the app's
+    token cache, set when the app starts.
+    """
 
     def __init__(self, app: ASGIApp):
         self.app = app
@@ -39,7 +45,7 @@ class FastFit:
             await self.app(scope, receive, send)
             return
         messages, body = await _read_body(receive, MAX_FAST_BODY_BYTES)
-        answer = _answer(scope, body) if body is not None else None
+        answer = _answer(self.app.state.tokens, scope, body) if body is not None else None
         if answer is None:  # the route answers: an error, or a body too big to take here
             await self.app(scope, _replay(messages, receive), send)
             return
@@ -48,20 +54,20 @@ class FastFit:
         await send({"type": "http.response.body", "body": answer})
 
 
-def _answer(scope: Scope, body: bytes) -> bytes | None:
+def _answer(tokens: TokenCache, scope: Scope, body: bytes) -> bytes | None:
     """The JSON of a successful fit, or None where the route must answer (it gives the error)."""
     request = Request(scope)
     if not request.headers.get("content-type", "").startswith(JSON_MEDIA_TYPE):
         return None
     token = request_token(request)
-    user = None if token is None else scope["app"].state.tokens.user(token)
+    user = None if token is None else tokens.user(token)
     if user is None or user.role.rank < FIT_ROLE.rank:  # the route's own check gives the 401 or 403
         return None
     try:
         fit = FitRequest.model_validate_json(body)
         return answer_fit(fit).model_dump_json().encode()
-    except ValueError:  # pydantic's ValidationError and RowError both are
-        return None
+    except Exception:  # a bad request (ValidationError, RowError) or a bug: the route answers it, in the
+        return None  # API's error format or, for a bug, with the server's 500 and its log line
 
 
 async def _read_body(receive: Receive, limit: int) -> tuple[list[Message], bytes | None]:

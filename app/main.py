@@ -1,6 +1,7 @@
 """The FastAPI application: `create_app(settings)` wires the store, the model and the job runner.
 
-Start it with `rowdetr serve` (see app/cli.py). Everything long-lived is made in the lifespan and
+Start it with `rowdetr serve` (see app/cli.py), which serves `create_server(settings)`: the app behind
+the fast path for /api/fit (app/fast_fit.py). Everything long-lived is made in the lifespan and
 kept on `app.state`, so tests can start as many independent servers as they like.
 """
 
@@ -84,9 +85,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          description="Model-assisted crop-row labeling: projects, images, annotations with "
                                      "revisions, pre-label jobs, export and import.")
     install_error_handlers(app)
-    app.add_middleware(FastFit)  # a successful /api/fit skips the layers below it (app/fast_fit.py)
-    # Routes are matched in order, one regular expression after another: the ones a labeler's
-    # browser calls many times a second (a fit per dragged frame, the image's own routes) go first.
+    # Routes are matched in order, one regular expression after another: the ones called many times a
+    # second (fits, the image's own routes) go first.
     for module in (fit, images, system, projects, jobs, users, transfer, inspect):
         app.include_router(module.router)
 
@@ -99,3 +99,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return FileResponse(page) if page.is_file() else RedirectResponse("/docs")
 
     return app
+
+
+def create_server(settings: Settings | None = None) -> FastFit:
+    """What `rowdetr serve` runs: the app with the fast path for successful fits in front (app/fast_fit.py)."""
+    return FastFit(create_app(settings))

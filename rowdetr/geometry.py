@@ -13,16 +13,18 @@ is the normalized chord length along the row:
 - U and V are least-squares fits in λ; coefficients are stored highest power first (numpy's
   `polyval` order) in an array of shape (2, k + 1): row 0 is u, row 1 is v.
 
-Only numpy is imported here: the server and the metrics use this module without torch.
+The arithmetic of a fit runs in compiled loops (`rowdetr.row_kernels`); this module checks the
+input, names what is wrong with it and wraps the results. No torch here: the server and the metrics
+use this module without it.
 """
 
 from __future__ import annotations
 
-import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from rowdetr import row_kernels
 
 DEFAULT_DEGREE = 2
 # A point may lie this far outside the image (in image sizes) before it is refused: predicted
@@ -106,103 +108,6 @@ def _path_length(points: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
-def _pairwise_distances(points: np.ndarray) -> np.ndarray:
-    du = points[:, 0, None] - points[:, 0]  # per coordinate: summing an axis of length 2 is slow in numpy
-    dv = points[:, 1, None] - points[:, 1]
-    return np.sqrt(du * du + dv * dv)
-
-
-def _greedy_path(distances: np.ndarray) -> np.ndarray:
-    """Order points into a path by nearest neighbours, starting at one end of the diameter.
-
-    For points along a row the two points farthest apart are its ends; walking to the nearest
-    unvisited point from there recovers the row's order. Deterministic for a given point set: ties
-    go to the lower index. Each point's neighbours are sorted once (a stable sort keeps that tie
-    rule); the walk then takes the first unvisited one, which along a row is almost always among
-    the first few: cheaper than a numpy argmin per step, whose call costs more than the scan.
-    """
-    n = len(distances)
-    start = int(distances.argmax()) // n
-    neighbours = np.argsort(distances, axis=1, kind="stable").tolist()
-    visited = [False] * n
-    visited[start] = True
-    order = [start]
-    for _ in range(n - 1):
-        nearest = next(j for j in neighbours[order[-1]] if not visited[j])
-        visited[nearest] = True
-        order.append(nearest)
-    return np.asarray(order)
-
-
-@functools.lru_cache(maxsize=64)  # bounded: a 500-point row's mask alone is 250 kB
-def _beyond_next(n: int) -> np.ndarray:
-    """(n, n) mask of the pairs (i, j) with j >= i + 2: the points after each point's successor."""
-    mask = np.triu(np.ones((n, n), dtype=bool), 2)
-    mask.flags.writeable = False
-    return mask
-
-
-def _greedy_walks_given_order(distances: np.ndarray) -> bool:
-    """Whether the greedy walk would visit the points in the given order.
-
-    It does when it starts at point 0 and each point's successor is at least as near as every point
-    after it (ties go to the lower index, the successor): true of most drawn rows, and a few array
-    operations instead of the walk.
-    """
-    n = len(distances)
-    if n < 3:
-        return True  # two points: the walk starts at 0 (argmax finds row 0 first) and ends at 1
-    if int(distances.argmax()) // n != 0:
-        return False
-    beyond = np.where(_beyond_next(n), distances, np.inf).min(axis=1)[:-2]
-    return bool((np.diagonal(distances, 1)[:-1] <= beyond).all())
-
-
-def order_along_row(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Indices that put distinct points in order along the row, camera end first, and the distance
-    between consecutive points in that order.
-
-    The given order is kept when it is already as short a path as the greedy ordering (a
-    labeler's polyline, however it bends); a shuffled set of points is put in path order.
-    The result is oriented so that the first point has the larger v (ties: smaller u).
-    """
-    distances = _pairwise_distances(normalized)
-    order = np.arange(len(normalized))
-    steps = np.diagonal(distances, 1)  # the given order: point i to point i + 1
-    if not _greedy_walks_given_order(distances):  # else the walk's path is the given one: keep it
-        greedy = _greedy_path(distances)
-        greedy_steps = distances[greedy[:-1], greedy[1:]]
-        if float(steps.sum()) > float(greedy_steps.sum()) * (1 + 1e-9):
-            order, steps = greedy, greedy_steps
-    (first_u, first_v), (last_u, last_v) = normalized[order[[0, -1]]].tolist()
-    if (last_v, -last_u) > (first_v, -first_u):
-        order, steps = order[::-1], steps[::-1]
-    return order, steps
-
-
-def _lambdas_from_steps(steps: np.ndarray) -> np.ndarray:
-    total = float(steps.sum())
-    if total <= 0:
-        raise RowGeometryError("the row has zero length")
-    lambdas = np.zeros(len(steps) + 1)
-    np.cumsum(steps, out=lambdas[1:])
-    lambdas /= total
-    return lambdas
-
-
-def vandermonde(lam: np.ndarray, degree: int) -> np.ndarray:
-    """(n, k+1) design matrix, highest power first."""
-    return np.vander(np.asarray(lam, dtype=np.float64), degree + 1)
-
-
-@functools.cache
-def _dense_powers(degree: int) -> np.ndarray:
-    """(k+1, n) powers of the dense λ, highest first: evaluating a curve there is one matrix product."""
-    powers = vandermonde(_DENSE_LAMBDAS, degree).T.copy()
-    powers.flags.writeable = False
-    return powers
-
-
 @dataclass(frozen=True)
 class RowCurve:
     """A row as U(λ), V(λ) in normalized coordinates of a width × height image."""
@@ -239,15 +144,9 @@ class RowCurve:
         The curve is sampled densely in λ, then re-sampled at equal arc length in pixels, so a
         curve whose speed varies along λ still gets evenly spaced vertices.
         """
-        dense = (self.coeffs @ _dense_powers(self.degree)) * self.scale[:, None]  # (2, n): x row, y row
-        delta = dense[:, 1:] - dense[:, :-1]
-        arc = np.zeros(len(_DENSE_LAMBDAS))
-        np.cumsum(np.sqrt((delta * delta).sum(axis=0)), out=arc[1:])
-        length = float(arc[-1])
-        count = min(max(math.ceil(length / max(step_px, 1e-6)) + 1, 2), max_points)
-        targets = np.arange(count) * (length / (count - 1))  # np.linspace(0, length, count), fewer calls
-        targets[-1] = length
-        return np.column_stack([np.interp(targets, arc, dense[0]), np.interp(targets, arc, dense[1])])
+        coeffs = np.ascontiguousarray(self.coeffs, dtype=np.float64)
+        return row_kernels.resample(coeffs, float(self.width), float(self.height), _DENSE_LAMBDAS,
+                                    float(step_px), int(max_points))
 
     def lambdas_at_y(self, ys_px: np.ndarray) -> np.ndarray:
         """Every λ ∈ [0, 1] where V(λ) = y / H, for each y: (m, k), NaN where there is none.
@@ -346,16 +245,13 @@ def fit_row(points_px: np.ndarray, width: int, height: int, degree: int = DEFAUL
         raise RowGeometryError(
             f"a degree-{degree} row needs at least {degree + 1} distinct points, got {len(points)}"
         )
-    order, steps = order_along_row(points)
-    lam_ordered = _lambdas_from_steps(steps)
-    position = np.argsort(order)[input_to_point]  # each input's place along the row
-    design = vandermonde(lam_ordered, fitted_degree)
-    solution = np.linalg.lstsq(design, points[order], rcond=None)[0]  # (fitted_degree + 1, 2)
+    order, lambdas, solution, rms, length = row_kernels.fit_distinct(
+        np.ascontiguousarray(points), np.ascontiguousarray(normalized), input_to_point, fitted_degree,
+        float(width), float(height))
+    if not length > 0:
+        raise RowGeometryError("the row has zero length")
     coeffs = np.zeros((2, int(degree) + 1))
-    coeffs[:, int(degree) - fitted_degree:] = solution.T
-    lambdas = lam_ordered[position]
-    residual_px = ((design @ solution)[position] - normalized) * np.array([width, height], dtype=np.float64)
-    rms = math.sqrt(float((residual_px * residual_px).sum()) / len(residual_px))
+    coeffs[:, int(degree) - fitted_degree:] = solution
     return RowFit(coeffs=coeffs, width=int(width), height=int(height), lambdas=lambdas, rms_px=rms,
                   order=first_seen[order])
 

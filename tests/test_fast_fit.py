@@ -86,10 +86,9 @@ def test_a_successful_fit_is_answered_without_the_app_behind_and_an_error_reache
     """The point of the fast path: FastAPI's layers only see the requests that fail."""
     store = Store(f"sqlite:///{tmp_path / 'rowdetr.db'}", tmp_path / "images")
     token = store.add_user("ana", Role.labeler).token
-    app = SimpleNamespace(state=SimpleNamespace(tokens=TokenCache(store)))
     reached: list[bytes] = []
 
-    async def behind(scope, receive, send):  # stands where FastAPI's routing would be
+    async def behind(scope, receive, send):  # stands where the FastAPI app would be
         body = b""
         while True:
             message = await receive()
@@ -99,6 +98,8 @@ def test_a_successful_fit_is_answered_without_the_app_behind_and_an_error_reache
         reached.append(body)
         await send({"type": "http.response.start", "status": 418, "headers": []})
         await send({"type": "http.response.body", "body": b""})
+
+    behind.state = SimpleNamespace(tokens=TokenCache(store))  # what the app's lifespan sets
 
     async def post(body: bytes, in_pieces: int = 1) -> tuple[int, bytes]:
         size = -(-len(body) // in_pieces)
@@ -112,7 +113,7 @@ def test_a_successful_fit_is_answered_without_the_app_behind_and_an_error_reache
         async def send(message):
             sent.append(message)
 
-        scope = {"type": "http", "method": "POST", "path": "/api/fit", "app": app, "query_string": b"",
+        scope = {"type": "http", "method": "POST", "path": "/api/fit", "query_string": b"",
                  "headers": [(b"content-type", b"application/json"), (b"authorization", f"Bearer {token}".encode())]}
         await FastFit(behind)(scope, receive, send)
         return sent[0]["status"], sent[1]["body"]

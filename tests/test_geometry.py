@@ -9,14 +9,12 @@ from hypothesis import strategies as st
 
 from rowdetr.geometry import (
     RowGeometryError,
-    _greedy_path,
-    _greedy_walks_given_order,
-    _pairwise_distances,
     curve_from_coeffs,
     fit_row,
     polyline_x_at_y,
     polyval,
 )
+from rowdetr.row_kernels import greedy_path, greedy_walks_given_order, pairwise_distances
 
 W, H = 640, 384
 
@@ -253,12 +251,12 @@ def chord_lambda(points_px: np.ndarray) -> np.ndarray:
     along=st.booleans(),
 )
 def test_the_greedy_shortcut_only_claims_orders_the_walk_would_take(points, along):
-    """`_greedy_walks_given_order` lets fit_row skip the walk; it must never claim a walk it would not take.
+    """`greedy_walks_given_order` lets fit_row skip the walk; it must never claim a walk it would not take.
 
     Grid points give many equal distances (ties go to the lower index); sorting them along a line
     makes the claim true often enough to test both answers.
     """
     array = np.array(sorted(points, key=lambda p: p[0] + 0.37 * p[1]) if along else points, dtype=float) / 12
-    distances = _pairwise_distances(array)
-    if _greedy_walks_given_order(distances):
-        np.testing.assert_array_equal(_greedy_path(distances), np.arange(len(array)))
+    distances = pairwise_distances(array)
+    if greedy_walks_given_order(distances):
+        np.testing.assert_array_equal(greedy_path(distances), np.arange(len(array)))

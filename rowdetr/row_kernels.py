@@ -1,0 +1,226 @@
+"""The row fit's inner loops, compiled with numba: ordering points along a row, λ, the least-squares
+fit and the resampled polyline.
+
+`rowdetr.geometry` checks its input, gives the errors and wraps the results; these kernels do the
+arithmetic. They are loops over a row's few points rather than numpy array operations because a row
+is small: for 20 points numpy spent its time in the calls themselves, ~80 of them a fit (0.34 ms
+here, ~1 ms when the caches are cold, as they are for a server request after a pause); compiled,
+the same fit is ~0.03 ms (0.19 ms cold).
+
+The rules are numpy's, so results match the array version to rounding: ties go to the lower index,
+as a stable sort would; the least squares is LAPACK's gelsd with numpy's default cutoff.
+
+Compiled once per machine and cached beside this file (`cache=True`; scripts/setup.sh warms the
+cache), so a process only loads them. `nogil`: a fit does not hold up the server's other threads.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+#: Two paths whose lengths differ by less than this (relative) are equally short: the drawn one is kept.
+SAME_LENGTH = 1e-9
+
+
+@_jit
+def pairwise_distances(points: np.ndarray) -> np.ndarray:
+    """(n, n) Euclidean distances between the rows of `points` (n, 2)."""
+    n = points.shape[0]
+    distances = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            du = points[i, 0] - points[j, 0]
+            dv = points[i, 1] - points[j, 1]
+            distances[i, j] = math.sqrt(du * du + dv * dv)
+    return distances
+
+
+@_jit
+def diameter_start(distances: np.ndarray) -> int:
+    """The point where the greedy walk starts: the first of the two points farthest apart."""
+    n = distances.shape[0]
+    start, farthest = 0, -1.0
+    for i in range(n):
+        for j in range(n):
+            if distances[i, j] > farthest:
+                start, farthest = i, distances[i, j]
+    return start
+
+
+@_jit
+def greedy_path(distances: np.ndarray) -> np.ndarray:
+    """Order points into a path by nearest neighbours, starting at one end of the diameter.
+
+    For points along a row the two points farthest apart are its ends; walking to the nearest
+    unvisited point from there recovers the row's order. Ties go to the lower index.
+    """
+    n = distances.shape[0]
+    order = np.empty(n, dtype=np.int64)
+    visited = np.zeros(n, dtype=np.bool_)
+    order[0] = diameter_start(distances)
+    visited[order[0]] = True
+    for k in range(1, n):
+        here = order[k - 1]
+        nearest, nearest_distance = -1, np.inf
+        for j in range(n):
+            if not visited[j] and distances[here, j] < nearest_distance:
+                nearest, nearest_distance = j, distances[here, j]
+        order[k] = nearest
+        visited[nearest] = True
+    return order
+
+
+@_jit
+def greedy_walks_given_order(distances: np.ndarray) -> bool:
+    """Whether the greedy walk would visit the points in the given order.
+
+    It does when it starts at point 0 and each point's successor is at least as near as every point
+    after it (ties go to the lower index, the successor): true of most drawn rows, and one pass over
+    half the distances instead of the walk.
+    """
+    n = distances.shape[0]
+    if n < 3:
+        return True  # two points: the walk starts at 0 (the first of the farthest pair) and ends at 1
+    if diameter_start(distances) != 0:
+        return False
+    for i in range(n - 2):
+        for j in range(i + 2, n):
+            if distances[i, j] < distances[i, i + 1]:
+                return False
+    return True
+
+
+@_jit
+def _path_steps(distances: np.ndarray, order: np.ndarray) -> np.ndarray:
+    steps = np.empty(order.shape[0] - 1)
+    for k in range(steps.shape[0]):
+        steps[k] = distances[order[k], order[k + 1]]
+    return steps
+
+
+@_jit
+def order_along_row(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices that put distinct points in order along the row, camera end first, and the distance
+    between consecutive points in that order.
+
+    The given order is kept when it is already as short a path as the greedy ordering (a
+    labeler's polyline, however it bends); a shuffled set of points is put in path order.
+    The result is oriented so that the first point has the larger v (ties: smaller u).
+    """
+    distances = pairwise_distances(points)
+    order = np.arange(points.shape[0])
+    steps = _path_steps(distances, order)
+    if not greedy_walks_given_order(distances):  # else the walk's path is the given one: keep it
+        greedy = greedy_path(distances)
+        greedy_steps = _path_steps(distances, greedy)
+        if steps.sum() > greedy_steps.sum() * (1 + SAME_LENGTH):
+            order, steps = greedy, greedy_steps
+    first, last = order[0], order[-1]
+    if points[last, 1] > points[first, 1] or (points[last, 1] == points[first, 1]
+                                              and points[last, 0] < points[first, 0]):
+        order, steps = order[::-1].copy(), steps[::-1].copy()
+    return order, steps
+
+
+@_jit
+def _powers(lam: np.ndarray, degree: int) -> np.ndarray:
+    """(n, k+1) design matrix, highest power first, built as `np.vander` builds it."""
+    design = np.empty((lam.shape[0], degree + 1))
+    for i in range(lam.shape[0]):
+        power = 1.0
+        for c in range(degree, -1, -1):
+            design[i, c] = power
+            power *= lam[i]
+    return design
+
+
+@_jit
+def fit_distinct(points: np.ndarray, normalized: np.ndarray, input_to_point: np.ndarray, degree: int,
+                 width: float, height: float):
+    """Fit U(λ), V(λ) of `degree` to distinct normalized points (m, 2) by least squares.
+
+    `normalized` (n, 2) are the points as given, `input_to_point` (n,) each one's index among the
+    distinct points. Returns (order (m,) along the row, λ (n,) of each given point, coefficients
+    (2, degree + 1), RMS distance in pixels of the given points, the row's length in normalized
+    units). A length of 0 means nothing else was computed: the caller reports it.
+    """
+    order, steps = order_along_row(points)
+    length = steps.sum()
+    m, n = points.shape[0], normalized.shape[0]
+    coeffs = np.zeros((2, degree + 1))
+    if not length > 0:
+        return order, np.zeros(n), coeffs, 0.0, length
+    lam_ordered = np.zeros(m)
+    for k in range(1, m):
+        lam_ordered[k] = lam_ordered[k - 1] + steps[k - 1]
+    lam_ordered /= length
+    targets = np.empty((m, 2))
+    for k in range(m):
+        targets[k, 0], targets[k, 1] = points[order[k], 0], points[order[k], 1]
+    design = _powers(lam_ordered, degree)
+    cutoff = np.finfo(np.float64).eps * max(m, degree + 1)  # numpy's rcond=None
+    solution = np.linalg.lstsq(design, targets, cutoff)[0]  # (degree + 1, 2)
+    fitted = design @ solution
+    position = np.empty(m, dtype=np.int64)  # each distinct point's place along the row
+    for k in range(m):
+        position[order[k]] = k
+    lambdas = np.empty(n)
+    squared_px = 0.0
+    for i in range(n):
+        place = position[input_to_point[i]]
+        lambdas[i] = lam_ordered[place]
+        du = (fitted[place, 0] - normalized[i, 0]) * width
+        dv = (fitted[place, 1] - normalized[i, 1]) * height
+        squared_px += du * du + dv * dv
+    for c in range(degree + 1):
+        coeffs[0, c], coeffs[1, c] = solution[c, 0], solution[c, 1]
+    return order, lambdas, coeffs, math.sqrt(squared_px / n), length
+
+
+@_jit
+def resample(coeffs: np.ndarray, width: float, height: float, dense_lambdas: np.ndarray, step_px: float,
+             max_points: int) -> np.ndarray:
+    """Pixel points (count, 2) about `step_px` apart along the curve: sampled at `dense_lambdas`, then
+    re-sampled at equal arc length in pixels, so a curve whose speed varies along λ still gets evenly
+    spaced vertices."""
+    samples = dense_lambdas.shape[0]
+    dense = np.empty((2, samples))
+    arc = np.zeros(samples)
+    for k in range(samples):
+        t = dense_lambdas[k]
+        u, v = 0.0, 0.0
+        for c in range(coeffs.shape[1]):  # Horner, highest power first
+            u = u * t + coeffs[0, c]
+            v = v * t + coeffs[1, c]
+        dense[0, k], dense[1, k] = u * width, v * height
+        if k > 0:
+            dx, dy = dense[0, k] - dense[0, k - 1], dense[1, k] - dense[1, k - 1]
+            arc[k] = arc[k - 1] + math.sqrt(dx * dx + dy * dy)
+    length = arc[-1]
+    count = min(max(math.ceil(length / max(step_px, 1e-6)) + 1, 2), max_points)
+    targets = np.arange(count) * (length / (count - 1))
+    targets[-1] = length
+    polyline = np.empty((count, 2))
+    polyline[:, 0] = np.interp(targets, arc, dense[0])
+    polyline[:, 1] = np.interp(targets, arc, dense[1])
+    return polyline
+
+
+def warm_up() -> None:
+    """Compile every kernel for the types `rowdetr.geometry` calls them with (or load them from the cache)."""
+    points = np.array([[0.1, 0.9], [0.2, 0.5], [0.35, 0.1]])
+    order, lambdas, coeffs, _, _ = fit_distinct(points, points, np.arange(3), 2, 640.0, 384.0)
+    resample(coeffs, 640.0, 384.0, np.linspace(0.0, 1.0, 8), 10.0, 200)
+    distances = pairwise_distances(points)
+    greedy_path(distances)
+    greedy_walks_given_order(distances)
+
+
+if __name__ == "__main__":
+    warm_up()
+    print("row kernels compiled and cached")
