@@ -1,9 +1,10 @@
 """POST /api/fit answered in front of FastAPI, for the requests that succeed.
 
 A tool that previews rows through the server (the browser fits locally, static/js/geometry.js) sends
-a fit per few frames of a drag; sixteen of them at once send hundreds a second. The fit itself is
-~0.3 ms of numpy on this machine, FastAPI's middleware, routing and dependency solving around it ~0.5 ms
-more (health, a route that does nothing, costs ~0.3 ms in-app). `FastFit` wraps the whole FastAPI app
+a fit per few frames of a drag; sixteen of them at once send hundreds a second. The fit itself (compiled,
+rowdetr/row_kernels.py) and its JSON are a few tenths of a millisecond on this machine; FastAPI's
+middleware, routing and dependency solving around it cost ~0.5 ms more (health, a route that does
+nothing, costs ~0.3 ms in-app, and uvicorn alone ~0.2 ms a request). `FastFit` wraps the whole FastAPI app
 (uvicorn serves `FastFit(app)`, see `app.main.create_server`) and answers a fit that succeeds straight
 from the request: token, body, fit, answer, with the same code the route uses (`deps.request_token`, the
 token cache, `FitRequest`, `answer_fit`). Anything else, a missing token, a body that does not validate,

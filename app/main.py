@@ -20,6 +20,7 @@ from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 
 from annotations.store import Store
+from rowdetr import row_kernels
 
 from .bootstrap import ensure_admin, seed_demo_project
 from .config import Settings
@@ -59,6 +60,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         runner = PrelabelRunner(store, model, batch_size=settings.prelabel_batch)
         app.state.settings, app.state.store, app.state.model, app.state.runner = settings, store, model, runner
         app.state.tokens = TokenCache(store)
+        # The row fit's compiled kernels load from their cache now (or compile, ~30 s, if it is missing or
+        # stale), not during a labeler's first fit or save.
+        row_kernels.warm_up()
         # Everything made so far (torch, the model, the app) lives as long as the server. Freezing it
         # takes it out of the garbage collector's full passes, which otherwise walk that whole heap
         # every few thousand allocations: a pre-label batch's writes took 2.8 ms an image before

@@ -56,54 +56,6 @@ def polyval(coeffs: np.ndarray, lam: np.ndarray) -> np.ndarray:
     return result
 
 
-def _validate(points_px: np.ndarray, width: int, height: int) -> np.ndarray:
-    if not (isinstance(width, int | np.integer) and isinstance(height, int | np.integer)):
-        raise RowGeometryError(f"width and height must be integers, got {width!r} and {height!r}")
-    if width <= 0 or height <= 0:
-        raise RowGeometryError(f"image size must be positive, got {width}x{height}")
-    try:
-        points = np.asarray(points_px, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise RowGeometryError(f"points must be numbers: {error}") from error
-    if points.ndim != 2 or points.shape[1] != 2:
-        raise RowGeometryError(f"points must have shape (n, 2), got {points.shape}")
-    normalized = points / np.array([width, height], dtype=np.float64)
-    near = (normalized >= -OUTSIDE_MARGIN) & (normalized <= 1 + OUTSIDE_MARGIN)  # False for NaN too
-    if not near.all():
-        if not np.isfinite(points).all():
-            raise RowGeometryError("points contain NaN or infinite coordinates")
-        first = int(np.argmin(near.all(axis=1)))
-        raise RowGeometryError(
-            f"point {first} ({points[first, 0]:g}, {points[first, 1]:g}) lies far outside the "
-            f"{width}x{height} image"
-        )
-    return normalized
-
-
-def _distinct_points(normalized: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The distinct points in the order they first appear, each input's index among them, and the input
-    index where each distinct point first appears.
-
-    Points whose coordinates round to the same multiple of DUPLICATE_TOLERANCE are one point (a double
-    click). A dict over the rounded pairs: a row has tens of points, where numpy's sorting-based
-    distinct search costs more in calls than the work itself.
-    """
-    keys = (normalized / DUPLICATE_TOLERANCE).round().tolist()
-    if len(set(map(tuple, keys))) == len(keys):  # the usual case: no point given twice
-        every = np.arange(len(keys))
-        return normalized, every, every
-    index_of: dict[tuple[float, float], int] = {}
-    first_seen: list[int] = []
-    input_to_point: list[int] = []
-    for i, (u, v) in enumerate(keys):
-        index = index_of.setdefault((u, v), len(first_seen))
-        if index == len(first_seen):
-            first_seen.append(i)
-        input_to_point.append(index)
-    first = np.asarray(first_seen, dtype=np.int64)
-    return normalized[first], np.asarray(input_to_point, dtype=np.int64), first
-
-
 def _path_length(points: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
@@ -235,25 +187,32 @@ def fit_row(points_px: np.ndarray, width: int, height: int, degree: int = DEFAUL
     """
     if isinstance(degree, bool) or not isinstance(degree, int | np.integer) or degree < 1:
         raise RowGeometryError(f"degree must be an integer >= 1, got {degree!r}")
-    normalized = _validate(points_px, width, height)
-    # Work on distinct points in the order they first appear, so a labeler's order is kept.
-    points, input_to_point, first_seen = _distinct_points(normalized)
-    fitted_degree = min(int(degree), len(points) - 1) if lower_degree else int(degree)
-    if lower_degree and len(points) < 2:
-        raise RowGeometryError(f"needs at least 2 distinct points, got {len(points)}")
-    if len(points) < fitted_degree + 1:
-        raise RowGeometryError(
-            f"a degree-{degree} row needs at least {degree + 1} distinct points, got {len(points)}"
-        )
-    order, lambdas, solution, rms, length = row_kernels.fit_distinct(
-        np.ascontiguousarray(points), np.ascontiguousarray(normalized), input_to_point, fitted_degree,
-        float(width), float(height))
-    if not length > 0:
+    if not (isinstance(width, int | np.integer) and isinstance(height, int | np.integer)):
+        raise RowGeometryError(f"width and height must be integers, got {width!r} and {height!r}")
+    if width <= 0 or height <= 0:
+        raise RowGeometryError(f"image size must be positive, got {width}x{height}")
+    try:
+        points = np.asarray(points_px, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise RowGeometryError(f"points must be numbers: {error}") from error
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise RowGeometryError(f"points must have shape (n, 2), got {points.shape}")
+    status, detail, order, lambdas, coeffs, rms = row_kernels.fit_row(
+        np.ascontiguousarray(points), float(width), float(height), OUTSIDE_MARGIN, DUPLICATE_TOLERANCE,
+        int(degree), bool(lower_degree))
+    if status == row_kernels.NOT_FINITE:
+        raise RowGeometryError("points contain NaN or infinite coordinates")
+    if status == row_kernels.FAR_OUTSIDE:
+        x, y = points[detail]
+        raise RowGeometryError(f"point {detail} ({x:g}, {y:g}) lies far outside the {width}x{height} image")
+    if status == row_kernels.TOO_FEW_POINTS:
+        needed = 2 if lower_degree else degree + 1
+        row = "" if lower_degree else f"a degree-{degree} row "
+        raise RowGeometryError(f"{row}needs at least {needed} distinct points, got {detail}")
+    if status == row_kernels.ZERO_LENGTH:
         raise RowGeometryError("the row has zero length")
-    coeffs = np.zeros((2, int(degree) + 1))
-    coeffs[:, int(degree) - fitted_degree:] = solution
-    return RowFit(coeffs=coeffs, width=int(width), height=int(height), lambdas=lambdas, rms_px=rms,
-                  order=first_seen[order])
+    return RowFit(coeffs=coeffs, width=int(width), height=int(height), lambdas=lambdas, rms_px=float(rms),
+                  order=order)
 
 
 def curve_from_coeffs(coeffs: np.ndarray, width: int, height: int) -> RowCurve:

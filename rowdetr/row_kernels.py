@@ -1,11 +1,11 @@
-"""The row fit's inner loops, compiled with numba: ordering points along a row, λ, the least-squares
-fit and the resampled polyline.
+"""The row fit's inner loops, compiled with numba: normalizing and de-duplicating the points, ordering
+them along the row, λ, the least-squares fit and the resampled polyline.
 
-`rowdetr.geometry` checks its input, gives the errors and wraps the results; these kernels do the
-arithmetic. They are loops over a row's few points rather than numpy array operations because a row
-is small: for 20 points numpy spent its time in the calls themselves, ~80 of them a fit (0.34 ms
-here, ~1 ms when the caches are cold, as they are for a server request after a pause); compiled,
-the same fit is ~0.03 ms (0.19 ms cold).
+`rowdetr.geometry` checks its input's types, gives the errors and wraps the results; these kernels do
+the arithmetic. They are loops over a row's few points rather than numpy array operations because a
+row is small: for 20 points numpy spent its time in its ~80 calls, not in the work. A 20-point fit and
+its polyline took 0.49-0.58 ms through numpy here and ~1.1 ms when the caches are cold (as they are
+for a server request after a pause); compiled, 0.05-0.06 ms and 0.28 ms.
 
 The rules are numpy's, so results match the array version to rounding: ties go to the lower index,
 as a stable sort would; the least squares is LAPACK's gelsd with numpy's default cutoff.
@@ -25,6 +25,62 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 #: Two paths whose lengths differ by less than this (relative) are equally short: the drawn one is kept.
 SAME_LENGTH = 1e-9
+
+# What `fit_row` found; `rowdetr.geometry` turns each refusal into its message.
+FITTED = 0
+NOT_FINITE = 1  # a coordinate is NaN or infinite
+FAR_OUTSIDE = 2  # detail: the first point far outside the image
+TOO_FEW_POINTS = 3  # detail: how many distinct points there are
+ZERO_LENGTH = 4
+
+
+@_jit
+def normalize(points_px: np.ndarray, width: float, height: float, margin: float) -> tuple[np.ndarray, int, bool]:
+    """Pixel points (n, 2) in normalized coordinates, the first point lying more than `margin` outside
+    the image or not finite (-1: none), and whether any coordinate is NaN or infinite."""
+    n = points_px.shape[0]
+    normalized = np.empty((n, 2))
+    first_bad, not_finite = -1, False
+    for i in range(n):
+        u, v = points_px[i, 0] / width, points_px[i, 1] / height
+        normalized[i, 0], normalized[i, 1] = u, v
+        if not (-margin <= u <= 1 + margin and -margin <= v <= 1 + margin):  # False for NaN too
+            if first_bad < 0:
+                first_bad = i
+            if not (math.isfinite(points_px[i, 0]) and math.isfinite(points_px[i, 1])):
+                not_finite = True
+    return normalized, first_bad, not_finite
+
+
+@_jit
+def distinct_points(normalized: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct points in the order they first appear, each input's index among them, and the input
+    index where each distinct point first appears.
+
+    Points whose coordinates round to the same multiple of `tolerance` are one point (a double click).
+    Each point is compared with the distinct ones before it: a row has at most a few hundred points.
+    """
+    n = normalized.shape[0]
+    keys = np.rint(normalized / tolerance)
+    input_to_point = np.empty(n, dtype=np.int64)
+    first_seen = np.empty(n, dtype=np.int64)
+    count = 0
+    for i in range(n):
+        index = count
+        for p in range(count):
+            seen = first_seen[p]
+            if keys[i, 0] == keys[seen, 0] and keys[i, 1] == keys[seen, 1]:
+                index = p
+                break
+        if index == count:
+            first_seen[count] = i
+            count += 1
+        input_to_point[i] = index
+    first_seen = first_seen[:count].copy()
+    points = np.empty((count, 2))
+    for p in range(count):
+        points[p, 0], points[p, 1] = normalized[first_seen[p], 0], normalized[first_seen[p], 1]
+    return points, input_to_point, first_seen
 
 
 @_jit
@@ -183,6 +239,40 @@ def fit_distinct(points: np.ndarray, normalized: np.ndarray, input_to_point: np.
 
 
 @_jit
+def fit_row(points_px: np.ndarray, width: float, height: float, margin: float, tolerance: float, degree: int,
+            lower_degree: bool):
+    """The whole fit of a row's pixel points (n, 2), in one call (each call from Python costs ~2 µs, ~60 µs
+    with cold caches: a server's fit made four).
+
+    Returns (status, detail, order of the distinct points' first inputs along the row, λ (n,) of each
+    given point, coefficients (2, degree + 1), RMS distance in pixels). With `lower_degree`, fewer than
+    degree + 1 distinct points (but at least 2) are fitted with the highest degree they allow and the
+    coefficients get zero leading terms.
+    """
+    nothing = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((2, degree + 1)), 0.0)
+    normalized, first_far, not_finite = normalize(points_px, width, height, margin)
+    if not_finite:
+        return (NOT_FINITE, 0) + nothing
+    if first_far >= 0:
+        return (FAR_OUTSIDE, first_far) + nothing
+    # Work on distinct points in the order they first appear, so a labeler's order is kept.
+    points, input_to_point, first_seen = distinct_points(normalized, tolerance)
+    count = points.shape[0]
+    if lower_degree and count < 2:
+        return (TOO_FEW_POINTS, count) + nothing
+    fitted_degree = min(degree, count - 1) if lower_degree else degree
+    if count < fitted_degree + 1:
+        return (TOO_FEW_POINTS, count) + nothing
+    order, lambdas, fitted, rms, length = fit_distinct(points, normalized, input_to_point, fitted_degree,
+                                                       width, height)
+    if not length > 0:
+        return (ZERO_LENGTH, 0) + nothing
+    coeffs = np.zeros((2, degree + 1))
+    coeffs[:, degree - fitted_degree:] = fitted
+    return FITTED, 0, first_seen[order], lambdas, coeffs, rms
+
+
+@_jit
 def resample(coeffs: np.ndarray, width: float, height: float, dense_lambdas: np.ndarray, step_px: float,
              max_points: int) -> np.ndarray:
     """Pixel points (count, 2) about `step_px` apart along the curve: sampled at `dense_lambdas`, then
@@ -213,10 +303,10 @@ def resample(coeffs: np.ndarray, width: float, height: float, dense_lambdas: np.
 
 def warm_up() -> None:
     """Compile every kernel for the types `rowdetr.geometry` calls them with (or load them from the cache)."""
-    points = np.array([[0.1, 0.9], [0.2, 0.5], [0.35, 0.1]])
-    order, lambdas, coeffs, _, _ = fit_distinct(points, points, np.arange(3), 2, 640.0, 384.0)
+    points_px = np.array([[64.0, 345.6], [128.0, 192.0], [224.0, 38.4]])
+    coeffs = fit_row(points_px, 640.0, 384.0, 0.25, 1e-9, 2, False)[4]
     resample(coeffs, 640.0, 384.0, np.linspace(0.0, 1.0, 8), 10.0, 200)
-    distances = pairwise_distances(points)
+    distances = pairwise_distances(points_px / 640.0)
     greedy_path(distances)
     greedy_walks_given_order(distances)
 
