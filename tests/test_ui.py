@@ -7,6 +7,7 @@ and what the server stored (the API), never numbers written into the test.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from rowdetr.data.synthetic import generate
 from rowdetr.inference import encode_image
 
 ROOT = Path(__file__).resolve().parent.parent
-SCREENSHOT = ROOT / "docs" / "images" / "editor.png"
+SCREENSHOT = ROOT / "docs" / "images" / "editor.png"  # rewritten only with ROWDETR_UPDATE_SCREENSHOTS=1
 VIEWPORT = {"width": 1280, "height": 800}
 ROWS = "[data-row-id]"
 VISIBLE_MODEL_ROWS = "[data-row-id][data-source=model]:not([data-hidden])"
@@ -573,7 +574,10 @@ def test_client_fit_matches_api_fit(server, admin, labeler, open_page):
 # The README screenshot
 
 
-def test_readme_screenshot_of_the_editor_with_pre_labels(admin, project, open_page):
+def test_readme_screenshot_of_the_editor_with_pre_labels(admin, project, open_page, tmp_path):
+    """The README's picture of the editor. A test run leaves the checked-in file alone (a run in a fresh
+    clone would otherwise end with a modified file); `ROWDETR_UPDATE_SCREENSHOTS=1` rewrites it."""
+    path = SCREENSHOT if os.environ.get("ROWDETR_UPDATE_SCREENSHOTS") == "1" else tmp_path / SCREENSHOT.name
     page = open_image(open_page, new_user(admin, name="ana"), project["images"][0]["id"])
     page.wait_for_load_state("networkidle")
     page.keyboard.press("Tab")
@@ -581,7 +585,7 @@ def test_readme_screenshot_of_the_editor_with_pre_labels(admin, project, open_pa
     page.keyboard.press("]")
     page.keyboard.press("]")
     expect(page.locator(f"{ROWS}.selected[data-source=edited]")).to_have_count(1)
-    SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SCREENSHOT))
-    saved = cv2.imread(str(SCREENSHOT))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(path))
+    saved = cv2.imread(str(path))
     assert saved.shape[:2] == (VIEWPORT["height"], VIEWPORT["width"])
