@@ -6,6 +6,10 @@ server's /api/fit itself, and a thread that had its answer waited for the GIL (u
 interval) before it could stop its clock. Here every client is a coroutine on one event loop, sends
 pre-encoded requests and reads just the status line, the headers it needs and the body.
 
+The event loop is uvloop's, as the server's is (`run`): with 16 clients at 20 Hz the clients spent
+0.45 ms of CPU a request on asyncio's own loop and 0.33 ms on uvloop's, and the /api/fit p50 at 16
+clients went 1.22 -> 1.03 ms (five alternating rounds each; the two cores are shared with the server).
+
 Latency is counted from each request's scheduled send time (`paced`), so a server that falls behind
 pays for the queue it built (no coordinated omission).
 """
@@ -19,6 +23,11 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 
 import numpy as np
+
+try:
+    from uvloop import run
+except ImportError:  # uvloop is not built for Windows
+    run = asyncio.run
 
 
 class HttpError(RuntimeError):

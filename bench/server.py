@@ -37,7 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from loadgen import Connection, paced, run_clients, timed  # noqa: E402
+from loadgen import Connection, paced, run, run_clients, timed  # noqa: E402
 
 from annotations.schemas import MIN_THRESHOLD  # noqa: E402
 from app.server_process import LiveServer  # noqa: E402
@@ -237,9 +237,9 @@ def main() -> None:
             ratio_rounds = [upload(live, f"uncached-{r}", ratio_images)[1] for r in range(args.rounds)]
             job_projects = [upload(live, f"job-{r}", job_images)[0] for r in range(args.rounds + 1)]
             print("measuring ...", flush=True)
-            results = asyncio.run(latency_rounds(live, args, client_counts, latency_projects))
-            server_ms, bare_ms = asyncio.run(uncached_versus_bare(live, predictor, ratio_rounds, ratio_images))
-            prelabel_rate, batch_rate = asyncio.run(jobs_versus_bare(live, predictor, job_projects, job_images))
+            results = run(latency_rounds(live, args, client_counts, latency_projects))
+            server_ms, bare_ms = run(uncached_versus_bare(live, predictor, ratio_rounds, ratio_images))
+            prelabel_rate, batch_rate = run(jobs_versus_bare(live, predictor, job_projects, job_images))
             rss, peak = rss_mb(live.pid)
         finally:
             live.stop()
