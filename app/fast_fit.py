@@ -34,8 +34,8 @@ class FastFit:
     """`FastFit(app)`: the app's own ASGI callable with the fast path in front; other requests pass untouched.
 
     It stands outside FastAPI (not `app.add_middleware`), so a fit skips Starlette's error, body-limit
-    and telemetry layers too: ~0.1 ms of this machine's ~1 ms per fit. `app.state.tokens` is the app's
-    token cache, set when the app starts.
+    and telemetry layers too: ~0.1 ms in an in-process probe, too little to show against this VM's noise
+    in the server benchmark. `app.state.tokens` is the app's token cache, set when the app starts.
     """
 
     def __init__(self, app: ASGIApp):

@@ -239,6 +239,12 @@ def fit_distinct(points: np.ndarray, normalized: np.ndarray, input_to_point: np.
 
 
 @_jit
+def _refusal(status: int, detail: int, degree: int):
+    """`fit_row`'s answer when it cannot fit: the status and empty results of the usual types."""
+    return status, detail, np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((2, degree + 1)), 0.0
+
+
+@_jit
 def fit_row(points_px: np.ndarray, width: float, height: float, margin: float, tolerance: float, degree: int,
             lower_degree: bool):
     """The whole fit of a row's pixel points (n, 2), in one call (each call from Python costs ~2 µs, ~60 µs
@@ -249,24 +255,23 @@ def fit_row(points_px: np.ndarray, width: float, height: float, margin: float, t
     degree + 1 distinct points (but at least 2) are fitted with the highest degree they allow and the
     coefficients get zero leading terms.
     """
-    nothing = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((2, degree + 1)), 0.0)
     normalized, first_far, not_finite = normalize(points_px, width, height, margin)
     if not_finite:
-        return (NOT_FINITE, 0) + nothing
+        return _refusal(NOT_FINITE, 0, degree)
     if first_far >= 0:
-        return (FAR_OUTSIDE, first_far) + nothing
+        return _refusal(FAR_OUTSIDE, first_far, degree)
     # Work on distinct points in the order they first appear, so a labeler's order is kept.
     points, input_to_point, first_seen = distinct_points(normalized, tolerance)
     count = points.shape[0]
     if lower_degree and count < 2:
-        return (TOO_FEW_POINTS, count) + nothing
+        return _refusal(TOO_FEW_POINTS, count, degree)
     fitted_degree = min(degree, count - 1) if lower_degree else degree
     if count < fitted_degree + 1:
-        return (TOO_FEW_POINTS, count) + nothing
+        return _refusal(TOO_FEW_POINTS, count, degree)
     order, lambdas, fitted, rms, length = fit_distinct(points, normalized, input_to_point, fitted_degree,
                                                        width, height)
     if not length > 0:
-        return (ZERO_LENGTH, 0) + nothing
+        return _refusal(ZERO_LENGTH, 0, degree)
     coeffs = np.zeros((2, degree + 1))
     coeffs[:, degree - fitted_degree:] = fitted
     return FITTED, 0, first_seen[order], lambdas, coeffs, rms

@@ -14,5 +14,5 @@ router = APIRouter(tags=["fit"])
 
 @router.post("/api/fit", response_model=FitResponse)
 async def fit(body: FitRequest, _: LabelerDep) -> FitResponse:
-    """Async on purpose: a fit is a fraction of a millisecond of numpy, cheaper than a thread hop."""
+    """Async on purpose: a fit is a fraction of a millisecond (compiled), cheaper than a thread hop."""
     return answer_fit(body)
