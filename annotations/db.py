@@ -24,6 +24,8 @@ SQLITE_BUSY_TIMEOUT_S = 10.0
 
 #: Execution option that marks an engine's transactions as writes (BEGIN IMMEDIATE on SQLite).
 WRITE_OPTION = "rowdetr_write"
+#: Execution option of a connection whose statements each commit on their own (no BEGIN on SQLite).
+AUTOCOMMIT_OPTION = "rowdetr_autocommit"
 
 
 class UTCDateTime(sa.TypeDecorator):
@@ -193,5 +195,7 @@ def _configure_sqlite(engine: Engine) -> None:
 
     @event.listens_for(engine, "begin")
     def on_begin(connection: sa.Connection) -> None:
-        write = connection.get_execution_options().get(WRITE_OPTION, False)
-        connection.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
+        options = connection.get_execution_options()
+        if options.get(AUTOCOMMIT_OPTION, False):
+            return  # the driver runs each statement in a transaction of its own (annotations.quick_reads)
+        connection.exec_driver_sql("BEGIN IMMEDIATE" if options.get(WRITE_OPTION, False) else "BEGIN")

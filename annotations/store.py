@@ -22,6 +22,7 @@ import secrets
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
+import sqlalchemy as sa
 from sqlalchemy import and_, bindparam, case, delete, func, or_, select, tuple_, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
@@ -40,6 +41,7 @@ from .db import (
     make_engine,
 )
 from .images import MAX_BYTES, MAX_PIXELS, ImageFiles, ImageInfo, inspect_image
+from .quick_reads import QuickReads
 from .schemas import (
     Annotation,
     Image,
@@ -65,6 +67,11 @@ MAX_JOB_MESSAGES = 20  # a job keeps its last 20 error messages
 HUMAN_STATUSES = (Status.in_progress, Status.submitted, Status.reviewed, Status.rejected)
 #: Saving with one of these hands the image back (the labeler is done with it).
 RELEASING_STATUSES = (Status.submitted, Status.reviewed, Status.rejected)
+
+# The tables, for the quick reads' Core statements.
+IMAGES = ImageRecord.__table__
+JOBS = JobRecord.__table__
+PREDICTIONS = PredictionRecord.__table__
 
 
 class StoreError(Exception):
@@ -140,6 +147,7 @@ class Store:
         self._read = sessionmaker(self.engine, expire_on_commit=False)
         # Writes start with BEGIN IMMEDIATE on SQLite (see annotations.db); on PostgreSQL nothing differs.
         self._write = sessionmaker(self.engine.execution_options(**{WRITE_OPTION: True}), expire_on_commit=False)
+        self._quick = QuickReads(self.engine)  # the hottest reads skip the session (annotations.quick_reads)
 
     @property
     def kind(self) -> str:
@@ -148,6 +156,7 @@ class Store:
 
     def close(self) -> None:
         """Close every pooled connection (a test can then drop its database)."""
+        self._quick.close()
         self.engine.dispose()
 
     # --------------------------------------------------------------------------------------------
@@ -328,10 +337,10 @@ class Store:
         return self.image_files([iid])[iid]
 
     def image_files(self, iids: list[int]) -> dict[int, Path]:
-        """Where each image's bytes are, in one query (a pre-label batch); NotFound if one is missing."""
-        with self._read() as s:
-            found = {r.id: self.files.path(r.sha256, r.extension) for r in s.execute(
-                select(ImageRecord.id, ImageRecord.sha256, ImageRecord.extension).where(ImageRecord.id.in_(iids)))}
+        """Where each image's bytes are, in one quick read (a pre-label batch); NotFound if one is missing."""
+        records = self._quick.run(lambda c: c.execute(
+            select(IMAGES.c.id, IMAGES.c.sha256, IMAGES.c.extension).where(IMAGES.c.id.in_(iids))).all())
+        found = {r.id: self.files.path(r.sha256, r.extension) for r in records}
         for iid in iids:
             if iid not in found:
                 raise NotFound(f"image {iid} does not exist")
@@ -491,26 +500,26 @@ class Store:
 
     def get_predictions(self, iids: list[int], model_version: str) -> dict[int, PredictResponse]:
         """The cached predictions among these images (one query for a pre-label batch)."""
-        with self._read() as s:
-            records = s.scalars(select(PredictionRecord).where(PredictionRecord.image_id.in_(iids),
-                                                               PredictionRecord.model_version == model_version))
-            return {r.image_id: _prediction(r) for r in records}
+        records = self._quick.run(lambda c: c.execute(select(PREDICTIONS).where(
+            PREDICTIONS.c.image_id.in_(iids), PREDICTIONS.c.model_version == model_version)).all())
+        return {r.image_id: _prediction(r) for r in records}
 
     def prediction_or_file(self, iid: int, model_version: str) -> tuple[PredictResponse | None, Path]:
         """An image's cached prediction (None if there is none yet) and its file, in one query.
 
         What "predict" needs before it may run the model; NotFound if there is no such image.
+        A quick read, on the event loop before every predict.
         """
-        with self._read() as s:
-            found = s.execute(
-                select(ImageRecord.sha256, ImageRecord.extension, PredictionRecord)
-                .outerjoin(PredictionRecord, and_(PredictionRecord.image_id == ImageRecord.id,
-                                                  PredictionRecord.model_version == model_version))
-                .where(ImageRecord.id == iid)).first()
-            if found is None:
-                raise NotFound(f"image {iid} does not exist")
-            sha256, extension, record = found
-            return (None if record is None else _prediction(record)), self.files.path(sha256, extension)
+        found = self._quick.run(lambda c: c.execute(
+            select(IMAGES.c.sha256, IMAGES.c.extension, PREDICTIONS.c.id.label("prediction_id"),
+                   PREDICTIONS.c.model_version, PREDICTIONS.c.elapsed_ms, PREDICTIONS.c.rows)
+            .outerjoin(PREDICTIONS, and_(PREDICTIONS.c.image_id == IMAGES.c.id,
+                                         PREDICTIONS.c.model_version == model_version))
+            .where(IMAGES.c.id == iid)).first())
+        if found is None:
+            raise NotFound(f"image {iid} does not exist")
+        cached = None if found.prediction_id is None else _prediction(found)
+        return cached, self.files.path(found.sha256, found.extension)
 
     def put_prediction(self, iid: int, prediction: PredictResponse) -> None:
         """Cache a prediction (replacing the one of the same model version); NotFound if there is no such image."""
@@ -577,9 +586,14 @@ class Store:
         raise StoreError(f"project {pid}: could not queue a job (the active job kept changing)")
 
     def get_job(self, jid: int) -> Job:
-        """A job's progress; NotFound if there is none."""
-        with self._read() as s:
-            return _job(self._job_record(s, jid))
+        """A job's progress; NotFound if there is none. A quick read: a progress bar polls it."""
+        return _job(self._job_row(jid))
+
+    def _job_row(self, jid: int) -> sa.Row:
+        record = self._quick.run(lambda c: c.execute(select(JOBS).where(JOBS.c.id == jid)).first())
+        if record is None:
+            raise NotFound(f"job {jid} does not exist")
+        return record
 
     def list_jobs(self, pid: int) -> list[Job]:
         """A project's jobs, newest first (the queue page shows the running one's progress)."""
@@ -619,21 +633,20 @@ class Store:
 
         Status is checked now, so an image someone labeled since the job was queued is passed over.
         `after` skips further ahead than the stored cursor: a runner that predicts the next batch while
-        the last one is still being written asks for the images after that one.
+        the last one is still being written asks for the images after that one. Quick reads: the
+        runner makes them while the model predicts the batch before.
         """
-        with self._read() as s:
-            job = self._job_record(s, jid)
-            if not JobStatus(job.status).active:
-                return []
-            statuses = [x.value for x in prelabel_statuses(PrelabelRequest.model_validate(job.params))]
-            records = s.scalars(select(ImageRecord)
-                                .where(ImageRecord.project_id == job.project_id,
-                                       ImageRecord.id > max(job.cursor_image_id, after or 0),
-                                       ImageRecord.id <= job.last_image_id,
-                                       ImageRecord.status.in_(statuses))
-                                .order_by(ImageRecord.id).limit(max(limit, 0)))
-            now = _now()
-            return [_image(r, now) for r in records]
+        job = self._job_row(jid)
+        if not JobStatus(job.status).active:
+            return []
+        statuses = [x.value for x in prelabel_statuses(PrelabelRequest.model_validate(job.params))]
+        records = self._quick.run(lambda c: c.execute(
+            select(IMAGES).where(IMAGES.c.project_id == job.project_id,
+                                 IMAGES.c.id > max(job.cursor_image_id, after or 0),
+                                 IMAGES.c.id <= job.last_image_id, IMAGES.c.status.in_(statuses))
+            .order_by(IMAGES.c.id).limit(max(limit, 0))).all())
+        now = _now()
+        return [_image(r, now) for r in records]
 
     def apply_prelabel(self, jid: int, iid: int, model_rows: list[Row], model_version: str) -> bool:
         """Write one image's pre-label and advance the job past it, in one transaction; whether rows were written.
@@ -743,7 +756,7 @@ class Store:
 # Records to schemas
 
 
-def _prediction(record: PredictionRecord) -> PredictResponse:
+def _prediction(record: PredictionRecord | sa.Row) -> PredictResponse:
     return PredictResponse(model_version=record.model_version, elapsed_ms=record.elapsed_ms, cached=True,
                            rows=[PredictedRow.model_validate(row) for row in record.rows])
 
@@ -758,7 +771,7 @@ def _project(record: ProjectRecord, counts: dict[Status, int]) -> Project:
                    image_count=sum(counts.values()), counts=counts)
 
 
-def _image(record: ImageRecord, now: datetime) -> Image:
+def _image(record: ImageRecord | sa.Row, now: datetime) -> Image:
     held = record.held_by is not None and record.held_until is not None and record.held_until > now
     return Image(id=record.id, project_id=record.project_id, filename=record.filename, width=record.width,
                  height=record.height, sha256=record.sha256, size_bytes=record.size_bytes,
@@ -773,7 +786,7 @@ def _annotation(record: RevisionRecord) -> Annotation:
                       model_version=record.model_version)
 
 
-def _job(record: JobRecord) -> Job:
+def _job(record: JobRecord | sa.Row) -> Job:
     return Job(id=record.id, kind=record.kind, project_id=record.project_id, status=JobStatus(record.status),
                done=record.done, total=record.total, errors=record.errors,
                error_messages=list(record.error_messages or []), params=PrelabelRequest.model_validate(record.params),

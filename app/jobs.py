@@ -3,8 +3,12 @@
 A job's state lives in the database, not in this thread: a batch's rows and the job's cursor are
 committed together (`Store.apply_prelabels`), so after a crash or restart `start()` picks up every
 queued or running job and continues after the last image it finished, writing no image twice.
-While one batch is written (a second thread), the next is predicted, so the job runs at the
-predictor's batch speed. Cancellation is seen between batches (a cancelled job has no next images).
+The model never waits for this thread: while it predicts one batch, the next is gathered (its images
+chosen, its files read) and queued behind it, and the batch before is written by a second thread.
+Without that queueing the model idled between batches and jobs ran at 0.64-0.82x the predictor's batch
+rate; with it, 0.89-0.93x (in-process probe, four jobs against the bare predictor in each run).
+Cancellation is seen between batches: a cancelled job has no next images, and the batch already
+queued is predicted but not written (`Store.apply_prelabels` writes nothing for an inactive job).
 """
 
 from __future__ import annotations
@@ -16,10 +20,11 @@ import queue
 import threading
 import uuid
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from annotations.schemas import Job, JobStatus, PredictResponse, Row, RowSource
+from annotations.schemas import Image, Job, JobStatus, PredictResponse, Row, RowSource
 from annotations.store import Store
 from rowdetr.inference import Prediction
 
@@ -74,6 +79,16 @@ def model_rows(prediction: PredictResponse | Prediction, threshold: float) -> li
             if r.score >= threshold and len(r.polyline) >= 2]
 
 
+@dataclass
+class Batch:
+    """A batch of a job's images as the model needs it: what the cache already answers, the others' file bytes."""
+
+    images: list[Image]
+    cached: dict[int, PredictResponse]
+    encoded: dict[int, bytes] = field(default_factory=dict)  # image id -> file bytes, in the batch's order
+    unreadable: dict[int, OSError] = field(default_factory=dict)  # image id -> why its file could not be read
+
+
 class PrelabelRunner:
     def __init__(self, store: Store, model: ModelService, batch_size: int = 8):
         self.store = store
@@ -116,23 +131,27 @@ class PrelabelRunner:
         if not job.status.active:
             return
         self.store.set_job_status(job_id, JobStatus.running)
+        threshold = job.params.threshold
         writing: Future | None = None
-        after: int | None = None  # the last image handed to the writer
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="prelabel-write") as writer:
             try:
+                batch = self._gather(job_id, after=None)
+                forward = self._forward(batch, threshold)
                 while not self._stop.is_set():
-                    # No images once the job is cancelled, too: then "done" below leaves it cancelled.
-                    batch = self.store.prelabel_candidates(job_id, self.batch_size, after=after)
-                    if not batch:
+                    if batch is None:  # also once the job is cancelled: then "done" below leaves it cancelled
                         if writing is not None:
                             writing.result()
                         self.store.set_job_status(job_id, JobStatus.done)
                         return
-                    predictions = self._predict(batch, job.params.threshold)
+                    # The next batch is gathered and queued for the model while it predicts this one, so
+                    # it never waits for this thread (or the writer) between batches.
+                    upcoming = self._gather(job_id, after=batch.images[-1].id)
+                    upcoming_forward = self._forward(upcoming, threshold)
+                    predictions = self._predictions(batch, forward, threshold)
                     if writing is not None:
                         writing.result()  # batches commit in order: the cursor only moves forward
-                    writing = writer.submit(self._write, job, batch, predictions)
-                    after = batch[-1].id
+                    writing = writer.submit(self._write, job, batch.images, predictions)
+                    batch, forward = upcoming, upcoming_forward
             finally:
                 if writing is not None:
                     writing.result()
@@ -152,26 +171,43 @@ class PrelabelRunner:
         if written:
             self.store.apply_prelabels(job.id, written, model_version)
 
-    def _predict(self, batch: list, threshold: float) -> list[PredictResponse | Prediction | Exception]:
-        """Predict a batch, answering from the cache where possible; a bad image fails alone.
+    def _gather(self, job_id: int, after: int | None) -> Batch | None:
+        """The job's next batch, ready for the model; None when no image is left (or the job was cancelled)."""
+        images = self.store.prelabel_candidates(job_id, self.batch_size, after=after)
+        if not images:
+            return None
+        batch = Batch(images, cached=self.store.get_predictions([image.id for image in images],
+                                                                 self.model.model_version))
+        missing = [image.id for image in images if image.id not in batch.cached]
+        if missing:
+            for image_id, path in self.store.image_files(missing).items():
+                try:
+                    batch.encoded[image_id] = path.read_bytes()
+                except OSError as error:
+                    batch.unreadable[image_id] = error
+        return batch
+
+    def _forward(self, batch: Batch | None, threshold: float) -> Future[list[Prediction]] | None:
+        """The model's pass over the batch's uncached images, queued on the model's thread."""
+        if batch is None:
+            return None
+        return self.model.predict_raw(list(batch.encoded.values()), threshold, self.batch_size)
+
+    def _predictions(self, batch: Batch, forward: Future[list[Prediction]], threshold: float
+                     ) -> list[PredictResponse | Prediction | Exception]:
+        """A batch's predictions in order: cached, the forward pass's, or the error of an image that broke.
 
         Fresh predictions stay the predictor's own objects, made at the job's threshold, and are not
         cached: the job stores its rows as annotations, which is what the editor opens, and skipping
         the conversion and the cache write keeps the job at the predictor's speed.
         """
-        cached = self.store.get_predictions([image.id for image in batch], self.model.model_version)
-        missing = [image for image in batch if image.id not in cached]
-        fresh: dict[int, Prediction | Exception] = {}
-        if missing:
-            files = self.store.image_files([image.id for image in missing])
-            paths = [files[image.id] for image in missing]
-            try:
-                answers = self.model.predict_raw(paths, threshold, batch_size=self.batch_size)
-                fresh = dict(zip([image.id for image in missing], answers, strict=True))
-            except Exception:
-                for image, path in zip(missing, paths, strict=True):  # find the image that broke the batch
-                    try:
-                        fresh[image.id] = self.model.predict_raw([path], threshold, batch_size=1)[0]
-                    except Exception as error:
-                        fresh[image.id] = error
-        return [cached.get(image.id) or fresh[image.id] for image in batch]
+        fresh: dict[int, Prediction | Exception] = dict(batch.unreadable)
+        try:
+            fresh.update(zip(batch.encoded, forward.result(), strict=True))
+        except Exception:
+            for image_id, data in batch.encoded.items():  # find the image that broke the batch
+                try:
+                    fresh[image_id] = self.model.predict_raw([data], threshold, batch_size=1).result()[0]
+                except Exception as error:
+                    fresh[image_id] = error
+        return [batch.cached.get(image.id) or fresh[image.id] for image in batch.images]

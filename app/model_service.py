@@ -3,11 +3,12 @@
 Predictions are cached with every row scoring at least `MIN_THRESHOLD` (the lowest threshold the API
 accepts), so any threshold a client asks for later is answered from the cache by filtering.
 
-The model is loaded and run on one dedicated thread, for its whole life. That serializes forward
-passes (on a CPU two concurrent passes are slower than two in a row), and it keeps torch to one
-OpenMP worker team: each further thread that calls torch starts a team of its own while the first
-one's workers keep spinning, and every pass then took twice as long as the bare predictor's
-(measured: 16 ms in the loading thread, 33 ms from a second thread).
+The model is loaded and run on one dedicated thread, for its whole life; a person's requests go
+before a pre-label job's queued batches. That serializes forward passes (on a CPU two concurrent
+passes are slower than two in a row), and it keeps torch to one OpenMP worker team: each further
+thread that calls torch starts a team of its own while the first one's workers keep spinning, and
+every pass then took twice as long as the bare predictor's (measured: 16 ms in the loading thread,
+33 ms from a second thread).
 
 New predictions are cached by that thread too, when it has nothing else to do: written beside a
 forward pass (in the web server's thread pool) a cache write took the GIL and a core from torch,
@@ -19,11 +20,13 @@ the database in one transaction. Until then the pending answers are served from 
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import queue
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -38,6 +41,20 @@ T = TypeVar("T")
 CACHE_IDLE_S = 0.05  # write pending predictions once the model has had nothing to do this long
 CACHE_BATCH = 256  # ... or once this many are pending (flushing 32 at a time cost back-to-back predicts ~3 ms)
 log = logging.getLogger("rowdetr.model")
+
+
+# Task priorities on the model's thread: what a person waits for goes before a pre-label job's next
+# batch (a job queues one batch ahead, so a click would otherwise wait for two), then stopping.
+INTERACTIVE, BACKGROUND, STOP = 0, 1, 2
+
+
+@dataclass
+class Task:
+    """A call for the model's thread and the future its caller waits on."""
+
+    fn: Callable[..., Any]
+    args: tuple
+    future: Future
 
 
 def _to_response(prediction: Prediction) -> PredictResponse:
@@ -58,7 +75,8 @@ def above(response: PredictResponse, threshold: float) -> PredictResponse:
 class ModelService:
     def __init__(self, checkpoint: Path, store: Store, torch_threads: int | None = None):
         self.store = store
-        self._tasks: queue.Queue[tuple[Callable, tuple, Future] | None] = queue.Queue()
+        self._tasks: queue.PriorityQueue[tuple[int, int, Task | None]] = queue.PriorityQueue()
+        self._order = itertools.count()  # first come, first served within a priority
         self._pending: dict[int, PredictResponse] = {}  # image id -> new prediction not yet in the database
         self._thread = threading.Thread(target=self._serve, name="model", daemon=True)
         self._thread.start()
@@ -76,10 +94,10 @@ class ModelService:
     def model_version(self) -> str:
         return self.predictor.model_version
 
-    def predict_raw(self, paths: list[Path], threshold: float, batch_size: int = 8) -> list[Prediction]:
-        """The predictor's own results for files (rows >= threshold), computed on the model's thread."""
-        images = [path.read_bytes() for path in paths]
-        return self.run(self.predictor.predict_batch, images, threshold, False, batch_size)
+    def predict_raw(self, images: list[bytes], threshold: float, batch_size: int = 8) -> Future[list[Prediction]]:
+        """The predictor's own results for encoded images (rows >= threshold), to be computed on the model's
+        thread: the future is returned at once, so a caller can get its next inputs ready meanwhile."""
+        return self._submit(self.predictor.predict_batch, images, threshold, False, batch_size, priority=BACKGROUND)
 
     def run(self, fn: Callable[..., T], *args: Any) -> T:
         """Run `fn(*args)` on the model's thread (e.g. a predict with intermediates for inspection)."""
@@ -87,7 +105,7 @@ class ModelService:
 
     def close(self) -> None:
         """Finish the queued work, write the pending predictions, stop the thread."""
-        self._tasks.put(None)
+        self._tasks.put((STOP, next(self._order), None))
         self._thread.join()
 
     async def predict_image(self, image_id: int) -> PredictResponse:
@@ -104,28 +122,27 @@ class ModelService:
             return pending.model_copy(update={"cached": True})
         return await asyncio.wrap_future(self._submit(self._predict_file, image_id, path))
 
-    def _submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:
+    def _submit(self, fn: Callable[..., T], *args: Any, priority: int = INTERACTIVE) -> Future[T]:
         future: Future[T] = Future()
-        self._tasks.put((fn, args, future))
+        self._tasks.put((priority, next(self._order), Task(fn, args, future)))
         return future
 
     def _serve(self) -> None:
-        """The model's thread: run tasks in order; write pending predictions when idle or when many."""
+        """The model's thread: run tasks by priority, then in order; write pending predictions when idle or many."""
         while True:
             try:
-                task = self._tasks.get(timeout=CACHE_IDLE_S if self._pending else None)
+                _, _, task = self._tasks.get(timeout=CACHE_IDLE_S if self._pending else None)
             except queue.Empty:
                 self._write_pending()
                 continue
             if task is None:
                 self._write_pending()
                 return
-            fn, args, future = task
-            if future.set_running_or_notify_cancel():
+            if task.future.set_running_or_notify_cancel():
                 try:
-                    future.set_result(fn(*args))
+                    task.future.set_result(task.fn(*task.args))
                 except BaseException as error:  # the caller gets it; the thread goes on
-                    future.set_exception(error)
+                    task.future.set_exception(error)
             if len(self._pending) >= CACHE_BATCH:
                 self._write_pending()
 

@@ -1,13 +1,19 @@
-"""What a pre-label job stores for a predicted row: the vertices a labeler drags, and a valid Row."""
+"""What a pre-label job stores: vertices a labeler drags, valid Rows, each image's own rows, nothing after a cancel."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import pytest
 
-from annotations.schemas import Row, RowSource
-from app.jobs import EDIT_VERTICES, model_rows, vertices_along
-from rowdetr.inference import PredictedRow, Prediction
+from annotations.schemas import Job, JobStatus, PrelabelRequest, ProjectCreate, Row, RowSource, Status
+from annotations.store import Store
+from app.jobs import EDIT_VERTICES, PrelabelRunner, model_rows, vertices_along
+from app.model_service import ModelService
+from rowdetr.data.synthetic import generate
+from rowdetr.inference import PredictedRow, Prediction, encode_image
+from rowdetr.weights import default_checkpoint
 
 
 def arc_length_reference(polyline: np.ndarray, count: int) -> np.ndarray:
@@ -46,3 +52,82 @@ def test_predicted_rows_become_valid_model_rows():
     assert Row.model_validate(row.model_dump()) == row  # what the store writes would pass validation
     assert (row.source, row.score, row.u, row.v) == (RowSource.model, 0.9123, coeffs[0].tolist(), coeffs[1].tolist())
     assert row.points[0] == [100.0, 380.0] and row.points[-1] == [140.0, 0.0] and len(row.points) == EDIT_VERTICES
+
+
+# ------------------------------------------------------------------------------------------------
+# The runner, with the demo model on SQLite: batches are gathered and queued ahead of the model.
+
+
+@pytest.fixture
+def store(tmp_path):
+    store = Store(f"sqlite:///{tmp_path / 'rowdetr.db'}", tmp_path / "images")
+    yield store
+    store.close()
+
+
+@pytest.fixture
+def model(store):
+    model = ModelService(default_checkpoint(), store, torch_threads=1)
+    yield model
+    model.close()
+
+
+def field_images(count: int) -> list[bytes]:
+    return [encode_image(generate("mixed", 70 + i, (320, 192)).image, ".jpg") for i in range(count)]
+
+
+def run_to_end(runner: PrelabelRunner, store: Store, job_id: int) -> Job:
+    runner.submit(store.get_job(job_id))
+    for _ in range(3000):
+        job = store.get_job(job_id)
+        if not job.status.active:
+            return job
+        time.sleep(0.01)
+    raise AssertionError(f"job {job_id} did not end: {store.get_job(job_id)}")
+
+
+def test_every_image_gets_its_own_prediction_and_a_broken_file_fails_alone(store, model):
+    images = field_images(7)
+    pid = store.create_project(ProjectCreate(name="field")).id
+    ids = [store.add_image(pid, f"{i}.jpg", data).id for i, data in enumerate(images)]
+    store.image_file(ids[3]).write_bytes(b"not a jpeg any more")  # the disk went bad under one image
+    runner = PrelabelRunner(store, model, batch_size=2)
+    runner.start()
+    try:
+        job = run_to_end(runner, store, store.create_job(pid, PrelabelRequest(), "admin", model.model_version).id)
+    finally:
+        runner.stop()
+    assert (job.status, job.done, job.errors) == (JobStatus.done, 7, 1)
+    assert job.error_messages[0].startswith(f"image {ids[3]}:")
+    for iid, data in zip(ids, images, strict=True):
+        annotation = store.get_annotation(iid)
+        if iid == ids[3]:
+            assert annotation.version == 0
+            continue
+        expected = model_rows(model.predictor.predict(data, threshold=0.5), threshold=0.5)
+        assert annotation.status == Status.prelabeled and expected  # the demo model finds rows in each image
+        assert len(annotation.rows) == len(expected)
+        for stored, alone in zip(annotation.rows, expected, strict=True):  # batched vs alone: float noise only
+            np.testing.assert_allclose([stored.u, stored.v], [alone.u, alone.v], atol=1e-5)
+            np.testing.assert_allclose(stored.points, alone.points, atol=0.02)
+
+
+def test_a_job_cancelled_between_batches_writes_nothing_more(store, model, monkeypatch):
+    pid = store.create_project(ProjectCreate(name="field")).id
+    ids = [store.add_image(pid, f"{i}.jpg", data).id for i, data in enumerate(field_images(6))]
+    job = store.create_job(pid, PrelabelRequest(), "admin", model.model_version)
+    runner = PrelabelRunner(store, model, batch_size=2)
+    write = runner._write
+
+    def write_then_cancel(*args):  # a reviewer presses cancel as the first batch is committed
+        write(*args)
+        store.cancel_job(job.id)
+
+    monkeypatch.setattr(runner, "_write", write_then_cancel)
+    runner.start()
+    try:
+        ended = run_to_end(runner, store, job.id)
+    finally:
+        runner.stop()
+    assert (ended.status, ended.done) == (JobStatus.cancelled, 2)
+    assert [store.get_annotation(iid).version for iid in ids] == [1, 1, 0, 0, 0, 0]

@@ -82,3 +82,22 @@ def test_a_deleted_image_does_not_cost_the_others_their_cache(store, monkeypatch
     assert store.get_prediction(kept, model.model_version) is not None
     with pytest.raises(NotFound):
         store.get_image(gone)
+
+
+def test_a_persons_request_goes_before_a_jobs_queued_batches(store):
+    """A labeler who opens an image during a pre-label job waits for the batch in progress, not the ones queued."""
+    model = ModelService(default_checkpoint(), store, torch_threads=1)
+    try:
+        image = encode_image(generate("mixed", 3, (320, 192)).image, ".jpg")
+        finished: list[str] = []
+        busy = model.predict_raw([image] * 2, 0.5, 2)  # the batch in progress ...
+        queued = [model.predict_raw([image] * 2, 0.5, 2) for _ in range(2)]  # ... and the job's next ones
+        for name, future in zip(["job 2", "job 3"], queued, strict=True):
+            future.add_done_callback(lambda _, name=name: finished.append(name))
+        model.run(lambda: finished.append("person"))  # an interactive call, e.g. an inspection's forward pass
+        assert finished[0] == "person" and len(busy.result()) == 2
+        for future in queued:
+            future.result()
+        assert finished == ["person", "job 2", "job 3"]
+    finally:
+        model.close()

@@ -356,6 +356,46 @@ def test_predict_looks_up_cache_and_file_together(store):
         store.image_files([first, 99])
 
 
+def test_quick_reads_see_every_commit_and_hold_no_transaction(store, db_url, tmp_path):
+    """The hot reads run on connections kept open: they must still see what another server committed since,
+    and leave nothing open that would block a writer or (PostgreSQL) sit "idle in transaction"."""
+    pid = store.create_project(ProjectCreate(name="field")).id
+    iid = add_images(store, pid, 1)[0]
+    job = store.create_job(pid, PrelabelRequest(), "admin", "m1")
+    assert store.get_job(job.id).status == JobStatus.queued and store.prediction_or_file(iid, "m1")[0] is None
+    other = Store(db_url, tmp_path / "images")  # a second server process on the same database
+    try:
+        other.cancel_job(job.id)
+        other.put_prediction(iid, PredictResponse(model_version="m1", rows=[], elapsed_ms=7.0))
+        assert store.get_job(job.id).status == JobStatus.cancelled
+        assert store.prediction_or_file(iid, "m1")[0].elapsed_ms == 7.0
+        assert store.get_predictions([iid], "m1")[iid].elapsed_ms == 7.0
+        if store.kind == "postgresql":
+            with other.engine.connect() as connection:
+                states = connection.exec_driver_sql(
+                    "SELECT state FROM pg_stat_activity WHERE datname = current_database() AND pid <> pg_backend_pid()"
+                ).scalars().all()
+            assert states and "idle in transaction" not in states
+        else:  # a read transaction left open would stop the WAL from being checkpointed past it
+            with other.engine.connect() as connection:
+                busy, _, _ = connection.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)").one()
+            assert busy == 0
+    finally:
+        other.close()
+
+
+@pytest.mark.parametrize("db_url", ["postgresql"], indirect=True)
+def test_quick_reads_reconnect_after_the_database_dropped_them(store):
+    """A PostgreSQL restart (here: every connection of this database terminated) costs no failed request."""
+    pid = store.create_project(ProjectCreate(name="field")).id
+    job = store.create_job(pid, PrelabelRequest(), "admin", "m1")
+    assert store.get_job(job.id).done == 0  # a connection is now kept open
+    with store.engine.connect() as connection:
+        connection.exec_driver_sql("SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
+                                   "WHERE datname = current_database() AND pid <> pg_backend_pid()")
+    assert store.get_job(job.id).status == JobStatus.queued
+
+
 # ------------------------------------------------------------------------------------------------
 # Jobs
 

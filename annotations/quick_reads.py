@@ -1,0 +1,82 @@
+"""A few database connections kept open for the store's hottest reads, each statement committing on its own.
+
+The reads a server makes most often are one or two indexed statements: the lookup before a predict,
+a progress bar's poll of a job, a pre-label batch's next images. Through an ORM session each paid
+more for the session than for the statement. Measured on this 2-core machine for one job row, hot
+and then with caches cooled by 20 ms pauses: ORM session 1.15 / 2.85 ms; Core on a connection from
+the pool 0.33 / 1.28 ms; Core on a connection kept open 0.12 / 0.62 ms. The pool's checkout and
+reset (a ROLLBACK), the BEGIN every SQLite read starts with, and on PostgreSQL the pre-ping round
+trip are most of a one-row read.
+
+These connections run in autocommit mode: a read sees the latest commit and holds no transaction
+(nor, on PostgreSQL, an "idle in transaction" session) open between calls. A read that needs a
+consistent view of several statements belongs in a session, not here.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import TypeVar
+
+import sqlalchemy as sa
+from sqlalchemy.engine import Engine
+
+from .db import AUTOCOMMIT_OPTION
+
+T = TypeVar("T")
+
+KEEP_OPEN = 4  # connections kept between reads: the event loop, the pre-label thread and a little room
+
+
+class QuickReads:
+    def __init__(self, engine: Engine, keep: int = KEEP_OPEN):
+        self.engine = engine
+        self.keep = keep
+        self._idle: list[sa.Connection] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def run(self, read: Callable[[sa.Connection], T]) -> T:
+        """`read(connection)` on a kept connection; once more on a new one if the database dropped the old one."""
+        for attempt in (1, 2):
+            connection = self._take()
+            try:
+                result = read(connection)
+            except sa.exc.DBAPIError as error:
+                self._give_back(connection)
+                if attempt == 1 and error.connection_invalidated:  # e.g. PostgreSQL restarted since
+                    continue
+                raise
+            except BaseException:
+                self._give_back(connection)
+                raise
+            self._give_back(connection)
+            return result
+        raise AssertionError("unreachable")
+
+    def close(self) -> None:
+        """Close the kept connections (before the engine is disposed, so that a test can drop its database)."""
+        with self._lock:
+            self._closed = True
+            idle, self._idle = self._idle, []
+        for connection in idle:
+            connection.close()
+
+    def _take(self) -> sa.Connection:
+        with self._lock:
+            if self._idle:
+                return self._idle.pop()
+        options: dict[str, object] = {AUTOCOMMIT_OPTION: True}
+        if self.engine.dialect.name != "sqlite":  # SQLite's driver already runs each statement on its own
+            options["isolation_level"] = "AUTOCOMMIT"
+        return self.engine.connect().execution_options(**options)
+
+    def _give_back(self, connection: sa.Connection) -> None:
+        if not connection.invalidated:
+            connection.rollback()  # ends SQLAlchemy's own bookkeeping; the database has no transaction open
+            with self._lock:
+                if not self._closed and len(self._idle) < self.keep:
+                    self._idle.append(connection)
+                    return
+        connection.close()
