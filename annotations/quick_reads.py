@@ -16,15 +16,11 @@ consistent view of several statements belongs in a session, not here.
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
-from typing import TypeVar
 
 import sqlalchemy as sa
 from sqlalchemy.engine import Engine
 
 from .db import AUTOCOMMIT_OPTION
-
-T = TypeVar("T")
 
 KEEP_OPEN = 4  # connections kept between reads: the event loop, the pre-label thread and a little room
 
@@ -37,12 +33,17 @@ class QuickReads:
         self._lock = threading.Lock()
         self._closed = False
 
-    def run(self, read: Callable[[sa.Connection], T]) -> T:
-        """`read(connection)` on a kept connection; once more on a new one if the database dropped the old one."""
+    def rows(self, statement: sa.Executable, **params: object) -> list[sa.Row]:
+        """The rows of `statement` (built once, its values bound by name); once more on a new connection if
+        the database dropped the kept one.
+
+        Statements are module constants with `bindparam`s: building one per call (operators, coercions,
+        its cache key) cost as much as running it (0.4 of 0.8 ms for the predict lookup).
+        """
         for attempt in (1, 2):
             connection = self._take()
             try:
-                result = read(connection)
+                result = connection.execute(statement, params).all()
             except sa.exc.DBAPIError as error:
                 self._give_back(connection)
                 if attempt == 1 and error.connection_invalidated:  # e.g. PostgreSQL restarted since

@@ -68,10 +68,24 @@ HUMAN_STATUSES = (Status.in_progress, Status.submitted, Status.reviewed, Status.
 #: Saving with one of these hands the image back (the labeler is done with it).
 RELEASING_STATUSES = (Status.submitted, Status.reviewed, Status.rejected)
 
-# The tables, for the quick reads' Core statements.
-IMAGES = ImageRecord.__table__
-JOBS = JobRecord.__table__
-PREDICTIONS = PredictionRecord.__table__
+# The quick reads' statements (annotations.quick_reads), built once, their values bound by name.
+IMAGES, JOBS, PREDICTIONS = ImageRecord.__table__, JobRecord.__table__, PredictionRecord.__table__
+JOB_BY_ID = select(JOBS).where(JOBS.c.id == bindparam("id"))
+FILES_OF_IMAGES = select(IMAGES.c.id, IMAGES.c.sha256, IMAGES.c.extension).where(
+    IMAGES.c.id.in_(bindparam("ids", expanding=True)))
+PREDICTIONS_OF_IMAGES = select(PREDICTIONS).where(PREDICTIONS.c.image_id.in_(bindparam("ids", expanding=True)),
+                                                  PREDICTIONS.c.model_version == bindparam("model_version"))
+PREDICTION_OR_FILE = (
+    select(IMAGES.c.sha256, IMAGES.c.extension, PREDICTIONS.c.id.label("prediction_id"), PREDICTIONS.c.model_version,
+           PREDICTIONS.c.elapsed_ms, PREDICTIONS.c.rows)
+    .outerjoin(PREDICTIONS, and_(PREDICTIONS.c.image_id == IMAGES.c.id,
+                                 PREDICTIONS.c.model_version == bindparam("model_version")))
+    .where(IMAGES.c.id == bindparam("id")))
+JOB_CANDIDATES = (  # a pre-label job's next images: after its cursor, up to its newest, in the statuses it visits
+    select(IMAGES)
+    .where(IMAGES.c.project_id == bindparam("project_id"), IMAGES.c.id > bindparam("after"),
+           IMAGES.c.id <= bindparam("last"), IMAGES.c.status.in_(bindparam("statuses", expanding=True)))
+    .order_by(IMAGES.c.id).limit(bindparam("limit")))
 
 
 class StoreError(Exception):
@@ -338,8 +352,7 @@ class Store:
 
     def image_files(self, iids: list[int]) -> dict[int, Path]:
         """Where each image's bytes are, in one quick read (a pre-label batch); NotFound if one is missing."""
-        records = self._quick.run(lambda c: c.execute(
-            select(IMAGES.c.id, IMAGES.c.sha256, IMAGES.c.extension).where(IMAGES.c.id.in_(iids))).all())
+        records = self._quick.rows(FILES_OF_IMAGES, ids=iids)
         found = {r.id: self.files.path(r.sha256, r.extension) for r in records}
         for iid in iids:
             if iid not in found:
@@ -500,8 +513,7 @@ class Store:
 
     def get_predictions(self, iids: list[int], model_version: str) -> dict[int, PredictResponse]:
         """The cached predictions among these images (one query for a pre-label batch)."""
-        records = self._quick.run(lambda c: c.execute(select(PREDICTIONS).where(
-            PREDICTIONS.c.image_id.in_(iids), PREDICTIONS.c.model_version == model_version)).all())
+        records = self._quick.rows(PREDICTIONS_OF_IMAGES, ids=iids, model_version=model_version)
         return {r.image_id: _prediction(r) for r in records}
 
     def prediction_or_file(self, iid: int, model_version: str) -> tuple[PredictResponse | None, Path]:
@@ -510,14 +522,10 @@ class Store:
         What "predict" needs before it may run the model; NotFound if there is no such image.
         A quick read, on the event loop before every predict.
         """
-        found = self._quick.run(lambda c: c.execute(
-            select(IMAGES.c.sha256, IMAGES.c.extension, PREDICTIONS.c.id.label("prediction_id"),
-                   PREDICTIONS.c.model_version, PREDICTIONS.c.elapsed_ms, PREDICTIONS.c.rows)
-            .outerjoin(PREDICTIONS, and_(PREDICTIONS.c.image_id == IMAGES.c.id,
-                                         PREDICTIONS.c.model_version == model_version))
-            .where(IMAGES.c.id == iid)).first())
-        if found is None:
+        records = self._quick.rows(PREDICTION_OR_FILE, id=iid, model_version=model_version)
+        if not records:
             raise NotFound(f"image {iid} does not exist")
+        found = records[0]
         cached = None if found.prediction_id is None else _prediction(found)
         return cached, self.files.path(found.sha256, found.extension)
 
@@ -590,10 +598,10 @@ class Store:
         return _job(self._job_row(jid))
 
     def _job_row(self, jid: int) -> sa.Row:
-        record = self._quick.run(lambda c: c.execute(select(JOBS).where(JOBS.c.id == jid)).first())
-        if record is None:
+        records = self._quick.rows(JOB_BY_ID, id=jid)
+        if not records:
             raise NotFound(f"job {jid} does not exist")
-        return record
+        return records[0]
 
     def list_jobs(self, pid: int) -> list[Job]:
         """A project's jobs, newest first (the queue page shows the running one's progress)."""
@@ -640,11 +648,8 @@ class Store:
         if not JobStatus(job.status).active:
             return []
         statuses = [x.value for x in prelabel_statuses(PrelabelRequest.model_validate(job.params))]
-        records = self._quick.run(lambda c: c.execute(
-            select(IMAGES).where(IMAGES.c.project_id == job.project_id,
-                                 IMAGES.c.id > max(job.cursor_image_id, after or 0),
-                                 IMAGES.c.id <= job.last_image_id, IMAGES.c.status.in_(statuses))
-            .order_by(IMAGES.c.id).limit(max(limit, 0))).all())
+        records = self._quick.rows(JOB_CANDIDATES, project_id=job.project_id, statuses=statuses, limit=max(limit, 0),
+                                   after=max(job.cursor_image_id, after or 0), last=job.last_image_id)
         now = _now()
         return [_image(r, now) for r in records]
 
