@@ -116,6 +116,9 @@ def test_inspect_page_shows_the_rerun_viewer_in_headless_chromium(server, image)
             context = browser.new_context(viewport={"width": 1400, "height": 860})
             context.add_cookies([{"name": "rowdetr_token", "value": ADMIN_TOKEN, "url": server.url}])
             page = context.new_page()
+            # The viewer is WebAssembly drawing through software GL: on this 2-core VM it can hold the
+            # renderer so long that a plain protocol call (a bounding box) waited past the 30 s default.
+            page.set_default_timeout(90_000)
             recordings = []
             page.on("response", lambda r: recordings.append(r.status) if "/inspect.rrd" in r.url else None)
             page.goto(f"{server.url}/static/inspect.html?image={image[0]}&threshold=0.5")
