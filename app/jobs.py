@@ -6,7 +6,7 @@ queued or running job and continues after the last image it finished, writing no
 The model never waits for this thread: while it predicts one batch, the next is gathered (its images
 chosen, its files read) and queued behind it, and the batch before is written by a second thread.
 Without that queueing the model idled between batches and jobs ran at 0.64-0.82x the predictor's batch
-rate; with it, 0.89-0.93x (in-process probe, four jobs against the bare predictor in each run).
+rate; with it, 0.89-0.93x (a real server, four jobs alternating with the bare predictor in each run).
 Cancellation is seen between batches: a cancelled job has no next images, and the batch already
 queued is predicted but not written (`Store.apply_prelabels` writes nothing for an inactive job).
 """
