@@ -43,18 +43,13 @@ class QuickReads:
         for attempt in (1, 2):
             connection = self._take()
             try:
-                result = connection.execute(statement, params).all()
+                return connection.execute(statement, params).all()
             except sa.exc.DBAPIError as error:
+                if attempt == 2 or not error.connection_invalidated:  # invalidated: e.g. PostgreSQL restarted
+                    raise
+            finally:
                 self._give_back(connection)
-                if attempt == 1 and error.connection_invalidated:  # e.g. PostgreSQL restarted since
-                    continue
-                raise
-            except BaseException:
-                self._give_back(connection)
-                raise
-            self._give_back(connection)
-            return result
-        raise AssertionError("unreachable")
+        raise AssertionError("unreachable: the second attempt returns or raises")
 
     def close(self) -> None:
         """Close the kept connections (before the engine is disposed, so that a test can drop its database)."""

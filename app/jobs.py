@@ -179,21 +179,21 @@ class PrelabelRunner:
         batch = Batch(images, cached=self.store.get_predictions([image.id for image in images],
                                                                  self.model.model_version))
         missing = [image.id for image in images if image.id not in batch.cached]
-        if missing:
-            for image_id, path in self.store.image_files(missing).items():
-                try:
-                    batch.encoded[image_id] = path.read_bytes()
-                except OSError as error:
-                    batch.unreadable[image_id] = error
+        files = self.store.image_files(missing) if missing else {}
+        for image_id in missing:
+            try:
+                batch.encoded[image_id] = files[image_id].read_bytes()
+            except OSError as error:
+                batch.unreadable[image_id] = error
         return batch
 
     def _forward(self, batch: Batch | None, threshold: float) -> Future[list[Prediction]] | None:
-        """The model's pass over the batch's uncached images, queued on the model's thread."""
-        if batch is None:
+        """The model's pass over the batch's uncached images, queued on the model's thread; None if there are none."""
+        if batch is None or not batch.encoded:
             return None
         return self.model.predict_raw(list(batch.encoded.values()), threshold, self.batch_size)
 
-    def _predictions(self, batch: Batch, forward: Future[list[Prediction]], threshold: float
+    def _predictions(self, batch: Batch, forward: Future[list[Prediction]] | None, threshold: float
                      ) -> list[PredictResponse | Prediction | Exception]:
         """A batch's predictions in order: cached, the forward pass's, or the error of an image that broke.
 
@@ -203,7 +203,8 @@ class PrelabelRunner:
         """
         fresh: dict[int, Prediction | Exception] = dict(batch.unreadable)
         try:
-            fresh.update(zip(batch.encoded, forward.result(), strict=True))
+            if forward is not None:
+                fresh.update(zip(batch.encoded, forward.result(), strict=True))
         except Exception:
             for image_id, data in batch.encoded.items():  # find the image that broke the batch
                 try:

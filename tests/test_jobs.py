@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import time
 
 import numpy as np
@@ -91,6 +92,13 @@ def test_every_image_gets_its_own_prediction_and_a_broken_file_fails_alone(store
     pid = store.create_project(ProjectCreate(name="field")).id
     ids = [store.add_image(pid, f"{i}.jpg", data).id for i, data in enumerate(images)]
     store.image_file(ids[3]).write_bytes(b"not a jpeg any more")  # the disk went bad under one image
+    for iid in ids[:2]:  # a labeler opened the first two: the job's first batch is answered from the cache
+        asyncio.run(model.predict_image(iid))
+    for _ in range(500):
+        if len(store.get_predictions(ids[:2], model.model_version)) == 2:
+            break
+        time.sleep(0.01)
+    assert len(store.get_predictions(ids[:2], model.model_version)) == 2
     runner = PrelabelRunner(store, model, batch_size=2)
     runner.start()
     try:
