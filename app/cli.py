@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -13,23 +12,8 @@ from rowdetr.cli import CliError
 
 from .config import DEFAULT_DATA_DIR, Settings
 
-#: How long torch's OpenMP workers spin for the next parallel region before they sleep. libgomp's
-#: default (300,000 spins) keeps a worker busy for ~5-15 ms after every forward pass: a core taken
-#: from the event loop, the database writes and everything else between two model calls (measured
-#: on 2 cores: a process running a matmul every 5 ms used 0.82 cores, 0.17 with 20,000 spins; the
-#: forward pass itself is as fast either way). An explicit GOMP_SPINCOUNT wins.
-OPENMP_SPIN_COUNT = "20000"
-
-
-def tune_openmp() -> None:
-    """Set the OpenMP spin count for the server; libgomp reads it once, when torch loads."""
-    if "torch" in sys.modules:
-        print("warning: torch is already loaded, GOMP_SPINCOUNT cannot be set for the server", file=sys.stderr)
-    os.environ.setdefault("GOMP_SPINCOUNT", OPENMP_SPIN_COUNT)
-
 
 def run_serve(args: argparse.Namespace) -> None:
-    tune_openmp()
     import uvicorn
 
     from .main import create_server

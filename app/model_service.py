@@ -10,6 +10,16 @@ thread that calls torch starts a team of its own while the first one's workers k
 every pass then took twice as long as the bare predictor's (measured: 16 ms in the loading thread,
 33 ms from a second thread).
 
+torch's OpenMP workers keep libgomp's default spin count (GOMP_SPINCOUNT 300,000): between two
+operators of a forward pass they spin for the next one instead of sleeping. Lowered to 20,000, they
+fell asleep between operators and each wake-up went through the kernel: a bare forward pass took
+64 ms instead of 46 (medians, four alternating processes on this 2-core VM). Two servers side by side,
+alternating against the bare predictor (four runs): an uncached predict took 0.96-1.08x the bare
+predictor's time with the default and 1.10-1.19x with 20,000; pre-label jobs ran at 0.86-0.91x and
+0.89-0.97x of its batch rate (a sleeping worker leaves the job's writer a core). A person waits for
+the first, so the default stays. Spinning ends with the pass: 0.1 ms of CPU in the 100 ms after a
+predict, at either setting.
+
 New predictions are cached by that thread too, when it has nothing else to do: written beside a
 forward pass (in the web server's thread pool) a cache write took the GIL and a core from torch,
 and written right after each one it delayed the next back-to-back predict by its ~3 ms. So writes
