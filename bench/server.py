@@ -15,6 +15,9 @@ VM's speed drifts by 10-20 % from minute to minute):
 - /api/fit p99 at 16 clients (target < 5 ms); the server's resident memory (≤ 1 GB)
 - /api/health, a route that does nothing, is the floor: what loopback HTTP costs on this machine
 
+Each phase also reports how much of the VM's CPU time its hypervisor gave to other guests meanwhile
+(Linux's steal time): where a target is missed, it says whether the machine was being taken from.
+
 Clients of /api/fit, cached predict and save are paced like people (`--fit-hz`: a drag sends a fit
 every third frame; `--open-hz`: opening and saving images). Uncached predicts are sent back to back.
 """
@@ -38,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from loadgen import Connection, paced, run, run_clients, timed  # noqa: E402
+from timing import StolenTime, percent  # noqa: E402
 
 from annotations.schemas import MIN_THRESHOLD  # noqa: E402
 from app.server_process import LiveServer  # noqa: E402
@@ -53,6 +57,7 @@ class Latency:
     what: str
     clients: int
     samples: list[float]
+    stolen: float | None  # the share of CPU time the hypervisor took while these were measured
 
     def pct(self, q: float) -> float:
         return float(np.percentile(self.samples, q))
@@ -161,8 +166,12 @@ async def one_client_count(live: LiveServer, args, clients: int, ids: list[int])
     works = ((f"/api/health @{args.fit_hz:g} Hz", health), (f"/api/fit @{args.fit_hz:g} Hz", fit),
              ("predict uncached", uncached), (f"predict cached @{args.open_hz:g} Hz", cached),
              (f"save 12 rows @{args.open_hz:g} Hz", save))
-    return [Latency(what, clients, await run_clients(live.port, live.admin_token, clients, work))
-            for what, work in works]
+    results = []
+    for what, work in works:
+        stolen = StolenTime()
+        samples = await run_clients(live.port, live.admin_token, clients, work)
+        results.append(Latency(what, clients, samples, stolen.share()))
+    return results
 
 
 async def uncached_versus_bare(live: LiveServer, predictor: Predictor, rounds: list[list[int]],
@@ -238,23 +247,31 @@ def main() -> None:
             job_projects = [upload(live, f"job-{r}", job_images)[0] for r in range(args.rounds + 1)]
             print("measuring ...", flush=True)
             results = run(latency_rounds(live, args, client_counts, latency_projects))
+            stolen_uncached = StolenTime()
             server_ms, bare_ms = run(uncached_versus_bare(live, predictor, ratio_rounds, ratio_images))
+            stolen_uncached = stolen_uncached.share()
+            stolen_jobs = StolenTime()
             prelabel_rate, batch_rate = run(jobs_versus_bare(live, predictor, job_projects, job_images))
+            stolen_jobs = stolen_jobs.share()
             rss, peak = rss_mb(live.pid)
         finally:
             live.stop()
 
     print(f"\nserver: {model_version}, SQLite, 127.0.0.1, {args.threads} torch threads; this 2-core CPU")
-    print(f"{'request':<26} {'clients':>7} {'n':>5} {'p50 ms':>8} {'p95 ms':>8} {'p99 ms':>8}")
+    print("(stolen: the share of this VM's CPU time its hypervisor gave to other guests meanwhile)")
+    print(f"{'request':<26} {'clients':>7} {'n':>5} {'p50 ms':>8} {'p95 ms':>8} {'p99 ms':>8} {'stolen':>8}")
     for r in results:
-        print(f"{r.what:<26} {r.clients:>7} {len(r.samples):>5} {r.pct(50):8.2f} {r.pct(95):8.2f} {r.pct(99):8.2f}")
+        print(f"{r.what:<26} {r.clients:>7} {len(r.samples):>5} {r.pct(50):8.2f} {r.pct(95):8.2f} {r.pct(99):8.2f} "
+              f"{percent(r.stolen):>8}")
     fit_16 = next(r for r in results if r.what.startswith("/api/fit") and r.clients == max(client_counts))
+    health_16 = next(r for r in results if r.what.startswith("/api/health") and r.clients == max(client_counts))
     uncached, single_ms = statistics.median(server_ms), statistics.median(bare_ms)
     print(f"\n{args.rounds} rounds of {args.images} images, server and bare predictor alternating image by image:")
-    print(f"  server uncached predict {uncached:.1f} ms p50, bare predictor {single_ms:.1f} ms median")
+    print(f"  server uncached predict {uncached:.1f} ms p50, bare predictor {single_ms:.1f} ms median "
+          f"(stolen {percent(stolen_uncached)})")
     print(f"{args.rounds} alternating rounds of {args.job_images} images (after a warm-up job):")
     print(f"  pre-label jobs {prelabel_rate:.1f} images/s, bare predictor in batches of {JOB_BATCH} "
-          f"{batch_rate:.1f} images/s")
+          f"{batch_rate:.1f} images/s (stolen {percent(stolen_jobs)})")
     print(f"server memory: {rss:.0f} MB resident now, {peak:.0f} MB peak")
     print("\ntarget                                         measured    ok")
     checks = [
@@ -266,6 +283,9 @@ def main() -> None:
     ]
     for name, value, ok in checks:
         print(f"{name:<46} {value:>9}    {'yes' if ok else 'NO'}")
+    if fit_16.pct(99) >= 5 and health_16.pct(99) >= 5:
+        print(f"  (/api/health, which does nothing, had p99 {health_16.pct(99):.2f} ms in the same round: this "
+              f"machine's loopback floor then; {percent(health_16.stolen)} of its CPU time was stolen)")
 
 
 if __name__ == "__main__":

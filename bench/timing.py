@@ -17,3 +17,34 @@ def median_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
         fn()
         times.append((time.perf_counter() - began) * 1000)
     return statistics.median(times)
+
+
+class StolenTime:
+    """The share of the machine's CPU time the hypervisor gave to other guests (Linux's "steal").
+
+    This VM's speed drifts (the bare predictor took 41-250 ms an image on one day), and a benchmark run
+    that misses a target should say whether the machine was the cause: `share()` is steal over all CPU
+    time since the meter was made, from /proc/stat's first line; None where there is no /proc/stat.
+    """
+
+    def __init__(self):
+        self.start = self._ticks()
+
+    @staticmethod
+    def _ticks() -> tuple[int, int] | None:
+        try:
+            with open("/proc/stat") as stat:
+                fields = [int(v) for v in stat.readline().split()[1:9]]
+        except (OSError, ValueError):
+            return None
+        return sum(fields), fields[7]  # user nice system idle iowait irq softirq steal
+
+    def share(self) -> float | None:
+        end = self._ticks()
+        if self.start is None or end is None or end[0] == self.start[0]:
+            return None
+        return (end[1] - self.start[1]) / (end[0] - self.start[0])
+
+
+def percent(share: float | None) -> str:
+    return "n/a" if share is None else f"{share * 100:.1f} %"
