@@ -23,7 +23,7 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import sqlalchemy as sa
-from sqlalchemy import and_, bindparam, case, delete, func, or_, select, tuple_, update
+from sqlalchemy import and_, bindparam, case, delete, func, insert, or_, select, tuple_, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
@@ -71,6 +71,14 @@ RELEASING_STATUSES = (Status.submitted, Status.reviewed, Status.rejected)
 # The quick reads' statements (annotations.quick_reads), built once, their values bound by name.
 IMAGES, JOBS, PREDICTIONS = ImageRecord.__table__, JobRecord.__table__, PredictionRecord.__table__
 JOB_BY_ID = select(JOBS).where(JOBS.c.id == bindparam("id"))
+IMAGE_BY_ID = select(IMAGES).where(IMAGES.c.id == bindparam("id"))
+# A save's two statements, in its write transaction: the version bump whose WHERE is the conflict check
+# (and the release of the image's hold for a status that hands it back), then the new revision.
+REVISIONS = RevisionRecord.__table__
+BUMP_VERSION = (update(IMAGES).where(IMAGES.c.id == bindparam("image_id"), IMAGES.c.version == bindparam("base"))
+                .values(version=IMAGES.c.version + 1, status=bindparam("new_status")))
+BUMP_VERSION_AND_RELEASE = BUMP_VERSION.values(held_by=None, held_until=None)
+INSERT_REVISION = insert(REVISIONS)
 FILES_OF_IMAGES = select(IMAGES.c.id, IMAGES.c.sha256, IMAGES.c.extension).where(
     IMAGES.c.id.in_(bindparam("ids", expanding=True)))
 PREDICTIONS_OF_IMAGES = select(PREDICTIONS).where(PREDICTIONS.c.image_id.in_(bindparam("ids", expanding=True)),
@@ -342,9 +350,15 @@ class Store:
             return ImagePage(total=total, items=[_image(r, now) for r in records])
 
     def get_image(self, iid: int) -> Image:
-        """One image's metadata and status; NotFound if there is none."""
-        with self._read() as s:
-            return _image(self._image_record(s, iid), _now())
+        """One image's metadata and status; NotFound if there is none.
+
+        A quick read: every route of one image starts with it (a save needs the image's size to fit its
+        rows), and through a session it took 1.6 ms of a save's ~5 ms in the store, hot.
+        """
+        records = self._quick.rows(IMAGE_BY_ID, id=iid)
+        if not records:
+            raise NotFound(f"image {iid} does not exist")
+        return _image(records[0], _now())
 
     def image_file(self, iid: int) -> Path:
         """Where the image's bytes are, to serve them or to predict."""
@@ -484,25 +498,26 @@ class Store:
                                                       RevisionRecord.version == version)).first()
 
     def _compare_and_swap(self, s: Session, iid: int, base_version: int, rows: list[Row], status: Status,
-                          user: str | None, now: datetime, **extra) -> Annotation | None:
+                          user: str | None, now: datetime, comment: str | None, seconds_spent: float | None,
+                          job_id: int | None, model_version: str | None) -> Annotation | None:
         """Bump the image's version from `base_version` and insert that revision; None if the version moved.
 
         The UPDATE's WHERE is the check: on PostgreSQL a concurrent save of the same base waits for this
         transaction's row lock and then matches nothing; on SQLite writers run one at a time.
+        Core statements on the session's connection, not the ORM's unit of work: the flush of one new
+        revision cost more than the fit of its rows (a save took 1.9-2.8 ms in the store that way).
         """
-        values: dict = {"version": ImageRecord.version + 1, "status": status.value}
-        if status in RELEASING_STATUSES:
-            values.update(held_by=None, held_until=None)
-        result = s.execute(update(ImageRecord).where(ImageRecord.id == iid, ImageRecord.version == base_version)
-                           .values(**values).execution_options(synchronize_session=False))
-        if result.rowcount != 1:
+        connection = s.connection()
+        bump = BUMP_VERSION_AND_RELEASE if status in RELEASING_STATUSES else BUMP_VERSION
+        if connection.execute(bump, {"image_id": iid, "base": base_version, "new_status": status.value}).rowcount != 1:
             return None
-        record = RevisionRecord(image_id=iid, version=base_version + 1, status=status.value,
-                                rows=[row.model_dump(mode="json") for row in rows], row_count=len(rows),
-                                updated_by=user, updated_at=now, **extra)
-        s.add(record)
-        s.flush()
-        return _annotation(record)
+        version = base_version + 1
+        connection.execute(INSERT_REVISION, {
+            "image_id": iid, "version": version, "status": status.value, "row_count": len(rows),
+            "rows": [row.model_dump(mode="json") for row in rows], "updated_by": user, "updated_at": now,
+            "comment": comment, "seconds_spent": seconds_spent, "job_id": job_id, "model_version": model_version})
+        return Annotation(image_id=iid, version=version, status=status, rows=rows, updated_by=user, updated_at=now,
+                          comment=comment, seconds_spent=seconds_spent, model_version=model_version)
 
     # --------------------------------------------------------------------------------------------
     # Predictions (a cache: one per image and model version)

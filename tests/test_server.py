@@ -98,6 +98,7 @@ def test_upload_predict_edit_save_export_import(admin, project, server):
     saved = admin.put(f"/api/images/{iid}/annotation", json={"base_version": 0, "rows": rows})
     assert saved.status_code == 200, saved.text
     annotation = admin.get(f"/api/images/{iid}/annotation").json()
+    assert saved.json() == annotation  # the save answers with what is stored, to the microsecond
     assert annotation["version"] == 1 and annotation["status"] == "in_progress"
     assert annotation["updated_by"] == "admin"
     assert [r["source"] for r in annotation["rows"]][-2:] == ["model", "human"]

@@ -78,20 +78,23 @@ async def predict(iid: Id, model: ModelDep, _: LabelerDep, body: PredictRequest 
     return json_response(above(await model.predict_image(iid), threshold))
 
 
+# An image's annotation is read when a labeler opens the image and written at every save; the store
+# builds it from validated rows, so it is sent as it is (FastAPI's second validation of the answer ran
+# in another thread-pool hop).
 @router.get("/{iid}/annotation", response_model=Annotation)
-def get_annotation(iid: Id, store: StoreDep, _: LabelerDep) -> Annotation:
-    return store.get_annotation(iid)
+def get_annotation(iid: Id, store: StoreDep, _: LabelerDep) -> Response:
+    return json_response(store.get_annotation(iid))
 
 
 @router.put("/{iid}/annotation", response_model=Annotation)
-def save_annotation(iid: Id, body: AnnotationUpdate, store: StoreDep, user: LabelerDep) -> Annotation:
+def save_annotation(iid: Id, body: AnnotationUpdate, store: StoreDep, user: LabelerDep) -> Response:
     """Fit every row and save a new revision; a stale base_version is a 409 and nothing is written."""
     image = store.get_image(iid)
     rows = make_rows(body.rows, image.width, image.height)
     new_status = body.status or Status.in_progress
     check_may_set(user, new_status)
-    return store.save_annotation(iid, body.base_version, rows, new_status, user.name, comment=body.comment,
-                                 seconds_spent=body.seconds_spent)
+    return json_response(store.save_annotation(iid, body.base_version, rows, new_status, user.name,
+                                               comment=body.comment, seconds_spent=body.seconds_spent))
 
 
 @router.get("/{iid}/history", response_model=list[Revision])
