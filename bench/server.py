@@ -111,12 +111,20 @@ def upload(live: LiveServer, name: str, images: list[bytes]) -> tuple[int, list[
         return pid, [img["id"] for img in admin.post(f"/api/projects/{pid}/images", files=files).json()]
 
 
-async def run_job(connection: Connection, pid: int) -> tuple[int, float]:
-    """Pre-label a project: (images done, seconds between the job's creation and its last write)."""
-    job = (await connection.request("POST", f"/api/projects/{pid}/prelabel", b"{}")).json()
-    while job["status"] in ("queued", "running"):
-        await asyncio.sleep(0.1)  # a progress bar's polling, not a load of its own
-        job = (await connection.request("GET", f"/api/jobs/{job['id']}")).json()
+async def run_job(live: LiveServer, pid: int) -> tuple[int, float]:
+    """Pre-label a project: (images done, seconds between the job's creation and its last write).
+
+    A connection of its own: between two jobs the bare predictor runs for seconds, longer than the
+    server keeps an idle keep-alive connection open (uvicorn's 5 s).
+    """
+    connection = await Connection(live.port, live.admin_token).open()
+    try:
+        job = (await connection.request("POST", f"/api/projects/{pid}/prelabel", b"{}")).json()
+        while job["status"] in ("queued", "running"):
+            await asyncio.sleep(0.1)  # a progress bar's polling, not a load of its own
+            job = (await connection.request("GET", f"/api/jobs/{job['id']}")).json()
+    finally:
+        await connection.close()
     if job["status"] != "done" or job["errors"]:
         raise RuntimeError(f"pre-label job ended {job['status']} with {job['errors']} errors: {job}")
     elapsed = datetime.fromisoformat(job["updated_at"]) - datetime.fromisoformat(job["created_at"])
@@ -200,18 +208,14 @@ async def jobs_versus_bare(live: LiveServer, predictor: Predictor, projects: lis
     The first job is a warm-up (the server's first batch-size forward pass allocates its buffers), as
     `load_predictor` is for the bare predictor. Returns (job images/s, bare images/s) over the rest.
     """
-    connection = await Connection(live.port, live.admin_token).open()
     job_images = job_seconds = bare_images = bare_seconds = 0.0
-    try:
-        await run_job(connection, projects[0])
-        for pid in projects[1:]:
-            bare_seconds += bare_batch_seconds(predictor, images)
-            bare_images += len(images)
-            done, seconds = await run_job(connection, pid)
-            job_images += done
-            job_seconds += seconds
-    finally:
-        await connection.close()
+    await run_job(live, projects[0])
+    for pid in projects[1:]:
+        bare_seconds += bare_batch_seconds(predictor, images)
+        bare_images += len(images)
+        done, seconds = await run_job(live, pid)
+        job_images += done
+        job_seconds += seconds
     return job_images / job_seconds, bare_images / bare_seconds
 
 
