@@ -72,13 +72,6 @@ RELEASING_STATUSES = (Status.submitted, Status.reviewed, Status.rejected)
 IMAGES, JOBS, PREDICTIONS = ImageRecord.__table__, JobRecord.__table__, PredictionRecord.__table__
 JOB_BY_ID = select(JOBS).where(JOBS.c.id == bindparam("id"))
 IMAGE_BY_ID = select(IMAGES).where(IMAGES.c.id == bindparam("id"))
-# A save's two statements, in its write transaction: the version bump whose WHERE is the conflict check
-# (and the release of the image's hold for a status that hands it back), then the new revision.
-REVISIONS = RevisionRecord.__table__
-BUMP_VERSION = (update(IMAGES).where(IMAGES.c.id == bindparam("image_id"), IMAGES.c.version == bindparam("base"))
-                .values(version=IMAGES.c.version + 1, status=bindparam("new_status")))
-BUMP_VERSION_AND_RELEASE = BUMP_VERSION.values(held_by=None, held_until=None)
-INSERT_REVISION = insert(REVISIONS)
 FILES_OF_IMAGES = select(IMAGES.c.id, IMAGES.c.sha256, IMAGES.c.extension).where(
     IMAGES.c.id.in_(bindparam("ids", expanding=True)))
 PREDICTIONS_OF_IMAGES = select(PREDICTIONS).where(PREDICTIONS.c.image_id.in_(bindparam("ids", expanding=True)),
@@ -94,6 +87,14 @@ JOB_CANDIDATES = (  # a pre-label job's next images: after its cursor, up to its
     .where(IMAGES.c.project_id == bindparam("project_id"), IMAGES.c.id > bindparam("after"),
            IMAGES.c.id <= bindparam("last"), IMAGES.c.status.in_(bindparam("statuses", expanding=True)))
     .order_by(IMAGES.c.id).limit(bindparam("limit")))
+
+# A save's two statements, in its write transaction: the version bump whose WHERE is the conflict check
+# (and the release of the image's hold for a status that hands it back), then the new revision.
+REVISIONS = RevisionRecord.__table__
+BUMP_VERSION = (update(IMAGES).where(IMAGES.c.id == bindparam("image_id"), IMAGES.c.version == bindparam("base"))
+                .values(version=IMAGES.c.version + 1, status=bindparam("new_status")))
+BUMP_VERSION_AND_RELEASE = BUMP_VERSION.values(held_by=None, held_until=None)
+INSERT_REVISION = insert(REVISIONS)
 
 
 class StoreError(Exception):

@@ -50,6 +50,7 @@ from rowdetr.inference import Predictor, encode_image  # noqa: E402
 
 JOB_THRESHOLD = 0.5  # the pre-label job's default threshold
 JOB_BATCH = 8  # the server's default --prelabel-batch
+FIT_P99_TARGET_MS = 5.0  # /api/fit p99 at the most clients
 
 
 @dataclass
@@ -251,12 +252,11 @@ def main() -> None:
             job_projects = [upload(live, f"job-{r}", job_images)[0] for r in range(args.rounds + 1)]
             print("measuring ...", flush=True)
             results = run(latency_rounds(live, args, client_counts, latency_projects))
-            stolen_uncached = StolenTime()
+            meter = StolenTime()
             server_ms, bare_ms = run(uncached_versus_bare(live, predictor, ratio_rounds, ratio_images))
-            stolen_uncached = stolen_uncached.share()
-            stolen_jobs = StolenTime()
+            stolen_uncached, meter = meter.share(), StolenTime()
             prelabel_rate, batch_rate = run(jobs_versus_bare(live, predictor, job_projects, job_images))
-            stolen_jobs = stolen_jobs.share()
+            stolen_jobs = meter.share()
             rss, peak = rss_mb(live.pid)
         finally:
             live.stop()
@@ -279,7 +279,8 @@ def main() -> None:
     print(f"server memory: {rss:.0f} MB resident now, {peak:.0f} MB peak")
     print("\ntarget                                         measured    ok")
     checks = [
-        (f"/api/fit p99 at {fit_16.clients} clients < 5 ms", f"{fit_16.pct(99):.2f} ms", fit_16.pct(99) < 5),
+        (f"/api/fit p99 at {fit_16.clients} clients < {FIT_P99_TARGET_MS:g} ms", f"{fit_16.pct(99):.2f} ms",
+         fit_16.pct(99) < FIT_P99_TARGET_MS),
         ("uncached predict p50 <= 1.2x bare predictor", f"{uncached / single_ms:.2f}x", uncached / single_ms <= 1.2),
         ("pre-labeling >= 0.8x predictor batch rate", f"{prelabel_rate / batch_rate:.2f}x",
          prelabel_rate / batch_rate >= 0.8),
@@ -287,7 +288,7 @@ def main() -> None:
     ]
     for name, value, ok in checks:
         print(f"{name:<46} {value:>9}    {'yes' if ok else 'NO'}")
-    if fit_16.pct(99) >= 5 and health_16.pct(99) >= 5:
+    if fit_16.pct(99) >= FIT_P99_TARGET_MS and health_16.pct(99) >= FIT_P99_TARGET_MS:
         print(f"  (/api/health, which does nothing, had p99 {health_16.pct(99):.2f} ms in the same round: this "
               f"machine's loopback floor then; {percent(health_16.stolen)} of its CPU time was stolen)")
 
