@@ -52,18 +52,53 @@ class Base(DeclarativeBase):
     type_annotation_map = {datetime: UTCDateTime()}
 
 
+#: Every table's __table_args__ carry this: SQLite otherwise hands a deleted row's id (the largest) to the
+#: next insert, and a client still holding that id (a URL, a cached file, a job it polls) would reach the
+#: new row. PostgreSQL's sequences never reuse an id. annotations.migrate upgrades older tables.
+NEVER_REUSE_IDS = {"sqlite_autoincrement": True}
+
+
 class UserRecord(Base):
     __tablename__ = "users"
+    __table_args__ = NEVER_REUSE_IDS
 
     id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(100), unique=True)
     role: Mapped[str] = mapped_column(String(16))
     token_sha256: Mapped[str] = mapped_column(String(64), unique=True)  # never the token itself
     created_at: Mapped[datetime]
+    token_revoked_at: Mapped[datetime | None]  # set: the token no longer logs in (a new one replaces it)
+
+
+class SessionRecord(Base):
+    """A browser's login: the cookie holds a random session id, the table only its hash."""
+
+    __tablename__ = "sessions"
+    __table_args__ = NEVER_REUSE_IDS
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    sid_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+    created_at: Mapped[datetime]
+    last_seen_at: Mapped[datetime]  # renewed at most once a minute: the idle limit counts from here
+    expires_at: Mapped[datetime]  # the absolute limit, whatever the activity
+
+
+class MembershipRecord(Base):
+    """Who may work in a project, and as what (admins see every project without one)."""
+
+    __tablename__ = "memberships"
+    __table_args__ = (UniqueConstraint("project_id", "user_id", name="uq_memberships_project_user"), NEVER_REUSE_IDS)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    project_id: Mapped[int] = mapped_column(ForeignKey("projects.id", ondelete="CASCADE"))
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+    role: Mapped[str] = mapped_column(String(16))  # labeler or reviewer
 
 
 class ProjectRecord(Base):
     __tablename__ = "projects"
+    __table_args__ = NEVER_REUSE_IDS
 
     id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
@@ -76,6 +111,7 @@ class ImageRecord(Base):
     __table_args__ = (
         UniqueConstraint("project_id", "sha256", name="uq_images_project_sha256"),
         Index("ix_images_project_status_id", "project_id", "status", "id"),
+        NEVER_REUSE_IDS,
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -95,7 +131,7 @@ class ImageRecord(Base):
 
 class RevisionRecord(Base):
     __tablename__ = "revisions"
-    __table_args__ = (UniqueConstraint("image_id", "version", name="uq_revisions_image_version"),)
+    __table_args__ = (UniqueConstraint("image_id", "version", name="uq_revisions_image_version"), NEVER_REUSE_IDS)
 
     id: Mapped[int] = mapped_column(primary_key=True)
     image_id: Mapped[int] = mapped_column(ForeignKey("images.id", ondelete="CASCADE"))
@@ -113,7 +149,8 @@ class RevisionRecord(Base):
 
 class PredictionRecord(Base):
     __tablename__ = "predictions"
-    __table_args__ = (UniqueConstraint("image_id", "model_version", name="uq_predictions_image_model"),)
+    __table_args__ = (UniqueConstraint("image_id", "model_version", name="uq_predictions_image_model"),
+                      NEVER_REUSE_IDS)
 
     id: Mapped[int] = mapped_column(primary_key=True)
     image_id: Mapped[int] = mapped_column(ForeignKey("images.id", ondelete="CASCADE"))
@@ -133,6 +170,7 @@ class JobRecord(Base):
         Index("uq_jobs_one_active_per_project", "project_id", unique=True,
               sqlite_where=sa.text("status IN ('queued', 'running')"),
               postgresql_where=sa.text("status IN ('queued', 'running')")),
+        NEVER_REUSE_IDS,
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -142,6 +180,7 @@ class JobRecord(Base):
     done: Mapped[int] = mapped_column(default=0)
     total: Mapped[int] = mapped_column(default=0)
     errors: Mapped[int] = mapped_column(default=0)
+    skipped: Mapped[int] = mapped_column(default=0, server_default="0")  # passed over: people saved them first
     error_messages: Mapped[list] = mapped_column(JSON, default=list)
     params: Mapped[dict] = mapped_column(JSON)  # PrelabelRequest.model_dump(mode="json")
     model_version: Mapped[str | None] = mapped_column(String(200))

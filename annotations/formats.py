@@ -19,6 +19,10 @@ LabelMe or CVAT themselves import too: their rows get new ids and source "human"
 
 Every problem in an upload is a FormatError naming the file inside the archive, the line for syntax errors
 (and for CVAT, the line of the element) and the row, so a user finds the bad file among thousands at once.
+
+An upload costs what it holds, not what it claims: files are unpacked and parsed piece by piece, and the
+row and point limits (annotations.schemas) are counted as the pieces come, so a small zip that unpacks to
+millions of points is refused at the first row past a limit, before any of its numbers are built.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import math
 import re
 import zipfile
 import zlib
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import PurePosixPath, PureWindowsPath
@@ -39,7 +44,7 @@ from xml.parsers import expat
 from pydantic import ValidationError
 
 from annotations.rows import RowError, make_rows
-from annotations.schemas import Row, RowInput, RowSource, Status
+from annotations.schemas import MAX_POINTS_PER_ROW, MAX_ROWS_PER_IMAGE, Row, RowInput, RowSource, Status
 from rowdetr.data.labels import LabelFileError, parse_labels
 
 FORMATS = ("rowdetr", "labelme", "cvat")
@@ -51,6 +56,14 @@ MAX_ARCHIVE_MEMBERS = 100_000
 MAX_MEMBER_BYTES = 64 * 1024 * 1024  # one JSON or XML file
 MAX_TOTAL_BYTES = 512 * 1024 * 1024  # every file read from one archive
 MAX_IMAGE_SIDE = 65535
+# Limits that refuse a file while it is read, before its numbers are built. A real polyline of the most points
+# a row may have takes tens of kB of XML; one JSON file holds one image, so its values are bounded by the most
+# rows of the most points, their two coordinates and room for everything else.
+MAX_XML_TAG_BYTES = 1024 * 1024
+MAX_JSON_VALUES = 4 * MAX_ROWS_PER_IMAGE * MAX_POINTS_PER_ROW
+MAX_JSON_DEPTH = 32  # the formats nest 5 levels
+_MAX_CVAT_ATTRIBUTE_TEXT = 1024  # a row id, source or score
+_READ_CHUNK = 64 * 1024  # what is unpacked and parsed at a time
 
 LABELME_VERSION = "5.4.1"  # the LabelMe file layout we write (imageData null, shapes with flags/description/mask)
 CVAT_ID_ATTRIBUTE = "row_id"
@@ -243,24 +256,49 @@ def _cvat_xml(images: list[ImageAnnotation]) -> bytes:
 
 
 def import_annotations(fmt: str, data: bytes) -> list[ImageAnnotation]:
-    """Every image's rows in an uploaded export, fitted; raises FormatError naming the bad file and row."""
+    """Every image's rows in an uploaded export, fitted; raises FormatError naming the bad file and row.
+
+    Files are read from the archive in pieces and checked against the row and point limits as the pieces
+    come, so an upload is refused at the first row past a limit, before the rest of it is unpacked.
+    """
     _check_format(fmt)
-    if fmt == "rowdetr":
-        return _unique_images([(name, _import_rowdetr(name, content)) for name, content in _read_zip(data, ".json")])
-    if fmt == "labelme":
-        return _unique_images([(name, _import_labelme(name, content)) for name, content in _read_zip(data, ".json")])
-    name, content = _cvat_file(data)
-    return _unique_images([(name, image) for image in _import_cvat(name, content)])
+    if fmt == "cvat":
+        return _import_cvat_upload(data)
+    parse, shape = (_import_rowdetr, _ROWDETR_SHAPE) if fmt == "rowdetr" else (_import_labelme, _LABELME_SHAPE)
+    found = _ImageSet()
+    with _open_zip(data) as archive:
+        infos = _zip_members(archive, ".json")
+        if not infos:
+            raise FormatError(None, "the archive holds no .json file")
+        total = 0
+        for info in infos:
+            content = _read_json_member(archive, info, min(MAX_MEMBER_BYTES, MAX_TOTAL_BYTES - total), shape)
+            total += len(content)
+            found.add(info.filename, parse(info.filename, content))
+    return found.images
 
 
-def _unique_images(found: list[tuple[str, ImageAnnotation]]) -> list[ImageAnnotation]:
-    """Two files for one image would leave it to chance which one wins: refuse them."""
-    seen: dict[str, str] = {}
-    for name, image in found:
-        if image.filename in seen:
-            raise FormatError(name, f"image {image.filename!r} is also annotated in {seen[image.filename]}")
-        seen[image.filename] = name
-    return [image for _, image in found]
+class _ImageSet:
+    """The images read so far. Two files (or <image>s) for one image would leave it to chance which one wins,
+    so the second is refused as soon as it is read."""
+
+    def __init__(self) -> None:
+        self.images: list[ImageAnnotation] = []
+        self._file_of: dict[str, str] = {}
+
+    def add(self, name: str, image: ImageAnnotation) -> None:
+        if image.filename in self._file_of:
+            raise FormatError(name, f"image {image.filename!r} is also annotated in {self._file_of[image.filename]}")
+        self._file_of[image.filename] = name
+        self.images.append(image)
+
+
+def _points_error(where: str, count: str) -> str:
+    return f"{where}: {count} points, the limit is {MAX_POINTS_PER_ROW} per row"
+
+
+def _rows_error(where: str, count: str) -> str:
+    return f"{where}: {count} rows, the limit is {MAX_ROWS_PER_IMAGE} per image"
 
 
 # --- archives
@@ -303,39 +341,204 @@ def _zip_members(archive: zipfile.ZipFile, suffix: str) -> list[zipfile.ZipInfo]
     return infos
 
 
-def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, budget: int) -> bytes:
-    """The member's bytes, reading at most the limits whatever its header claims (a zip bomb can lie)."""
-    limit = min(MAX_MEMBER_BYTES, budget)
+def _member_chunks(archive: zipfile.ZipFile, info: zipfile.ZipInfo, limit: int) -> Iterator[bytes]:
+    """The member's bytes piece by piece, never more than `limit` whatever its header claims (a zip bomb can lie)."""
+    read = 0
     try:
-        with archive.open(info) as stream:
-            content = stream.read(limit + 1)
+        stream = archive.open(info)
     except (zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError, EOFError, OSError) as error:
         raise FormatError(info.filename, f"cannot read it from the archive: {error}") from error
-    if len(content) > limit:
-        if limit < MAX_MEMBER_BYTES:
-            raise FormatError(info.filename, f"the archive unpacks to more than {MAX_TOTAL_BYTES} bytes")
-        raise FormatError(info.filename, f"more than {MAX_MEMBER_BYTES} bytes uncompressed")
+    with stream:
+        while True:
+            try:
+                chunk = stream.read(_READ_CHUNK)
+            except (zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError, EOFError, OSError) as error:
+                raise FormatError(info.filename, f"cannot read it from the archive: {error}") from error
+            if not chunk:
+                return
+            read += len(chunk)
+            if read > limit:
+                if limit < MAX_MEMBER_BYTES:
+                    raise FormatError(info.filename, f"the archive unpacks to more than {MAX_TOTAL_BYTES} bytes")
+                raise FormatError(info.filename, f"more than {MAX_MEMBER_BYTES} bytes uncompressed")
+            yield chunk
+
+
+def _pieces(data: bytes) -> Iterator[memoryview]:
+    view = memoryview(data)
+    for start in range(0, len(view), _READ_CHUNK):
+        yield view[start:start + _READ_CHUNK]
+
+
+# --- JSON limits
+
+
+@dataclass(frozen=True)
+class _JsonShape:
+    """Where a format's JSON keeps its rows and each row's points: paths of keys, None standing for any index."""
+
+    rows: tuple[str, ...]
+    points: tuple[tuple[str | None, ...], ...]
+
+    def limit(self, path: tuple[str | int | None, ...]) -> tuple[int, str] | None:
+        """(most commas, the error when there are more) for the array at `path`; None: no limit of its own."""
+        if path == self.rows:
+            return MAX_ROWS_PER_IMAGE - 1, _rows_error(".".join(self.rows), f"more than {MAX_ROWS_PER_IMAGE}")
+        if any(_matches(path, pattern) for pattern in self.points):
+            return MAX_POINTS_PER_ROW - 1, _points_error(f"{path[0]}[{path[1]}]", f"more than {MAX_POINTS_PER_ROW}")
+        return None
+
+    def limits_elements(self, path: tuple[str | int | None, ...]) -> bool:
+        """Whether an element of the array at `path` may have a limit of its own."""
+        return any(len(pattern) == len(path) + 1 and _matches(path, pattern[:-1])
+                   for pattern in (self.rows, *self.points))
+
+
+def _matches(path: tuple[str | int | None, ...], pattern: tuple[str | None, ...]) -> bool:
+    return len(path) == len(pattern) and all((want is None and isinstance(part, int)) or want == part
+                                             for part, want in zip(path, pattern, strict=True))
+
+
+_ROWDETR_SHAPE = _JsonShape(rows=("labels",), points=(("labels", None, "x"), ("labels", None, "y")))
+_LABELME_SHAPE = _JsonShape(rows=("shapes",), points=(("shapes", None, "points"),))
+
+_JSON_MARK = re.compile(rb'[][{}":]')  # commas are counted between marks, a whole run at a time
+_JSON_STRING_BODY = re.compile(rb"(?:[^\"\\]++|\\[\s\S])*+")  # up to the closing quote (or a split escape)
+# More elements of an array, each an array of plain values ([x, y] points): read a run of them in one match
+# instead of one container each.
+_JSON_FLAT_ELEMENTS = re.compile(rb'(?:\s*+,\s*+\[[^][{}"]*+\])++')
+_MAX_KEY_BYTES = 256  # longer strings are never one of the keys a shape names
+
+
+@dataclass
+class _JsonContainer:
+    path: tuple[str | int | None, ...]
+    is_array: bool
+    limit: tuple[int, str] | None  # (most commas, the error past them)
+    commas: int = 0  # in an array: the index of the element being read
+    key: str | None = None  # in an object: the key whose value is being read
+    flat_runs: bool = False  # an array whose elements have no limits: runs of flat ones are counted at once
+
+
+class _JsonLimits:
+    """Follows a JSON file's structure as its bytes arrive and refuses it at the first array past its limit.
+
+    It sees only brackets, braces, keys and commas (strings are skipped whole), so it is cheap, and it
+    counts exactly what json.loads would build: an array with n commas holds n + 1 values. Everything
+    else is left to json.loads, which runs only on files within the limits.
+    """
+
+    def __init__(self, name: str, shape: _JsonShape):
+        self.name = name
+        self.shape = shape
+        self.stack: list[_JsonContainer] = []
+        self.values = 0  # commas in the whole file, outside strings
+        self.in_string = False
+        self.escape_pending = False  # the last piece ended in the middle of a string's backslash escape
+        self.string: bytearray | None = None  # the string being read, while it is short enough to be a key
+        self.last_string: bytes | None = None  # the string just read: a key if a colon follows
+
+    def feed(self, data: bytes) -> None:
+        pos = self._string_end(data, 0) if self.in_string else 0
+        while pos < len(data):
+            mark = _JSON_MARK.search(data, pos)
+            end = len(data) if mark is None else mark.start()
+            self._count(data.count(b",", pos, end))
+            if mark is None:
+                return
+            char, pos = data[end], end + 1
+            if char == ord('"'):
+                self.in_string, self.string = True, bytearray()
+                pos = self._string_end(data, pos)
+                continue
+            key, self.last_string = self.last_string, None
+            if char == ord(":"):
+                self._set_key(key)
+            elif char in b"[{":
+                self._open(is_array=char == ord("["))
+            elif self.stack:
+                self.stack.pop()
+                if self.stack and self.stack[-1].flat_runs and (run := _JSON_FLAT_ELEMENTS.match(data, pos)):
+                    self._count(run.group().count(b","), elements=run.group().count(b"]"))
+                    pos = run.end()
+
+    def _string_end(self, data: bytes, pos: int) -> int:
+        """Skips string bytes from `pos`; the position after the closing quote, or len(data) if it is not there."""
+        if self.escape_pending and pos < len(data):
+            self._keep(data, pos, pos + 1)
+            self.escape_pending, pos = False, pos + 1
+        body = _JSON_STRING_BODY.match(data, pos)
+        end = pos if body is None else body.end()
+        self._keep(data, pos, end)
+        if end == len(data):
+            return end
+        if data[end] == ord("\\"):  # the last byte: its escaped character comes with the next piece
+            self._keep(data, end, end + 1)
+            self.escape_pending = True
+            return end + 1
+        self.in_string = False
+        self.last_string = None if self.string is None else bytes(self.string)
+        return end + 1
+
+    def _keep(self, data: bytes, start: int, end: int) -> None:
+        if self.string is None:
+            return
+        if len(self.string) + end - start > _MAX_KEY_BYTES:
+            self.string = None
+        else:
+            self.string += data[start:end]
+
+    def _set_key(self, raw: bytes | None) -> None:
+        if not self.stack or self.stack[-1].is_array:
+            return
+        try:
+            key = json.loads(b'"' + raw + b'"') if raw is not None else None
+        except ValueError:  # json.loads will say what is wrong with it
+            key = None
+        self.stack[-1].key = key if isinstance(key, str) else None
+
+    def _open(self, is_array: bool) -> None:
+        if len(self.stack) >= MAX_JSON_DEPTH:
+            raise FormatError(self.name, f"nested more than {MAX_JSON_DEPTH} levels deep")
+        parent = self.stack[-1] if self.stack else None
+        if parent is None:
+            path: tuple[str | int | None, ...] = ()
+        else:
+            path = (*parent.path, parent.commas if parent.is_array else parent.key)
+        if not is_array:
+            self.stack.append(_JsonContainer(path, is_array=False, limit=None))
+            return
+        flat_runs = len(self.stack) + 1 < MAX_JSON_DEPTH and not self.shape.limits_elements(path)
+        self.stack.append(_JsonContainer(path, is_array=True, limit=self.shape.limit(path), flat_runs=flat_runs))
+
+    def _count(self, commas: int, elements: int | None = None) -> None:
+        """Counts `commas` in the file and adds `elements` (default: one per comma) to the array being read."""
+        if not commas:
+            return
+        self.values += commas
+        if self.values > MAX_JSON_VALUES:
+            raise FormatError(self.name, f"more than {MAX_JSON_VALUES} values (an image at the limits, "
+                                         f"{MAX_ROWS_PER_IMAGE} rows of {MAX_POINTS_PER_ROW} points, needs fewer)")
+        if self.stack and self.stack[-1].is_array:
+            container = self.stack[-1]
+            container.commas += commas if elements is None else elements
+            if container.limit is not None and container.commas > container.limit[0]:
+                raise FormatError(self.name, container.limit[1])
+
+
+def _read_json_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, limit: int, shape: _JsonShape) -> bytearray:
+    limits = _JsonLimits(info.filename, shape)
+    content = bytearray()
+    for chunk in _member_chunks(archive, info, limit):
+        limits.feed(chunk)
+        content += chunk
     return content
-
-
-def _read_zip(data: bytes, suffix: str) -> list[tuple[str, bytes]]:
-    """(name, bytes) of every `suffix` file of a zip, in archive order; other files are ignored."""
-    with _open_zip(data) as archive:
-        infos = _zip_members(archive, suffix)
-        if not infos:
-            raise FormatError(None, f"the archive holds no {suffix} file")
-        files, total = [], 0
-        for info in infos:
-            content = _read_member(archive, info, MAX_TOTAL_BYTES - total)
-            total += len(content)
-            files.append((info.filename, content))
-    return files
 
 
 # --- shared checks
 
 
-def _load_json(name: str, content: bytes) -> object:
+def _load_json(name: str, content: bytes | bytearray) -> object:
     try:
         text = content.decode("utf-8-sig")
     except UnicodeDecodeError as error:
@@ -400,7 +603,8 @@ def _fit_rows(name: str, rows: list[tuple[str, int | None, dict[str, Any]]], wid
         except ValidationError as error:
             first = error.errors()[0]
             field = ".".join(str(part) for part in first["loc"])
-            raise FormatError(name, f"{where}: {field}: {first['msg']}", line) from error
+            reason = first["msg"].removeprefix("Value error, ")
+            raise FormatError(name, f"{where}: {field}: {reason}", line) from error
     try:
         return make_rows(inputs, width, height)
     except RowError as error:
@@ -420,7 +624,7 @@ def _optional_str(container: dict, key: str, name: str, what: str) -> str | None
 # --- rowdetr
 
 
-def _import_rowdetr(name: str, content: bytes) -> ImageAnnotation:
+def _import_rowdetr(name: str, content: bytes | bytearray) -> ImageAnnotation:
     document = _load_json(name, content)
     try:
         labels = parse_labels(document, name)
@@ -456,7 +660,7 @@ def _import_rowdetr(name: str, content: bytes) -> ImageAnnotation:
 # --- labelme
 
 
-def _import_labelme(name: str, content: bytes) -> ImageAnnotation:
+def _import_labelme(name: str, content: bytes | bytearray) -> ImageAnnotation:
     document = _load_json(name, content)
     if not isinstance(document, dict):
         raise FormatError(name, "the top level must be a JSON object (a LabelMe file)")
@@ -507,12 +711,12 @@ def _import_labelme(name: str, content: bytes) -> ImageAnnotation:
 # --- cvat
 
 
-def _cvat_file(data: bytes) -> tuple[str, bytes]:
-    """The XML of an upload: the file itself, or annotations.xml of a zip as CVAT exports it."""
+def _import_cvat_upload(data: bytes) -> list[ImageAnnotation]:
+    """The images of an upload's XML: the file itself, or annotations.xml of a zip as CVAT exports it."""
     if not _is_zip(data):
         if len(data) > MAX_MEMBER_BYTES:
             raise FormatError("annotations.xml", f"{len(data)} bytes, the limit is {MAX_MEMBER_BYTES}")
-        return "annotations.xml", data
+        return _CvatReader("annotations.xml").read(_pieces(data))
     with _open_zip(data) as archive:
         infos = _zip_members(archive, ".xml")
         named = [info for info in infos if PurePosixPath(info.filename).name == "annotations.xml"]
@@ -520,77 +724,166 @@ def _cvat_file(data: bytes) -> tuple[str, bytes]:
         if len(candidates) != 1:
             found = ", ".join(info.filename for info in candidates) or "none"
             raise FormatError(None, f"expected one annotations.xml in the archive, found {found}")
-        return candidates[0].filename, _read_member(archive, candidates[0], MAX_TOTAL_BYTES)
+        info = candidates[0]
+        return _CvatReader(info.filename).read(_member_chunks(archive, info, min(MAX_MEMBER_BYTES, MAX_TOTAL_BYTES)))
 
 
 @dataclass
 class _CvatImage:
-    attrib: dict[str, str]
-    line: int
-    polylines: list[_CvatPolyline]
+    filename: str
+    width: int
+    height: int
+    status: Status | None
+    rows: list[tuple[str, int | None, dict[str, Any]]]  # (where, line, RowInput fields) of its polylines
 
 
 @dataclass
 class _CvatPolyline:
-    attrib: dict[str, str]
+    where: str
     line: int
-    attributes: dict[str, list[str]]  # <attribute name=...> text pieces
+    fields: dict[str, Any]
+    attributes: dict[str, list[str]]  # the text pieces of our <attribute>s (others are not kept)
 
 
-def _parse_cvat(name: str, content: bytes) -> list[_CvatImage]:
-    """Stream the XML, keeping only images, their polylines and the polylines' attributes.
+class _CvatReader:
+    """Reads CVAT XML as it streams in and fits each image's rows at its </image>.
 
-    expat directly (not ElementTree) for the line of every element, and to refuse DOCTYPEs: no entity can
-    expand (billion laughs) or reach outside the file.
+    A polyline's points are counted before they are split, and its tag is refused while it is still
+    arriving once it outgrows any real one, so a file with an endless polyline or endless rows is refused
+    at the first one past a limit. expat directly (not ElementTree) for the line of every element, and
+    to refuse DOCTYPEs: no entity can expand (billion laughs) or reach outside the file.
     """
-    parser = expat.ParserCreate()
-    parser.SetParamEntityParsing(expat.XML_PARAM_ENTITY_PARSING_NEVER)
-    images: list[_CvatImage] = []
-    path: list[str] = []
-    attribute: list[str] | None = None
 
-    def start(tag: str, attrib: dict[str, str]) -> None:
-        nonlocal attribute
-        line = parser.CurrentLineNumber
-        depth = len(path)
-        path.append(tag)
+    def __init__(self, name: str):
+        self.name = name
+        self.parser = expat.ParserCreate()
+        self.parser.SetParamEntityParsing(expat.XML_PARAM_ENTITY_PARSING_NEVER)
+        self.parser.StartElementHandler = self._start
+        self.parser.EndElementHandler = self._end
+        self.parser.CharacterDataHandler = self._text
+        self.parser.StartDoctypeDeclHandler = self._doctype
+        self.parser.EntityDeclHandler = self._doctype
+        self.found = _ImageSet()
+        self.path: list[str] = []
+        self.image: _CvatImage | None = None
+        self.polyline: _CvatPolyline | None = None
+        self.attribute: list[str] | None = None  # the text pieces of the <attribute> being read, if ours
+        self.attribute_name = ""
+        self.unparsed = bytearray()  # what expat holds back: the start of a tag it has not seen the end of
+        self.unparsed_at = 0  # its offset in the file
+
+    def read(self, chunks: Iterable[bytes | memoryview]) -> list[ImageAnnotation]:
+        for chunk in chunks:
+            self._parse(chunk, final=False)
+            self._check_unparsed(chunk)
+        self._parse(b"", final=True)
+        return self.found.images
+
+    def _parse(self, chunk: bytes | memoryview, final: bool) -> None:
+        try:
+            self.parser.Parse(chunk, final)
+        except expat.ExpatError as error:
+            raise FormatError(self.name, f"invalid XML: {expat.errors.messages[error.code]}", error.lineno) from error
+
+    def _check_unparsed(self, chunk: bytes | memoryview) -> None:
+        """Keep the bytes from where expat stopped (it waits for the end of a tag) and refuse a tag too long."""
+        self.unparsed += chunk
+        stopped = max(self.parser.CurrentByteIndex, self.unparsed_at)
+        del self.unparsed[:stopped - self.unparsed_at]
+        self.unparsed_at = stopped
+        if len(self.unparsed) <= MAX_XML_TAG_BYTES:
+            return
+        line = self.parser.CurrentLineNumber
+        if self.image is not None and len(self.path) == 2 and re.match(rb"<polyline\s", self.unparsed):
+            where = f"image {self.image.filename!r}, polyline {len(self.image.rows)}"
+            points = re.search(rb"""\spoints\s*=\s*(["'])""", self.unparsed)
+            if points is not None:
+                end = self.unparsed.find(points.group(1), points.end())
+                count = self.unparsed.count(b";", points.end(), len(self.unparsed) if end < 0 else end) + 1
+                if count > MAX_POINTS_PER_ROW:
+                    raise FormatError(self.name, _points_error(where, f"at least {count}"), line)
+        raise FormatError(self.name, f"a tag (or comment) longer than {MAX_XML_TAG_BYTES} bytes", line)
+
+    def _start(self, tag: str, attrib: dict[str, str]) -> None:
+        line = self.parser.CurrentLineNumber
+        depth = len(self.path)
+        self.path.append(tag)
         if depth == 0 and tag != "annotations":
-            raise FormatError(name, f"the root element is <{tag}>, not <annotations> (CVAT for images 1.1)", line)
+            raise FormatError(self.name, f"the root element is <{tag}>, not <annotations> (CVAT for images 1.1)", line)
         if depth == 1 and tag == "track":
-            raise FormatError(name, "<track> is CVAT for video; export the task as 'CVAT for images 1.1'", line)
+            raise FormatError(self.name, "<track> is CVAT for video; export the task as 'CVAT for images 1.1'", line)
         if depth == 1 and tag == "image":
-            images.append(_CvatImage(attrib, line, []))
-        elif depth == 2 and path[1] == "image":
+            self.image = self._new_image(attrib, line)
+        elif depth == 2 and self.image is not None:
             if tag != "polyline":
                 what = "a shape" if tag in CVAT_SHAPES else "an element"
-                raise FormatError(name, f"<{tag}> is {what} we cannot import: rows are <polyline>s", line)
-            images[-1].polylines.append(_CvatPolyline(attrib, line, {}))
-        elif depth == 3 and path[1] == "image" and tag == "attribute":
-            attribute = images[-1].polylines[-1].attributes.setdefault(attrib.get("name", ""), [])
+                raise FormatError(self.name, f"<{tag}> is {what} we cannot import: rows are <polyline>s", line)
+            self.polyline = self._new_polyline(self.image, attrib, line)
+        elif depth == 3 and self.polyline is not None and tag == "attribute":
+            self.attribute_name = attrib.get("name", "")
+            ours = self.attribute_name in (CVAT_ID_ATTRIBUTE, CVAT_SOURCE_ATTRIBUTE, CVAT_SCORE_ATTRIBUTE)
+            self.attribute = self.polyline.attributes.setdefault(self.attribute_name, []) if ours else None
 
-    def end(tag: str) -> None:
-        nonlocal attribute
-        path.pop()
-        if len(path) == 3:
-            attribute = None
+    def _end(self, tag: str) -> None:
+        self.path.pop()
+        depth = len(self.path)
+        if depth == 3:
+            self.attribute = None
+        elif depth == 2 and self.image is not None and self.polyline is not None:
+            self.image.rows.append(self._row(self.polyline))
+            self.polyline = None
+        elif depth == 1 and self.image is not None:
+            image = self.image
+            self.found.add(self.name, ImageAnnotation(image.filename, image.width, image.height,
+                                                      _fit_rows(self.name, image.rows, image.width, image.height),
+                                                      image.status))
+            self.image = None
 
-    def text(data: str) -> None:
-        if attribute is not None and len(path) == 4:
-            attribute.append(data)
+    def _text(self, data: str) -> None:
+        if self.attribute is not None and len(self.path) == 4:
+            self.attribute.append(data)
+            if sum(map(len, self.attribute)) > _MAX_CVAT_ATTRIBUTE_TEXT and self.polyline is not None:
+                raise FormatError(self.name, f"{self.polyline.where}: {self.attribute_name} holds more "
+                                             f"than {_MAX_CVAT_ATTRIBUTE_TEXT} characters",
+                                  self.parser.CurrentLineNumber)
 
-    def doctype(*_: object) -> None:
-        raise FormatError(name, "DOCTYPE declarations are not allowed", parser.CurrentLineNumber)
+    def _doctype(self, *_: object) -> None:
+        raise FormatError(self.name, "DOCTYPE declarations are not allowed", self.parser.CurrentLineNumber)
 
-    parser.StartElementHandler = start
-    parser.EndElementHandler = end
-    parser.CharacterDataHandler = text
-    parser.StartDoctypeDeclHandler = doctype
-    parser.EntityDeclHandler = doctype
-    try:
-        parser.Parse(content, True)
-    except expat.ExpatError as error:
-        raise FormatError(name, f"invalid XML: {expat.errors.messages[error.code]}", error.lineno) from error
-    return images
+    def _new_image(self, attrib: dict[str, str], line: int) -> _CvatImage:
+        filename = attrib.get("name", "")
+        if not filename:
+            raise FormatError(self.name, "<image> without a name", line)
+        width, height = (_cvat_size(attrib, key, self.name, filename, line) for key in ("width", "height"))
+        status = attrib.get(CVAT_STATUS_ATTRIBUTE)
+        status = None if status is None else _enum(Status, status, self.name, f"image {filename!r}: status", line)
+        return _CvatImage(filename, width, height, status, [])
+
+    def _new_polyline(self, image: _CvatImage, attrib: dict[str, str], line: int) -> _CvatPolyline:
+        """Checks the counts before the points are split: a polyline past a limit is never turned into numbers."""
+        if len(image.rows) >= MAX_ROWS_PER_IMAGE:
+            raise FormatError(self.name, _rows_error(f"image {image.filename!r}", f"more than {MAX_ROWS_PER_IMAGE}"),
+                              line)
+        where = f"image {image.filename!r}, polyline {len(image.rows)}"
+        if "points" not in attrib or "label" not in attrib:
+            raise FormatError(self.name, f"{where}: needs 'label' and 'points'", line)
+        text = attrib["points"]
+        count = text.count(";") + 1 if text.strip() else 0
+        if count > MAX_POINTS_PER_ROW:
+            raise FormatError(self.name, _points_error(where, str(count)), line)
+        fields = {"points": _cvat_points(text, self.name, where, line), "label": attrib["label"]}
+        return _CvatPolyline(where, line, fields, {})
+
+    def _row(self, polyline: _CvatPolyline) -> tuple[str, int | None, dict[str, Any]]:
+        where, line, fields = polyline.where, polyline.line, dict(polyline.fields)
+        values = {key: "".join(parts) for key, parts in polyline.attributes.items()}  # ids kept exactly
+        fields["id"] = values.get(CVAT_ID_ATTRIBUTE) or None
+        if values.get(CVAT_SCORE_ATTRIBUTE, "").strip():
+            fields["score"] = _float(values[CVAT_SCORE_ATTRIBUTE], self.name, f"{where}: score", line)
+        if values.get(CVAT_SOURCE_ATTRIBUTE, "").strip():
+            fields["source"] = _enum(RowSource, values[CVAT_SOURCE_ATTRIBUTE].strip(), self.name,
+                                     f"{where}: row_source", line)
+        return where, line, fields
 
 
 def _cvat_points(text: str, name: str, where: str, line: int) -> list[list[float]]:
@@ -603,38 +896,7 @@ def _cvat_points(text: str, name: str, where: str, line: int) -> list[list[float
     return points
 
 
-def _cvat_size(image: _CvatImage, key: str, name: str, filename: str) -> int:
-    text = image.attrib.get(key, "")
+def _cvat_size(attrib: dict[str, str], key: str, name: str, filename: str, line: int) -> int:
+    text = attrib.get(key, "")
     value = int(text) if re.fullmatch(r"\s*[0-9]{1,10}\s*", text) else text
-    return _size(value, name, f"image {filename!r}: {key}", image.line)
-
-
-def _import_cvat(name: str, content: bytes) -> list[ImageAnnotation]:
-    result = []
-    for image in _parse_cvat(name, content):
-        filename = image.attrib.get("name", "")
-        if not filename:
-            raise FormatError(name, "<image> without a name", image.line)
-        width, height = (_cvat_size(image, key, name, filename) for key in ("width", "height"))
-        status = image.attrib.get(CVAT_STATUS_ATTRIBUTE)
-        status = None if status is None else _enum(Status, status, name, f"image {filename!r}: status", image.line)
-        rows = []
-        for index, polyline in enumerate(image.polylines):
-            where = f"image {filename!r}, polyline {index}"
-            if "points" not in polyline.attrib or "label" not in polyline.attrib:
-                raise FormatError(name, f"{where}: needs 'label' and 'points'", polyline.line)
-            values = {key: "".join(parts) for key, parts in polyline.attributes.items()}  # ids kept exactly
-            fields: dict[str, Any] = {
-                "points": _cvat_points(polyline.attrib["points"], name, where, polyline.line),
-                "label": polyline.attrib["label"],
-                "id": values.get(CVAT_ID_ATTRIBUTE) or None,
-            }
-            if values.get(CVAT_SCORE_ATTRIBUTE, "").strip():
-                fields["score"] = _float(values[CVAT_SCORE_ATTRIBUTE], name, f"{where}: score", polyline.line)
-            if values.get(CVAT_SOURCE_ATTRIBUTE, "").strip():
-                fields["source"] = _enum(RowSource, values[CVAT_SOURCE_ATTRIBUTE].strip(), name,
-                                         f"{where}: row_source", polyline.line)
-            rows.append((where, polyline.line, fields))
-        result.append(ImageAnnotation(filename=filename, width=width, height=height,
-                                      rows=_fit_rows(name, rows, width, height), status=status))
-    return result
+    return _size(value, name, f"image {filename!r}: {key}", line)

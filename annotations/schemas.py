@@ -9,6 +9,7 @@ as in `rowdetr.geometry`.
 from __future__ import annotations
 
 import math
+import re
 from datetime import datetime
 from enum import StrEnum
 from typing import Annotated
@@ -21,6 +22,35 @@ MAX_LABEL_LENGTH = 64
 #: The lowest score threshold the API takes. Rows under it are noise; leaving them out keeps cached
 #: predictions small (the model makes M rows per image, most of them near zero).
 MIN_THRESHOLD = 0.05
+
+# Text every export format can carry, so a save never makes a file that cannot be exported or read back:
+# no control characters (XML cannot hold most of them; free text keeps tab, newline and carriage return,
+# which XML and JSON both hold), no lone surrogates (not UTF-8) and no U+FFFE/U+FFFF (not XML).
+_REFUSED_IN_NAMES = re.compile(r"[\x00-\x1f\x7f-\x9f\ud800-\udfff\ufffe\uffff]")
+_REFUSED_IN_FREE_TEXT = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f\ud800-\udfff\ufffe\uffff]")
+
+
+def text_problem(text: str, free_text: bool = False) -> str | None:
+    """Why `text` cannot be stored ("contains control character U+0000"), or None when it can."""
+    found = (_REFUSED_IN_FREE_TEXT if free_text else _REFUSED_IN_NAMES).search(text)
+    if found is None:
+        return None
+    code = ord(found.group())
+    kind = ("lone surrogate" if 0xD800 <= code <= 0xDFFF else "noncharacter" if code >= 0xFFFE
+            else "control character")
+    return f"contains {kind} U+{code:04X}"
+
+
+def _name_text(text: str | None) -> str | None:
+    if text is not None and (problem := text_problem(text)) is not None:
+        raise ValueError(problem)
+    return text
+
+
+def _free_text(text: str | None) -> str | None:
+    if text is not None and (problem := text_problem(text, free_text=True)) is not None:
+        raise ValueError(problem)
+    return text
 
 
 class Role(StrEnum):
@@ -90,6 +120,8 @@ class RowInput(StrictModel):
     source: RowSource = RowSource.human
     score: float | None = Field(default=None, ge=0.0, le=1.0)
 
+    _exportable = field_validator("label", "id")(_name_text)
+
     @field_validator("points")
     @classmethod
     def finite(cls, points: list[list[float]]) -> list[list[float]]:
@@ -121,6 +153,10 @@ class AnnotationUpdate(StrictModel):
     status: Status | None = None
     comment: str | None = Field(default=None, max_length=2000)
     seconds_spent: float | None = Field(default=None, ge=0.0, le=86400.0)
+    # Save although another user holds the image (their hold passes to the saver); without it, a 409.
+    take_over: bool = False
+
+    _exportable = field_validator("comment")(_free_text)
 
     @field_validator("status")
     @classmethod
@@ -158,6 +194,9 @@ class ProjectCreate(StrictModel):
     name: str = Field(min_length=1, max_length=200)
     description: str = Field(default="", max_length=5000)
 
+    _exportable_name = field_validator("name")(_name_text)
+    _exportable_description = field_validator("description")(_free_text)
+
 
 class Project(StrictModel):
     id: int
@@ -192,11 +231,25 @@ class User(StrictModel):
     name: str
     role: Role
     created_at: datetime
+    token_revoked_at: datetime | None = None  # set: the token no longer logs in
+
+
+class Member(StrictModel):
+    """A user's place in one project: what they may do there (admins need none to see every project)."""
+
+    project_id: int
+    user: str
+    role: Role
+
+
+class MemberUpdate(StrictModel):
+    role: Role = Role.labeler
 
 
 class UserCreate(StrictModel):
     name: str = Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.@-]+$")
     role: Role = Role.labeler
+    projects: list[int] = Field(default_factory=list, max_length=1000)  # member of these, with `role`
 
 
 class NewUser(StrictModel):
@@ -283,6 +336,9 @@ class Job(StrictModel):
     done: int
     total: int
     errors: int
+    # Of `done`, the images passed over because people saved them after the job was queued (a job that
+    # may not touch human work leaves them alone), so that a finished job accounts for all of `total`.
+    skipped: int = 0
     error_messages: list[str] = Field(default_factory=list)  # the last few, "image 12: reason"
     params: PrelabelRequest
     model_version: str | None = None
@@ -299,3 +355,4 @@ class Health(StrictModel):
     status: str
     model_version: str
     database: str  # "sqlite" or "postgresql"
+    torch_threads: int  # the model's torch thread count (`rowdetr serve --threads`)

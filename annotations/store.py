@@ -34,13 +34,16 @@ from .db import (
     Base,
     ImageRecord,
     JobRecord,
+    MembershipRecord,
     PredictionRecord,
     ProjectRecord,
     RevisionRecord,
+    SessionRecord,
     UserRecord,
     make_engine,
 )
 from .images import MAX_BYTES, MAX_PIXELS, ImageFiles, ImageInfo, inspect_image
+from .migrate import upgrade
 from .quick_reads import QuickReads
 from .schemas import (
     Annotation,
@@ -48,6 +51,7 @@ from .schemas import (
     ImagePage,
     Job,
     JobStatus,
+    Member,
     NewUser,
     PredictedRow,
     PredictResponse,
@@ -62,6 +66,8 @@ from .schemas import (
     User,
 )
 
+#: A session's idle clock is written at most this often (a write per request would queue every reader).
+SESSION_RENEW_EVERY = timedelta(seconds=60)
 MAX_JOB_MESSAGES = 20  # a job keeps its last 20 error messages
 #: Statuses only a person gives: a job visits these images only with overwrite_human.
 HUMAN_STATUSES = (Status.in_progress, Status.submitted, Status.reviewed, Status.rejected)
@@ -69,6 +75,14 @@ HUMAN_STATUSES = (Status.in_progress, Status.submitted, Status.reviewed, Status.
 RELEASING_STATUSES = (Status.submitted, Status.reviewed, Status.rejected)
 
 # The quick reads' statements (annotations.quick_reads), built once, their values bound by name.
+USERS, SESSIONS, MEMBERSHIPS = UserRecord.__table__, SessionRecord.__table__, MembershipRecord.__table__
+USER_BY_TOKEN = select(USERS).where(USERS.c.token_sha256 == bindparam("token_sha256"),
+                                    USERS.c.token_revoked_at.is_(None))
+SESSION_USER = (select(USERS, SESSIONS.c.id.label("session_id"), SESSIONS.c.last_seen_at, SESSIONS.c.expires_at)
+                .join(SESSIONS, SESSIONS.c.user_id == USERS.c.id)
+                .where(SESSIONS.c.sid_sha256 == bindparam("sid_sha256"), USERS.c.token_revoked_at.is_(None)))
+MEMBER_ROLE = select(MEMBERSHIPS.c.role).where(MEMBERSHIPS.c.user_id == bindparam("user_id"),
+                                               MEMBERSHIPS.c.project_id == bindparam("project_id"))
 IMAGES, JOBS, PREDICTIONS = ImageRecord.__table__, JobRecord.__table__, PredictionRecord.__table__
 JOB_BY_ID = select(JOBS).where(JOBS.c.id == bindparam("id"))
 IMAGE_BY_ID = select(IMAGES).where(IMAGES.c.id == bindparam("id"))
@@ -88,13 +102,28 @@ JOB_CANDIDATES = (  # a pre-label job's next images: after its cursor, up to its
            IMAGES.c.id <= bindparam("last"), IMAGES.c.status.in_(bindparam("statuses", expanding=True)))
     .order_by(IMAGES.c.id).limit(bindparam("limit")))
 
-# A save's two statements, in its write transaction: the version bump whose WHERE is the conflict check
-# (and the release of the image's hold for a status that hands it back), then the new revision.
+# A save's two statements, in its write transaction: the version bump, then the new revision. The bump's
+# WHERE is every check a save must pass (the base version, the review lock, another user's hold), so that
+# a review or a hold landing between a route's checks and the write cannot be overtaken; when it matches
+# nothing, a locked read of the image says which check failed. A status that hands the image back also
+# releases its hold, a take-over moves the hold to the saver.
 REVISIONS = RevisionRecord.__table__
-BUMP_VERSION = (update(IMAGES).where(IMAGES.c.id == bindparam("image_id"), IMAGES.c.version == bindparam("base"))
+UNLOCKED = or_(IMAGES.c.status != Status.reviewed.value, bindparam("may_change_reviewed", type_=sa.Boolean))
+NOT_HELD_BY_OTHER = or_(bindparam("ignore_holds", type_=sa.Boolean), IMAGES.c.held_by.is_(None),
+                        IMAGES.c.held_by == bindparam("user"), IMAGES.c.held_until.is_(None),
+                        IMAGES.c.held_until <= bindparam("now"))
+BUMP_VERSION = (update(IMAGES).where(IMAGES.c.id == bindparam("image_id"), IMAGES.c.version == bindparam("base"),
+                                     UNLOCKED, NOT_HELD_BY_OTHER)
                 .values(version=IMAGES.c.version + 1, status=bindparam("new_status")))
 BUMP_VERSION_AND_RELEASE = BUMP_VERSION.values(held_by=None, held_until=None)
+BUMP_VERSION_AND_HOLD = BUMP_VERSION.values(held_by=bindparam("user"), held_until=bindparam("held_until"))
 INSERT_REVISION = insert(REVISIONS)
+
+
+def may_change_reviewed(role: Role | None) -> bool:
+    """A reviewed image is a reviewer's verdict: only a reviewer or admin may change it (None: the server's own
+    writes, such as imports, which their route already limits to reviewers)."""
+    return role is None or role.rank >= Role.reviewer.rank
 
 
 class StoreError(Exception):
@@ -119,6 +148,10 @@ class VersionConflict(StoreError):  # noqa: N818
 
 class HeldByOther(StoreError):  # noqa: N818
     """Another user holds the image (they took it with "next" and their hold has not expired)."""
+
+
+class ReviewLocked(StoreError):  # noqa: N818
+    """The image is reviewed and the saver's role may not change a reviewed image."""
 
 
 class JobBusy(StoreError):  # noqa: N818
@@ -163,7 +196,9 @@ def _now() -> datetime:
 class Store:
     def __init__(self, url: str, image_root: Path, *, max_bytes: int = MAX_BYTES, max_pixels: int = MAX_PIXELS):
         self.engine = make_engine(url)
+        memberships_existed = sa.inspect(self.engine).has_table(MembershipRecord.__tablename__)
         Base.metadata.create_all(self.engine)
+        upgrade(self.engine)  # tables made by an earlier version get what has been added since
         self.files = ImageFiles(Path(image_root))
         self.max_bytes = max_bytes  # per upload
         self.max_pixels = max_pixels  # per image
@@ -171,6 +206,20 @@ class Store:
         # Writes start with BEGIN IMMEDIATE on SQLite (see annotations.db); on PostgreSQL nothing differs.
         self._write = sessionmaker(self.engine.execution_options(**{WRITE_OPTION: True}), expire_on_commit=False)
         self._quick = QuickReads(self.engine)  # the hottest reads skip the session (annotations.quick_reads)
+        if not memberships_existed:
+            self._grant_existing_projects()
+
+    def _grant_existing_projects(self) -> None:
+        """A database from before project membership: every user keeps the projects they could see.
+
+        Each non-admin user becomes a member of every existing project with their own role, so an
+        upgrade takes nobody's work away; new projects are then given out one by one.
+        """
+        with self._write.begin() as s:
+            s.execute(insert(MembershipRecord.__table__).from_select(
+                ["project_id", "user_id", "role"],
+                select(ProjectRecord.id, UserRecord.id, UserRecord.role).join(UserRecord, sa.true())  # every pair
+                .where(UserRecord.role != Role.admin.value)))
 
     @property
     def kind(self) -> str:
@@ -211,6 +260,7 @@ class Store:
                         s.add(record)
                     record.role = role.value
                     record.token_sha256 = token_hash(token)
+                    record.token_revoked_at = None
                     s.flush()
                     return _user(record)
             except IntegrityError:
@@ -221,12 +271,134 @@ class Store:
         raise StoreError(f"could not set the token of user {name!r}")
 
     def user_for_token(self, token: str) -> User | None:
-        """Authenticate a request: the user whose token hashes to the stored hash, else None."""
+        """Authenticate a request: the user whose unrevoked token hashes to the stored hash, else None.
+
+        A quick read, made for every request a bearer token sends: no cache can outlive a revocation.
+        """
         if not token:
             return None
+        records = self._quick.rows(USER_BY_TOKEN, token_sha256=token_hash(token))
+        return _user(records[0]) if records else None
+
+    def revoke_token(self, name: str) -> User:
+        """The user's token stops working at once, and every browser session of theirs ends."""
+        with self._write.begin() as s:
+            record = self._user_record(s, name)
+            record.token_revoked_at = _now()
+            s.execute(delete(SessionRecord).where(SessionRecord.user_id == record.id))
+            s.flush()
+            return _user(record)
+
+    def new_token(self, name: str) -> NewUser:
+        """A fresh token for an existing user (the old one, revoked or not, stops working)."""
+        token = secrets.token_urlsafe(24)
+        with self._write.begin() as s:
+            record = self._user_record(s, name)
+            record.token_sha256 = token_hash(token)
+            record.token_revoked_at = None
+            s.execute(delete(SessionRecord).where(SessionRecord.user_id == record.id))
+            s.flush()
+            return NewUser(user=_user(record), token=token)
+
+    def _user_record(self, s: Session, name: str) -> UserRecord:
+        record = s.scalars(select(UserRecord).where(UserRecord.name == name).with_for_update()).first()
+        if record is None:
+            raise NotFound(f"user {name!r} does not exist")
+        return record
+
+    # --------------------------------------------------------------------------------------------
+    # Sessions (a browser's login; the cookie holds the session id, the table its hash)
+
+    def create_session(self, user_id: int, max_seconds: float) -> str:
+        """Start a session for a user who just proved their token; the id is returned once."""
+        session_id = secrets.token_urlsafe(32)
+        now = _now()
+        with self._write.begin() as s:
+            s.execute(delete(SessionRecord).where(SessionRecord.expires_at <= now))  # the table stays small
+            s.add(SessionRecord(sid_sha256=token_hash(session_id), user_id=user_id, created_at=now,
+                                last_seen_at=now, expires_at=now + timedelta(seconds=max_seconds)))
+        return session_id
+
+    def user_for_session(self, session_id: str, idle_seconds: float) -> User | None:
+        """The user of a live session, else None (an expired one is removed); renews its idle clock.
+
+        A quick read per request; the write that renews `last_seen_at` happens at most once a minute
+        (more often only for an idle limit of minutes, so that activity always keeps a session alive).
+        """
+        if not session_id:
+            return None
+        records = self._quick.rows(SESSION_USER, sid_sha256=token_hash(session_id))
+        if not records:
+            return None
+        found, now = records[0], _now()
+        if now >= found.expires_at or now - found.last_seen_at > timedelta(seconds=idle_seconds):
+            self.end_session(session_id)
+            return None
+        if now - found.last_seen_at > min(SESSION_RENEW_EVERY, timedelta(seconds=idle_seconds / 4)):
+            with self._write.begin() as s:
+                s.execute(update(SessionRecord).where(SessionRecord.id == found.session_id).values(last_seen_at=now))
+        return _user(found)
+
+    def end_session(self, session_id: str) -> None:
+        """Log out: the session id stops working at once (an unknown one is no error)."""
+        with self._write.begin() as s:
+            s.execute(delete(SessionRecord).where(SessionRecord.sid_sha256 == token_hash(session_id)))
+
+    def count_sessions(self, user_id: int) -> int:
+        """A user's live sessions, for the admin's list."""
         with self._read() as s:
-            record = s.scalars(select(UserRecord).where(UserRecord.token_sha256 == token_hash(token))).first()
-            return None if record is None else _user(record)
+            return s.scalar(select(func.count()).select_from(SessionRecord).where(
+                SessionRecord.user_id == user_id, SessionRecord.expires_at > _now())) or 0
+
+    # --------------------------------------------------------------------------------------------
+    # Project membership (admins see every project; everyone else the ones they are a member of)
+
+    def set_member(self, pid: int, name: str, role: Role) -> Member:
+        """Make a user a member of a project with `role`, or change their role there."""
+        with self._write.begin() as s:
+            self._project_record(s, pid)
+            user = self._user_record(s, name)
+            record = s.scalars(select(MembershipRecord).where(MembershipRecord.project_id == pid,
+                                                              MembershipRecord.user_id == user.id)).first()
+            if record is None:
+                s.add(MembershipRecord(project_id=pid, user_id=user.id, role=role.value))
+            else:
+                record.role = role.value
+        return Member(project_id=pid, user=name, role=role)
+
+    def remove_member(self, pid: int, name: str) -> None:
+        """Take a user out of a project; NotFound if they were not in it."""
+        with self._write.begin() as s:
+            user = self._user_record(s, name)
+            removed = s.execute(delete(MembershipRecord).where(MembershipRecord.project_id == pid,
+                                                               MembershipRecord.user_id == user.id)).rowcount
+        if not removed:
+            raise NotFound(f"user {name!r} is not a member of project {pid}")
+
+    def members(self, pid: int) -> list[Member]:
+        """A project's members, by name."""
+        with self._read() as s:
+            self._project_record(s, pid)
+            found = s.execute(select(UserRecord.name, MembershipRecord.role).join(
+                MembershipRecord, MembershipRecord.user_id == UserRecord.id).where(
+                MembershipRecord.project_id == pid).order_by(UserRecord.name)).all()
+        return [Member(project_id=pid, user=name, role=Role(role)) for name, role in found]
+
+    def project_role(self, user: User, pid: int) -> Role | None:
+        """What `user` may do in project `pid`: admin everywhere, else their membership's role, else None.
+
+        A quick read: every project-scoped request asks it.
+        """
+        if user.role == Role.admin:
+            return Role.admin
+        records = self._quick.rows(MEMBER_ROLE, user_id=user.id, project_id=pid)
+        return Role(records[0].role) if records else None
+
+    def _visible_projects(self, s: Session, user: User | None) -> sa.Select | None:
+        """The ids of the projects `user` is a member of (None: every project, for admins and the CLI)."""
+        if user is None or user.role == Role.admin:
+            return None
+        return select(MembershipRecord.project_id).where(MembershipRecord.user_id == user.id)
 
     def list_users(self) -> list[User]:
         """Every user, oldest first, for the admin page."""
@@ -241,21 +413,26 @@ class Store:
     # --------------------------------------------------------------------------------------------
     # Projects
 
-    def create_project(self, data: ProjectCreate) -> Project:
-        """A new, empty project; names are unique so that people can tell projects apart."""
+    def create_project(self, data: ProjectCreate, creator: User | None = None) -> Project:
+        """A new, empty project; names are unique so that people can tell projects apart.
+
+        A creator who is not an admin becomes its reviewer, so that they can see what they made.
+        """
         try:
             with self._write.begin() as s:
                 record = ProjectRecord(name=data.name, description=data.description, created_at=_now())
                 s.add(record)
                 s.flush()
+                if creator is not None and creator.role != Role.admin:
+                    s.add(MembershipRecord(project_id=record.id, user_id=creator.id, role=Role.reviewer.value))
                 return _project(record, {})
         except IntegrityError:
             raise Duplicate(f"project {data.name!r} already exists") from None
 
-    def list_projects(self) -> list[Project]:
-        """Every project with its progress (images per status), oldest first."""
+    def list_projects(self, visible_to: User | None = None) -> list[Project]:
+        """The projects `visible_to` may see (all for an admin or None), with progress, oldest first."""
         with self._read() as s:
-            return self._projects(s, None)
+            return self._projects(s, None, self._visible_projects(s, visible_to))
 
     def get_project(self, pid: int) -> Project:
         """One project with its progress; NotFound if there is none."""
@@ -284,10 +461,13 @@ class Store:
                 if s.scalar(select(func.count()).where(ImageRecord.sha256 == sha256)) == 0:
                     self.files.path(sha256, extension).unlink(missing_ok=True)
 
-    def _projects(self, s: Session, pid: int | None) -> list[Project]:
+    def _projects(self, s: Session, pid: int | None, among: sa.Select | None = None) -> list[Project]:
         query = select(ProjectRecord).order_by(ProjectRecord.id)
         counts_query = select(ImageRecord.project_id, ImageRecord.status, func.count()).group_by(
             ImageRecord.project_id, ImageRecord.status)
+        if among is not None:
+            query = query.where(ProjectRecord.id.in_(among))
+            counts_query = counts_query.where(ImageRecord.project_id.in_(among))
         if pid is not None:
             query = query.where(ProjectRecord.id == pid)
             counts_query = counts_query.where(ImageRecord.project_id == pid)
@@ -455,17 +635,22 @@ class Store:
 
     def save_annotation(self, iid: int, base_version: int, rows: list[Row], status: Status, user: str | None,
                         comment: str | None = None, seconds_spent: float | None = None,
-                        job_id: int | None = None, model_version: str | None = None) -> Annotation:
+                        job_id: int | None = None, model_version: str | None = None, *,
+                        role: Role | None = None, respect_holds: bool = False, take_over: bool = False,
+                        hold_seconds: float = 600) -> Annotation:
         """Save a new revision on top of `base_version`, the version the client edited.
 
         VersionConflict (carrying what is stored now) if someone saved since: nothing is written then.
+        `role` is the saver's: below reviewer, a reviewed image is refused (ReviewLocked). With
+        `respect_holds`, another user's unexpired hold is refused (HeldByOther) unless `take_over`, which
+        moves the hold to `user` for `hold_seconds`. The server's own writes (imports) pass neither.
         """
         now = _now()
         with self._write.begin() as s:
             saved = self._compare_and_swap(s, iid, base_version, rows, Status(status), user, now, comment=comment,
-                                           seconds_spent=seconds_spent, job_id=job_id, model_version=model_version)
-            if saved is None:
-                self._image_record(s, iid)  # NotFound rather than a conflict for an image that is not there
+                                           seconds_spent=seconds_spent, job_id=job_id, model_version=model_version,
+                                           role=role, respect_holds=respect_holds, take_over=take_over,
+                                           hold_seconds=hold_seconds)
         if saved is None:
             raise VersionConflict(self.get_annotation(iid))
         return saved
@@ -500,18 +685,44 @@ class Store:
 
     def _compare_and_swap(self, s: Session, iid: int, base_version: int, rows: list[Row], status: Status,
                           user: str | None, now: datetime, comment: str | None, seconds_spent: float | None,
-                          job_id: int | None, model_version: str | None) -> Annotation | None:
+                          job_id: int | None, model_version: str | None, role: Role | None = None,
+                          respect_holds: bool = False, take_over: bool = False,
+                          hold_seconds: float = 600) -> Annotation | None:
         """Bump the image's version from `base_version` and insert that revision; None if the version moved.
 
-        The UPDATE's WHERE is the check: on PostgreSQL a concurrent save of the same base waits for this
-        transaction's row lock and then matches nothing; on SQLite writers run one at a time.
+        The UPDATE's WHERE is the check (version, review lock, holds): on PostgreSQL a concurrent save,
+        review or hold waits for this transaction's row lock, or this one for theirs, and the WHERE is then
+        evaluated on the row as they left it; on SQLite writers run one at a time. ReviewLocked or
+        HeldByOther when that is why nothing matched, NotFound for an image that is not there.
         Core statements on the session's connection, not the ORM's unit of work: the flush of one new
         revision cost more than the fit of its rows (a save took 1.9-2.8 ms in the store that way).
         """
         connection = s.connection()
-        bump = BUMP_VERSION_AND_RELEASE if status in RELEASING_STATUSES else BUMP_VERSION
-        if connection.execute(bump, {"image_id": iid, "base": base_version, "new_status": status.value}).rowcount != 1:
-            return None
+        params = {"image_id": iid, "base": base_version, "new_status": status.value, "user": user, "now": now,
+                  "may_change_reviewed": may_change_reviewed(role), "ignore_holds": take_over or not respect_holds}
+        if status in RELEASING_STATUSES:
+            bump = BUMP_VERSION_AND_RELEASE
+        elif take_over:
+            # only this statement names the bind: a key matching a column would be SET by the others
+            bump, params["held_until"] = BUMP_VERSION_AND_HOLD, now + timedelta(seconds=hold_seconds)
+        else:
+            bump = BUMP_VERSION
+        if connection.execute(bump, params).rowcount != 1:
+            # Locked from here to the commit: the reason read now is the reason, and a retry is final.
+            image = self._image_record(s, iid, lock=True)
+            if image.version != base_version:
+                return None
+            if Status(image.status) == Status.reviewed and not may_change_reviewed(role):
+                raise ReviewLocked(f"status: image {iid} is reviewed; only a reviewer or an admin may change it "
+                                   f"({user} is a {role})")
+            held = image.held_by not in (None, user) and image.held_until is not None and image.held_until > now
+            if held and not params["ignore_holds"]:
+                raise HeldByOther(f"take_over: {image.held_by} holds image {iid} until "
+                                  f"{image.held_until.isoformat(timespec='seconds')} and may be working on it; "
+                                  f"send take_over to save anyway (the hold then passes to {user})")
+            # the check that failed no longer holds (its cause committed between the bump and the read)
+            if connection.execute(bump, params).rowcount != 1:
+                return None
         version = base_version + 1
         connection.execute(INSERT_REVISION, {
             "image_id": iid, "version": version, "status": status.value, "row_count": len(rows),
@@ -531,6 +742,11 @@ class Store:
         """The cached predictions among these images (one query for a pre-label batch)."""
         records = self._quick.rows(PREDICTIONS_OF_IMAGES, ids=iids, model_version=model_version)
         return {r.image_id: _prediction(r) for r in records}
+
+    def all_predictions(self, iid: int) -> list[PredictResponse]:
+        """Every cached prediction of an image, of any model version: what a save's model rows may claim to be."""
+        with self._read() as s:
+            return [_prediction(r) for r in s.scalars(select(PredictionRecord).where(PredictionRecord.image_id == iid))]
 
     def prediction_or_file(self, iid: int, model_version: str) -> tuple[PredictResponse | None, Path]:
         """An image's cached prediction (None if there is none yet) and its file, in one query.
@@ -595,7 +811,8 @@ class Store:
                                      .where(in_project, ImageRecord.status.in_(statuses))) or 0
                     now = _now()
                     record = JobRecord(kind="prelabel", project_id=pid, status=JobStatus.queued.value, done=0,
-                                       total=total, errors=0, error_messages=[], params=params.model_dump(mode="json"),
+                                       total=total, errors=0, skipped=0, error_messages=[],
+                                       params=params.model_dump(mode="json"),
                                        model_version=model_version, created_by=created_by, cursor_image_id=0,
                                        last_image_id=last_image_id, created_at=now, updated_at=now)
                     s.add(record)
@@ -633,14 +850,28 @@ class Store:
                                 .order_by(JobRecord.id))
             return [_job(r) for r in records]
 
+    def active_job_ids(self) -> list[int]:
+        """The ids of the queued and running jobs, oldest first: what a starting server resumes.
+
+        Ids only: a job record this version cannot read must fail that one job, not the server's start.
+        """
+        with self._read() as s:
+            return list(s.scalars(select(JobRecord.id).where(JobRecord.status.in_(ACTIVE_JOB_STATUSES))
+                                  .order_by(JobRecord.id)))
+
     def set_job_status(self, jid: int, status: JobStatus, message: str | None = None) -> Job:
         """Move an active job on (running, done, failed); a finished job is left as it is.
 
-        So a runner that finishes just after a cancel cannot turn "cancelled" into "done".
+        So a runner that finishes just after a cancel cannot turn "cancelled" into "done". A job that ends
+        done accounts for its whole total: the images it counted but never reached were passed over by
+        `prelabel_candidates` because people saved them since, and are counted as skipped.
         """
         with self._write.begin() as s:
             record = self._job_record(s, jid, lock=True)
             if JobStatus(record.status).active:
+                if status == JobStatus.done and record.done < record.total:
+                    record.skipped += record.total - record.done
+                    record.done = record.total
                 record.status = JobStatus(status).value
                 if message:
                     record.error_messages = [*record.error_messages, message][-MAX_JOB_MESSAGES:]
@@ -734,6 +965,7 @@ class Store:
             if todo:
                 job.cursor_image_id = todo[-1][0]
                 job.done += len(todo)
+                job.skipped += len(ids) - len(eligible)  # a person saved them since they were picked
                 job.updated_at = now
         written = {u["b_id"] for u in updates}
         return [iid in written for iid, _ in items]
@@ -782,8 +1014,9 @@ def _prediction(record: PredictionRecord | sa.Row) -> PredictResponse:
                            rows=[PredictedRow.model_validate(row) for row in record.rows])
 
 
-def _user(record: UserRecord) -> User:
-    return User(id=record.id, name=record.name, role=Role(record.role), created_at=record.created_at)
+def _user(record: UserRecord | sa.Row) -> User:
+    return User(id=record.id, name=record.name, role=Role(record.role), created_at=record.created_at,
+                token_revoked_at=record.token_revoked_at)
 
 
 def _project(record: ProjectRecord, counts: dict[Status, int]) -> Project:
@@ -809,7 +1042,7 @@ def _annotation(record: RevisionRecord) -> Annotation:
 
 def _job(record: JobRecord | sa.Row) -> Job:
     return Job(id=record.id, kind=record.kind, project_id=record.project_id, status=JobStatus(record.status),
-               done=record.done, total=record.total, errors=record.errors,
+               done=record.done, total=record.total, errors=record.errors, skipped=record.skipped,
                error_messages=list(record.error_messages or []), params=PrelabelRequest.model_validate(record.params),
                model_version=record.model_version, created_by=record.created_by, created_at=record.created_at,
                updated_at=record.updated_at)

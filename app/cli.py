@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import copy
+import logging
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -10,7 +13,19 @@ from pathlib import Path
 from rowdetr import cli as library_cli
 from rowdetr.cli import CliError
 
-from .config import DEFAULT_DATA_DIR, Settings
+from .config import DEFAULT_DATA_DIR, Settings, WeakSecret, default_torch_threads
+
+HOURS, DAYS = 3600.0, 24 * 3600.0
+SECRET_IN_QUERY = re.compile(r"([?&]token=)[^&\s\"]*")
+
+
+class RedactTokens(logging.Filter):
+    """Access-log lines keep no token: an old login link's `?token=` is written as `?token=***`."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(SECRET_IN_QUERY.sub(r"\1***", a) if isinstance(a, str) else a for a in record.args)
+        return True
 
 
 def run_serve(args: argparse.Namespace) -> None:
@@ -21,37 +36,118 @@ def run_serve(args: argparse.Namespace) -> None:
     if args.host not in ("127.0.0.1", "localhost", "::1") and not args.allow_remote:
         raise CliError(f"--host {args.host}: only loopback by default; add --allow-remote to listen on "
                        f"{args.host} (put TLS in front of it)")
+    if args.allow_remote and not args.allowed_host:
+        raise CliError("--allow-remote: name the host names clients use with --allowed-host NAME (repeatable), "
+                       "so that a page whose DNS name points at this machine cannot reach the server")
+    if args.session_idle_hours <= 0 or args.session_max_days <= 0:
+        raise CliError("--session-idle-hours and --session-max-days must be positive")
     if args.prelabel_batch < 1:
         raise CliError(f"--prelabel-batch {args.prelabel_batch}: must be at least 1")
+    if args.threads < 1:
+        raise CliError(f"--threads {args.threads}: must be at least 1")
     if args.model is not None and not Path(args.model).is_file():
         raise CliError(f"--model {args.model}: no such file")
     settings = Settings(data_dir=Path(args.data), db_url=args.db, model_path=args.model,
                         seed_demo=not args.no_demo, public_url=f"http://{args.host}:{args.port}",
                         torch_threads=args.threads, prelabel_batch=args.prelabel_batch)
+    settings.host, settings.allow_remote = args.host, args.allow_remote
+    settings.allowed_hosts = tuple(args.allowed_host)
+    settings.session_idle_seconds = args.session_idle_hours * HOURS
+    settings.session_max_seconds = args.session_max_days * DAYS
+    try:
+        settings.check_secrets()
+    except WeakSecret as error:
+        raise CliError(str(error)) from None
     # Access lines are logged at info: below that level uvicorn would still format each one's fields.
     access_log = args.log_level.lower() in ("trace", "debug", "info")
     uvicorn.run(create_server(settings), host=args.host, port=args.port, log_level=args.log_level,
-                access_log=access_log)
+                access_log=access_log, log_config=_log_config())
+
+
+def _log_config() -> dict:
+    """uvicorn's own logging set-up, with tokens redacted from its access lines."""
+    from uvicorn.config import LOGGING_CONFIG
+
+    config = copy.deepcopy(LOGGING_CONFIG)
+    config.setdefault("filters", {})["redact_tokens"] = {"()": RedactTokens}
+    config["loggers"]["uvicorn.access"]["filters"] = ["redact_tokens"]
+    return config
+
+
+def _open_store(args: argparse.Namespace):
+    from annotations.store import Store
+
+    settings = Settings(data_dir=Path(args.data), db_url=args.db)
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    return Store(settings.database_url, settings.image_dir)
 
 
 def run_users_add(args: argparse.Namespace) -> None:
+    """Add a user (printing their token once), or give an existing user more projects."""
     from annotations.schemas import Role
-    from annotations.store import Duplicate, Store
+    from annotations.store import Duplicate, NotFound
 
     try:
         role = Role(args.role)
     except ValueError:
         raise CliError(f"--role {args.role}: choose one of {', '.join(r.value for r in Role)}") from None
-    settings = Settings(data_dir=Path(args.data), db_url=args.db)
-    settings.data_dir.mkdir(parents=True, exist_ok=True)
-    store = Store(settings.database_url, settings.image_dir)
+    store = _open_store(args)
     try:
-        created = store.add_user(args.name, role)
-    except Duplicate as error:
+        projects = {p.name: p.id for p in store.list_projects()}
+        for name in args.project:
+            if name not in projects and not (name.isdigit() and int(name) in projects.values()):
+                raise CliError(f"--project {name}: no such project (projects: {', '.join(projects) or 'none'})")
+        existing = {u.name for u in store.list_users()}
+        if args.name in existing and not args.project:
+            raise CliError(f"user {args.name!r} already exists (add --project P to give them a project, or "
+                           f"`rowdetr users new-token {args.name}`)")
+        if args.name not in existing:
+            created = store.add_user(args.name, role)
+            print(f"user {created.user.name} ({created.user.role.value}) token: {created.token}")
+        for name in args.project:
+            member = store.set_member(projects.get(name) or int(name), args.name, role)
+            print(f"user {args.name} is a {member.role.value} of project {name}")
+    except (Duplicate, NotFound) as error:
+        raise CliError(str(error)) from error
+    finally:
+        store.close()
+
+
+def run_users_revoke(args: argparse.Namespace) -> None:
+    """Revoke a user's token and end their sessions: every server refuses them from the next request."""
+    from annotations.store import NotFound
+
+    store = _open_store(args)
+    try:
+        user = store.revoke_token(args.name)
+    except NotFound as error:
+        raise CliError(str(error)) from error
+    finally:
+        store.close()
+    print(f"user {user.name}: token revoked and sessions ended (`rowdetr users new-token {user.name}` gives a new one)")
+
+
+def run_users_new_token(args: argparse.Namespace) -> None:
+    from annotations.store import NotFound
+
+    store = _open_store(args)
+    try:
+        created = store.new_token(args.name)
+    except NotFound as error:
         raise CliError(str(error)) from error
     finally:
         store.close()
     print(f"user {created.user.name} ({created.user.role.value}) token: {created.token}")
+
+
+def run_users_list(args: argparse.Namespace) -> None:
+    store = _open_store(args)
+    try:
+        for user in store.list_users():
+            state = f"revoked {user.token_revoked_at:%Y-%m-%d %H:%M}" if user.token_revoked_at else "token active"
+            print(f"{user.name}\t{user.role.value}\t{state}\t{store.count_sessions(user.id)} sessions")
+    finally:
+        store.close()
 
 
 def add_server_commands(commands: argparse._SubParsersAction) -> None:
@@ -67,19 +163,39 @@ def add_server_commands(commands: argparse._SubParsersAction) -> None:
     serve.add_argument("--port", type=int, default=8000)
     serve.add_argument("--model", help="checkpoint (default: the shipped demo model)")
     serve.add_argument("--no-demo", action="store_true", help="do not seed a demo project on first start")
-    serve.add_argument("--threads", type=int, help="torch threads for the model")
+    serve.add_argument("--threads", type=int, default=default_torch_threads(),
+                       help="torch threads for the model (default: half the cores, at least 1: %(default)s "
+                            "here); a smaller team stays fast beside other busy processes")
     serve.add_argument("--prelabel-batch", type=int, default=8, help="images per model batch in pre-label jobs")
     serve.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --host")
+    serve.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
+                       help="a host name clients reach the server by (repeatable; needed with --allow-remote)")
+    serve.add_argument("--session-idle-hours", type=float, default=12.0,
+                       help="a browser session ends after this long without a request (default 12)")
+    serve.add_argument("--session-max-days", type=float, default=7.0,
+                       help="... and this long after its login, whatever the activity (default 7)")
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(handler=run_serve)
 
     users = commands.add_parser("users", help="manage users")
     users_commands = users.add_subparsers(dest="users_command", required=True)
-    add = users_commands.add_parser("add", help="add a user and print their token")
+    add = users_commands.add_parser("add", help="add a user and print their token, or give them projects")
     add.add_argument("name")
-    add.add_argument("--role", default="labeler", help="admin, reviewer or labeler")
+    add.add_argument("--role", default="labeler", help="admin, reviewer or labeler (also their role in --project)")
+    add.add_argument("--project", action="append", default=[], metavar="P",
+                     help="a project (name or id) the user works in (repeatable)")
     data_options(add)
     add.set_defaults(handler=run_users_add)
+    for name, handler, help_text in (
+            ("revoke", run_users_revoke, "revoke a user's token and end their sessions at once"),
+            ("new-token", run_users_new_token, "give a user a new token (the old one stops working)")):
+        command = users_commands.add_parser(name, help=help_text)
+        command.add_argument("name")
+        data_options(command)
+        command.set_defaults(handler=handler)
+    listing = users_commands.add_parser("list", help="every user, their token's state and live sessions")
+    data_options(listing)
+    listing.set_defaults(handler=run_users_list)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -8,10 +8,27 @@ first start needs no configuration at all.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 DEFAULT_DATA_DIR = Path("rowdetr-data")
+#: An admin token a person chose must be at least this long (a generated one has 32 characters).
+MIN_ADMIN_TOKEN_LENGTH = 16
+
+
+class WeakSecret(ValueError):  # noqa: N818
+    """ROWDETR_ADMIN_TOKEN is too short to stand against guessing."""
+
+
+def default_torch_threads() -> int:
+    """The model's torch threads when `--threads` is not given: half the cores this process may use, at least 1.
+
+    A torch operator waits for the slowest of its OpenMP threads, so on a machine shared with other work
+    a team as large as the machine stalls whenever a neighbour takes one of its cores; a smaller team
+    also leaves the web server's own threads a core (README, "The server": the measurement).
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, cores // 2)
 
 
 @dataclass
@@ -25,15 +42,29 @@ class Settings:
     max_upload_bytes: int = 50 * 2**20  # per image file
     max_pixels: int = 40_000_000  # per image
     max_import_bytes: int = 200 * 2**20  # an import archive
+    max_upload_total_bytes: int = 512 * 2**20  # all the files of one upload request together
     prelabel_batch: int = 8  # images per predictor batch in pre-label jobs
     hold_seconds: float = 600.0  # how long "next image" keeps an image for one labeler
-    torch_threads: int | None = None  # None: torch's default
+    torch_threads: int = field(default_factory=default_torch_threads)  # `rowdetr serve --threads`
     public_url: str = "http://127.0.0.1:8000"  # for the login link printed at first start
+    host: str = "127.0.0.1"  # the address it listens on; also a name requests may carry in Host
+    allow_remote: bool = False  # listening beyond loopback: the API description then needs a login too
+    allowed_hosts: tuple[str, ...] = ()  # further names clients reach the server by (Host header)
+    session_idle_seconds: float = 12 * 3600  # a browser session ends after this long without a request
+    session_max_seconds: float = 7 * 24 * 3600  # ... and this long after its login, whatever the activity
+    login_attempts_per_minute: int = 10  # failed logins per client address, then 429 for the minute
 
     def __post_init__(self) -> None:
         self.data_dir = Path(self.data_dir)
         if self.admin_token is None:
             self.admin_token = os.environ.get("ROWDETR_ADMIN_TOKEN") or None
+
+    def check_secrets(self) -> None:
+        """WeakSecret for an admin token a guesser could find; the server checks before it starts."""
+        if self.admin_token is not None and len(self.admin_token) < MIN_ADMIN_TOKEN_LENGTH:
+            raise WeakSecret(f"ROWDETR_ADMIN_TOKEN: {len(self.admin_token)} characters is too short to log in "
+                             f"with; use at least {MIN_ADMIN_TOKEN_LENGTH}, e.g. the output of "
+                             f"python -c 'import secrets; print(secrets.token_urlsafe(24))'")
 
     @property
     def database_url(self) -> str:

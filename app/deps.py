@@ -1,50 +1,26 @@
-"""What routes get injected: the store, the model, the job runner, and the authenticated user.
+"""What routes get injected: the store, the model, the job runner, the user and their role in a project.
 
-A request is authenticated by a bearer token (`Authorization: Bearer <token>`, for pipelines) or by
-the `rowdetr_token` cookie the browser UI sets at login. Roles are ordered: an admin may do what a
-reviewer may, a reviewer what a labeler may.
+Requests are authenticated before FastAPI sees them (app/guard.py: a bearer token or the browser's
+session cookie), and the user is left in the request's state. Roles are ordered: an admin may do what
+a reviewer may, a reviewer what a labeler may. Outside any project a user acts with their own role;
+inside one with their role as its member (admins everywhere as admins), so a labeler sees and edits
+only the projects they belong to.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Request, status
 
-from annotations.schemas import Role, User
+from annotations.schemas import Image, Job, Role, User
 from annotations.store import Store
 
 from .config import Settings
 from .jobs import PrelabelRunner
 from .model_service import ModelService
-
-TOKEN_COOKIE = "rowdetr_token"
-AUTH_CACHE_SECONDS = 5.0  # a token's user is looked up at most this often (a removed token lives this long)
-
-
-class TokenCache:
-    """Token -> user for a few seconds, so the hottest requests (/api/fit while dragging) skip the database."""
-
-    def __init__(self, store: Store, ttl: float = AUTH_CACHE_SECONDS):
-        self.store = store
-        self.ttl = ttl
-        self._users: dict[str, tuple[float, User]] = {}
-
-    def user(self, token: str) -> User | None:
-        now = time.monotonic()
-        hit = self._users.get(token)
-        if hit is not None and now - hit[0] < self.ttl:
-            return hit[1]
-        user = self.store.user_for_token(token)
-        if user is None:
-            self._users.pop(token, None)
-        else:
-            if len(self._users) > 10_000:  # many distinct tokens: start over rather than grow
-                self._users.clear()
-            self._users[token] = (now, user)
-        return user
 
 
 # The getters are async on purpose: FastAPI runs a plain `def` dependency in its thread pool, a hop of
@@ -65,37 +41,89 @@ async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def request_token(request: Request) -> str | None:
-    header = request.headers.get("authorization", "")
-    scheme, _, token = header.partition(" ")
-    if scheme.lower() == "bearer" and token.strip():
-        return token.strip()
-    return request.cookies.get(TOKEN_COOKIE) or None
-
-
 def current_user(request: Request) -> User:
-    """The request's user, or 401. Called on the event loop (no thread hop): a cached lookup is a dict access."""
-    token = request_token(request)
-    if token is None:
+    """The request's user, found by the guard in front of the app; 401 where no guard found one."""
+    user = getattr(request.state, "user", None)
+    if user is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "authentication required: send 'Authorization: "
                             "Bearer <token>' or log in", headers={"WWW-Authenticate": "Bearer"})
-    user = request.app.state.tokens.user(token)
-    if user is None:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "invalid token", headers={"WWW-Authenticate": "Bearer"})
     return user
 
 
+def _check_rank(user: User, role: Role | None, needed: Role, where: str) -> Role:
+    if role is None:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, f"{where}: {user.name} is not a member of it "
+                            f"(an admin adds members: rowdetr users add {user.name} --project ...)")
+    if role.rank < needed.rank:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, f"this needs the {needed.value} role; "
+                            f"{user.name} is a {role.value}" + (f" in {where}" if where else ""))
+    return role
+
+
 def require(role: Role) -> Callable[[Request], Awaitable[User]]:
-    """A dependency that lets through users of `role` or above, and answers 403 to the others."""
+    """A dependency that lets through users whose own role is `role` or above, and answers 403 to the others."""
 
     async def check(request: Request) -> User:
-        # current_user is called, not a sub-dependency: each level of dependencies costs ~50 µs of FastAPI's
-        # solving, on every request (a fit per dragged frame).
         user = current_user(request)
-        if user.role.rank < role.rank:
-            raise HTTPException(status.HTTP_403_FORBIDDEN, f"this needs the {role.value} role; "
-                                f"{user.name} is a {user.role.value}")
+        _check_rank(user, user.role, role, "")
         return user
+
+    return check
+
+
+@dataclass(frozen=True)
+class ProjectAccess:
+    """A user inside one project, with the role they have there."""
+
+    user: User
+    role: Role
+    project_id: int
+
+
+@dataclass(frozen=True)
+class ImageAccess(ProjectAccess):
+    image: Image
+
+
+@dataclass(frozen=True)
+class JobAccess(ProjectAccess):
+    job: Job
+
+
+def _access(request: Request, project_id: int, needed: Role) -> tuple[User, Role]:
+    user = current_user(request)
+    store: Store = request.app.state.store
+    role = store.project_role(user, project_id)
+    if role is None:
+        store.get_project(project_id)  # NotFound for a project that is not there: not a membership matter
+    return user, _check_rank(user, role, needed, f"project {project_id}")
+
+
+def in_project(needed: Role) -> Callable[..., Awaitable[ProjectAccess]]:
+    """A dependency for /api/projects/{pid}/...: 404 for no such project, 403 for a non-member or a lower role."""
+
+    async def check(pid: Id, request: Request) -> ProjectAccess:
+        return ProjectAccess(*_access(request, pid, needed), pid)
+
+    return check
+
+
+def on_image(needed: Role) -> Callable[..., Awaitable[ImageAccess]]:
+    """A dependency for /api/images/{iid}/...: the image (one quick read), and the user's role in its project."""
+
+    async def check(iid: Id, request: Request) -> ImageAccess:
+        image = request.app.state.store.get_image(iid)
+        return ImageAccess(*_access(request, image.project_id, needed), image.project_id, image)
+
+    return check
+
+
+def on_job(needed: Role) -> Callable[..., Awaitable[JobAccess]]:
+    """A dependency for /api/jobs/{jid}/...: the job, and the user's role in its project."""
+
+    async def check(jid: Id, request: Request) -> JobAccess:
+        job = request.app.state.store.get_job(jid)
+        return JobAccess(*_access(request, job.project_id, needed), job.project_id, job)
 
     return check
 
@@ -113,3 +141,10 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 LabelerDep = Annotated[User, Depends(require(Role.labeler))]
 ReviewerDep = Annotated[User, Depends(require(Role.reviewer))]
 AdminDep = Annotated[User, Depends(require(Role.admin))]
+# One instance each, so that a router's dependency and a route's own are solved once per request.
+project_labeler, image_labeler = in_project(Role.labeler), on_image(Role.labeler)
+ProjectLabeler = Annotated[ProjectAccess, Depends(project_labeler)]
+ProjectReviewer = Annotated[ProjectAccess, Depends(in_project(Role.reviewer))]
+ImageLabeler = Annotated[ImageAccess, Depends(image_labeler)]
+JobLabeler = Annotated[JobAccess, Depends(on_job(Role.labeler))]
+JobReviewer = Annotated[JobAccess, Depends(on_job(Role.reviewer))]

@@ -6,15 +6,19 @@ here once, so routes stay thin and no route can forget one.
 
 from __future__ import annotations
 
+import errno
+import logging
+
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import DBAPIError
 
 from annotations.formats import FormatError
 from annotations.images import ImageRejected
 from annotations.rows import RowError
-from annotations.store import Duplicate, HeldByOther, JobBusy, NotFound, VersionConflict
+from annotations.store import Duplicate, HeldByOther, JobBusy, NotFound, ReviewLocked, VersionConflict
 
 
 def _location(loc: tuple) -> str:
@@ -45,6 +49,7 @@ PLAIN_ERRORS: dict[type[Exception], tuple[int, str]] = {
     NotFound: (404, ""),
     Duplicate: (409, ""),
     HeldByOther: (409, ""),
+    ReviewLocked: (403, ""),  # "status: image 5 is reviewed; only a reviewer or an admin may change it (...)"
     ImageRejected: (422, ""),  # its message already names the field: "files[1] (x.png): truncated PNG"
     RowError: (422, ""),  # "rows[3]: needs at least 2 distinct points, got 1"
     FormatError: (422, "file: "),
@@ -74,9 +79,61 @@ async def job_busy(request: Request, exc: JobBusy) -> JSONResponse:
     })
 
 
+# ------------------------------------------------------------------------------------------------
+# The disk or the database failing under a request: the client did nothing wrong and may retry later.
+# Answered here, not by the server's catch-all, which sends a plain-text 500 and resets the keep-alive
+# connection, so that the browser's next request on it fails too. Each store write is one transaction
+# and each image file is written to a temporary name first, so a failed write leaves nothing behind.
+
+log = logging.getLogger("rowdetr.server")
+
+DISK_FULL = (507, "storage: the server's disk is full, so this was not stored; try again once space is freed")
+UNAVAILABLE = (503, "storage: the server's database or disk is read-only or unavailable, so this was not "
+                    "stored; try again later")
+FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
+UNAVAILABLE_ERRNOS = frozenset({errno.EROFS, errno.EIO})
+# SQLite result-code names (sqlite3's `sqlite_errorname`, extended codes start with these) and PostgreSQL
+# SQLSTATE prefixes: disk full; read-only (a file system remounted read-only reports an I/O error to
+# connections opened before), locked, cannot open, read-only transaction, connection lost, out of
+# resources, server shutting down.
+SQLITE_FULL, PG_FULL = ("SQLITE_FULL",), ("53100",)
+SQLITE_UNAVAILABLE = ("SQLITE_READONLY", "SQLITE_IOERR", "SQLITE_CANTOPEN", "SQLITE_BUSY", "SQLITE_LOCKED")
+PG_UNAVAILABLE = ("25006", "08", "53", "57P")
+
+
+def storage_failure(exc: Exception) -> tuple[int, str] | None:
+    """(status, detail) for a full or unavailable disk or database under `exc`; None for any other error."""
+    if isinstance(exc, DBAPIError):
+        name = getattr(exc.orig, "sqlite_errorname", None) or ""
+        state = getattr(exc.orig, "sqlstate", None) or ""
+        if name.startswith(SQLITE_FULL) or state.startswith(PG_FULL):
+            return DISK_FULL
+        if name.startswith(SQLITE_UNAVAILABLE) or state.startswith(PG_UNAVAILABLE) or exc.connection_invalidated:
+            return UNAVAILABLE
+    elif isinstance(exc, OSError):
+        if exc.errno in FULL_ERRNOS:
+            return DISK_FULL
+        if exc.errno in UNAVAILABLE_ERRNOS:
+            return UNAVAILABLE
+    return None
+
+
+async def storage_error(request: Request, exc: Exception) -> JSONResponse:
+    """507 or 503 for a storage failure; any other database or OS error is a 500, in JSON too."""
+    failure = storage_failure(exc)
+    if failure is None:
+        log.error("%s %s failed", request.method, request.url.path, exc_info=exc)
+        return JSONResponse(status_code=500, content={"detail": "server: internal error (see the server's log)"})
+    code, detail = failure
+    log.warning("%s %s answered %d: %s", request.method, request.url.path, code, exc)
+    return JSONResponse(status_code=code, content={"detail": detail})
+
+
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, validation_error)
     app.add_exception_handler(VersionConflict, version_conflict)
     app.add_exception_handler(JobBusy, job_busy)
     for error_type in PLAIN_ERRORS:
         app.add_exception_handler(error_type, plain_error)
+    app.add_exception_handler(DBAPIError, storage_error)
+    app.add_exception_handler(OSError, storage_error)

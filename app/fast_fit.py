@@ -6,8 +6,8 @@ rowdetr/row_kernels.py) and its JSON are a few tenths of a millisecond on this m
 middleware, routing and dependency solving around it cost ~0.5 ms more (health, a route that does
 nothing, costs ~0.3 ms in-app, and uvicorn alone ~0.2 ms a request). `FastFit` wraps the whole FastAPI app
 (uvicorn serves `FastFit(app)`, see `app.main.create_server`) and answers a fit that succeeds straight
-from the request: token, body, fit, answer, with the same code the route uses (`deps.request_token`, the
-token cache, `FitRequest`, `answer_fit`). Anything else, a missing token, a body that does not validate,
+from the request: user, body, fit, answer, with the same code the route uses (the user the guard in
+front found, app/guard.py; `FitRequest`, `answer_fit`). Anything else, a missing token, a body that does not validate,
 points that cannot be fitted, is handed on to the FastAPI route with its body replayed, so every error is
 the route's own, in the API's one error format, and the route (app/routes/fit.py) is what /docs describes.
 """
@@ -20,7 +20,6 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from annotations.rows import answer_fit
 from annotations.schemas import FitRequest, Role
 
-from .deps import TokenCache, request_token
 from .responses import JSON_MEDIA_TYPE
 
 FIT_PATH = "/api/fit"
@@ -35,7 +34,7 @@ class FastFit:
 
     It stands outside FastAPI (not `app.add_middleware`), so a fit skips Starlette's error, body-limit
     and telemetry layers too: ~0.1 ms in an in-process probe, too little to show against this VM's noise
-    in the server benchmark. `app.state.tokens` is the app's token cache, set when the app starts.
+    in the server benchmark. The user is the one the request guard put in the request's state.
     """
 
     def __init__(self, app: ASGIApp):
@@ -46,7 +45,7 @@ class FastFit:
             await self.app(scope, receive, send)
             return
         messages, body = await _read_body(receive, MAX_FAST_BODY_BYTES)
-        answer = _answer(self.app.state.tokens, scope, body) if body is not None else None
+        answer = _answer(scope, body) if body is not None else None
         if answer is None:  # the route answers: an error, or a body too big to take here
             await self.app(scope, _replay(messages, receive), send)
             return
@@ -55,13 +54,12 @@ class FastFit:
         await send({"type": "http.response.body", "body": answer})
 
 
-def _answer(tokens: TokenCache, scope: Scope, body: bytes) -> bytes | None:
+def _answer(scope: Scope, body: bytes) -> bytes | None:
     """The JSON of a successful fit, or None where the route must answer (it gives the error)."""
     request = Request(scope)
     if not request.headers.get("content-type", "").startswith(JSON_MEDIA_TYPE):
         return None
-    token = request_token(request)
-    user = None if token is None else tokens.user(token)
+    user = scope.get("state", {}).get("user")
     if user is None or user.role.rank < FIT_ROLE.rank:  # the route's own check gives the 401 or 403
         return None
     try:

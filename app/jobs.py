@@ -9,6 +9,10 @@ Without that queueing the model idled between batches and jobs ran at 0.64-0.82x
 rate; with it, 0.89-0.93x (a real server, four jobs alternating with the bare predictor in each run).
 Cancellation is seen between batches: a cancelled job has no next images, and the batch already
 queued is predicted but not written (`Store.apply_prelabels` writes nothing for an inactive job).
+
+Nothing a job does can end the thread: a job that raises ends as failed with the reason, a job whose
+project was deleted under it (the job went with it) is treated as cancelled, and anything else that
+escapes is caught by a supervisor that logs it and starts the loop again, so later jobs still run.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from annotations.schemas import Image, Job, JobStatus, PredictResponse, Row, RowSource
-from annotations.store import Store
+from annotations.store import NotFound, Store
 from rowdetr.inference import Prediction
 
 from .model_service import ModelService
@@ -33,6 +37,8 @@ from .model_service import ModelService
 log = logging.getLogger("rowdetr.jobs")
 
 EDIT_VERTICES = 8  # vertices a pre-labelled row gets: few enough to drag, enough to follow a curve
+VANISHED = "pre-label job %d was deleted with its project: treated as cancelled"
+RESTART_PAUSE_S = 1.0  # after a crash the worker waits this long, so that a failing database is not hammered
 
 
 def vertices_along(polyline: np.ndarray | list[list[float]], count: int = EDIT_VERTICES) -> list[list[float]]:
@@ -96,13 +102,14 @@ class PrelabelRunner:
         self.batch_size = batch_size
         self._queue: queue.Queue[int] = queue.Queue()
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._work, name="prelabel", daemon=True)
+        self._thread = threading.Thread(target=self._supervise, name="prelabel", daemon=True)
+        self.restarts = 0  # how often the supervisor had to start the worker loop again
 
     def start(self) -> None:
         """Start the worker and queue every job left active by an earlier run (resume)."""
-        for job in self.store.active_jobs():
-            log.info("resuming pre-label job %d at %d/%d", job.id, job.done, job.total)
-            self._queue.put(job.id)
+        for job_id in self.store.active_job_ids():
+            log.info("resuming pre-label job %d", job_id)
+            self._queue.put(job_id)
         self._thread.start()
 
     def submit(self, job: Job) -> None:
@@ -115,16 +122,50 @@ class PrelabelRunner:
         if self._thread.is_alive():
             self._thread.join(timeout)
 
+    def _supervise(self) -> None:
+        """The worker thread: the job loop, started again after anything it did not handle itself.
+
+        `_attempt` ends a job that fails; what escapes it is a fault of the runner or the store (say, a
+        record it cannot read even to mark failed), and must cost that one job, not every later one.
+        """
+        while True:
+            try:
+                self._work()
+                return
+            except Exception:
+                self.restarts += 1
+                log.exception("the pre-label worker crashed; restarting it (restart %d)", self.restarts)
+                if self._stop.wait(RESTART_PAUSE_S):
+                    return
+
     def _work(self) -> None:
         while not self._stop.is_set():
             job_id = self._queue.get()
             if job_id < 0 or self._stop.is_set():
                 return
+            self._attempt(job_id)
+
+    def _attempt(self, job_id: int) -> None:
+        """Run one job; one that raises ends as failed with the reason, one that vanished as cancelled."""
+        try:
+            self._run(job_id)
+        except Exception as error:  # a job must never take the worker down with it
+            if self._vanished(job_id):
+                return
+            log.exception("pre-label job %d failed", job_id)
             try:
-                self._run(job_id)
-            except Exception as error:  # a job must never take the worker down with it
-                log.exception("pre-label job %d failed", job_id)
                 self.store.set_job_status(job_id, JobStatus.failed, message=f"{type(error).__name__}: {error}")
+            except NotFound:  # deleted between the two calls
+                log.warning(VANISHED, job_id)
+
+    def _vanished(self, job_id: int) -> bool:
+        """Whether the job is gone, which only deleting its project does: it is then as good as cancelled."""
+        try:
+            self.store.get_job(job_id)
+        except NotFound:
+            log.warning(VANISHED, job_id)
+            return True
+        return False
 
     def _run(self, job_id: int) -> None:
         job = self.store.get_job(job_id)

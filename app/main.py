@@ -1,6 +1,7 @@
 """The FastAPI application: `create_app(settings)` wires the store, the model and the job runner.
 
 Start it with `rowdetr serve` (see app/cli.py), which serves `create_server(settings)`: the app behind
+the request guard (app/guard.py: host, credential, origin and size checked before a body is read) and
 the fast path for /api/fit (app/fast_fit.py). Everything long-lived is made in the lifespan and
 kept on `app.state`, so tests can start as many independent servers as they like.
 """
@@ -22,14 +23,15 @@ from fastapi_offline import FastAPIOffline
 from annotations.store import Store
 from rowdetr import row_kernels
 
+from .auth import Authenticator
 from .bootstrap import ensure_admin, seed_demo_project
 from .config import Settings
-from .deps import TokenCache
 from .errors import install_error_handlers
 from .fast_fit import FastFit
+from .guard import RequestGuard
 from .jobs import PrelabelRunner
 from .model_service import ModelService
-from .routes import fit, images, inspect, jobs, projects, system, transfer, users
+from .routes import fit, images, inspect, jobs, projects, system, transfer, users, viser
 
 log = logging.getLogger("rowdetr.server")
 
@@ -48,18 +50,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.check_secrets()
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         store = Store(settings.database_url, settings.image_dir, max_bytes=settings.max_upload_bytes,
                       max_pixels=settings.max_pixels)
         new_token = ensure_admin(store, settings)
         if new_token:
-            print(f"admin token (shown once): {new_token}\nlog in: {settings.public_url}/login?token={new_token}",
+            # The link's fragment never reaches a server, so no access log or proxy sees the token.
+            print(f"admin token (shown once): {new_token}\nlog in: {settings.public_url}/#token={new_token}",
                   flush=True)
         seed_demo_project(store, settings)
         model = load_model(settings, store)
         runner = PrelabelRunner(store, model, batch_size=settings.prelabel_batch)
         app.state.settings, app.state.store, app.state.model, app.state.runner = settings, store, model, runner
-        app.state.tokens = TokenCache(store)
+        app.state.auth = Authenticator(store, idle_seconds=settings.session_idle_seconds)
         # The row fit's compiled kernels load from their cache now (or compile, ~30 s, if it is missing or
         # stale), not during a labeler's first fit or save.
         row_kernels.warm_up()
@@ -79,6 +83,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             yield
         finally:
+            for view in getattr(app.state, "viser_views", {}).values():
+                view.stop()
             runner.stop()
             model.close()
             store.close()
@@ -91,7 +97,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     # Routes are matched in order, one regular expression after another: the ones called many times a
     # second (fits, the image's own routes) go first.
-    for module in (fit, images, system, projects, jobs, users, transfer, inspect):
+    for module in (fit, images, system, projects, jobs, users, transfer, inspect, viser):
         app.include_router(module.router)
 
     if STATIC_DIR.is_dir():
@@ -105,6 +111,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
-def create_server(settings: Settings | None = None) -> FastFit:
-    """What `rowdetr serve` runs: the app with the fast path for successful fits in front (app/fast_fit.py)."""
-    return FastFit(create_app(settings))
+def create_server(settings: Settings | None = None) -> RequestGuard:
+    """What `rowdetr serve` runs: the guard, then the fast path for successful fits, then the app."""
+    settings = settings or Settings()
+    app = create_app(settings)
+    return RequestGuard(FastFit(app), settings, state_of=app)

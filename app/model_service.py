@@ -90,15 +90,18 @@ class ModelService:
         self._pending: dict[int, PredictResponse] = {}  # image id -> new prediction not yet in the database
         self._thread = threading.Thread(target=self._serve, name="model", daemon=True)
         self._thread.start()
-        self.predictor: Predictor = self._submit(self._load, checkpoint, torch_threads).result()
+        self.predictor: Predictor
+        self.torch_threads: int  # what the model's thread runs with, for /api/health
+        self.predictor, self.torch_threads = self._submit(self._load, checkpoint, torch_threads).result()
 
     @staticmethod
-    def _load(checkpoint: Path, torch_threads: int | None) -> Predictor:
+    def _load(checkpoint: Path, torch_threads: int | None) -> tuple[Predictor, int]:
+        """The predictor and the thread count torch uses on this thread (torch's own default if None)."""
         import torch
 
         if torch_threads:
             torch.set_num_threads(torch_threads)
-        return Predictor.from_checkpoint(checkpoint)
+        return Predictor.from_checkpoint(checkpoint), torch.get_num_threads()
 
     @property
     def model_version(self) -> str:
@@ -131,6 +134,15 @@ class ModelService:
         if pending is not None:
             return pending.model_copy(update={"cached": True})
         return await asyncio.wrap_future(self._submit(self._predict_file, image_id, path))
+
+    def known_predictions(self, image_id: int) -> list[PredictResponse]:
+        """Every prediction this server has made of an image, of any model version, computing nothing.
+
+        The pending one is read before the cache: a prediction leaves `_pending` only after it is
+        written, so it is found in one or the other.
+        """
+        pending = self._pending.get(image_id)
+        return [*([pending] if pending is not None else []), *self.store.all_predictions(image_id)]
 
     def _submit(self, fn: Callable[..., T], *args: Any, priority: int = INTERACTIVE) -> Future[T]:
         future: Future[T] = Future()

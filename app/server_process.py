@@ -38,7 +38,7 @@ def free_port() -> int:
 
 
 class LiveServer:
-    def __init__(self, data_dir: Path, *extra_args: str, seed_demo: bool = False, threads: int = 1,
+    def __init__(self, data_dir: Path, *extra_args: str, seed_demo: bool = False, threads: int | None = 1,
                  admin_token: str | None = ADMIN_TOKEN):
         self.data_dir = data_dir
         self.extra_args = list(extra_args) + ([] if seed_demo else ["--no-demo"])
@@ -50,12 +50,17 @@ class LiveServer:
         self.log_path = data_dir.parent / f"{data_dir.name}-server.log"
 
     def start(self, timeout: float = 60.0) -> LiveServer:
-        env = dict(os.environ, OMP_NUM_THREADS=str(self.threads))
-        env.pop("ROWDETR_ADMIN_TOKEN", None)
+        env = dict(os.environ)
+        for name in ("ROWDETR_ADMIN_TOKEN", "OMP_NUM_THREADS"):
+            env.pop(name, None)
         if self.admin_token:
             env["ROWDETR_ADMIN_TOKEN"] = self.admin_token
+        # threads=None starts the server as a user would, without --threads: on its own default.
+        threads = [] if self.threads is None else ["--threads", str(self.threads)]
+        if self.threads is not None:
+            env["OMP_NUM_THREADS"] = str(self.threads)
         command = [sys.executable, "-m", "app.cli", "serve", "--data", str(self.data_dir), "--port",
-                   str(self.port), "--threads", str(self.threads), "--log-level", "warning", *self.extra_args]
+                   str(self.port), *threads, "--log-level", "warning", *self.extra_args]
         log = open(self.log_path, "ab")  # noqa: SIM115 - the server process owns it
         self.process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
                                         cwd=Path(__file__).resolve().parent.parent, preexec_fn=_die_with_parent)

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # System services the tests use, from Debian's packages: PostgreSQL on 127.0.0.1:5432 (the store's
-# tests run on it as well as on SQLite) and Chromium (the browser tests). Needs root and apt-get;
+# tests run on it as well as on SQLite), Chromium (the browser tests) and e2fsprogs (a full or failing
+# disk under a real server). Needs root and apt-get;
 # safe to run again. The test role is rowdetr/rowdetr with CREATEDB: each test run makes its own
 # throw-away database, so nothing of a user's is touched.
 set -euo pipefail
@@ -13,6 +14,7 @@ fi
 missing=()
 command -v pg_ctlcluster >/dev/null || missing+=(postgresql)
 [ -x /usr/bin/chromium ] || missing+=(chromium)
+command -v mkfs.ext4 >/dev/null || missing+=(e2fsprogs)  # the disk-error tests mount a small ext4 image
 if [ ${#missing[@]} -gt 0 ]; then
   echo "services: installing ${missing[*]} (apt)"
   apt-get update -qq

@@ -60,3 +60,9 @@ VERTEX_CENTER_JS = """([rowId, index]) => {
 VERTICES_JS = """(rowId) => Array.from(
   document.querySelectorAll(`[data-row-id="${rowId}"] [data-vertex-index]`),
   (c) => [Number(c.getAttribute('cx')), Number(c.getAttribute('cy'))])"""
+
+
+def log_in(context, server_url: str, token: str) -> None:
+    """Log a browser context in the way the login form does (POST /api/login): it gets a session cookie."""
+    response = context.request.post(f"{server_url}/api/login", data={"token": token})
+    assert response.status == 200, response.text()

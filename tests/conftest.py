@@ -71,3 +71,14 @@ def server(tmp_path_factory):
 def admin(server):
     with server.client() as client:
         yield client
+
+
+@pytest.fixture
+def model(store):
+    """The server's model service (the shipped demo model, one torch thread) over the test's `store`."""
+    from app.model_service import ModelService
+    from rowdetr.weights import default_checkpoint
+
+    model = ModelService(default_checkpoint(), store, torch_threads=1)
+    yield model
+    model.close()

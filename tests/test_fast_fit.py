@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-from types import SimpleNamespace
 
 import pytest
 from users import user_token
@@ -16,8 +15,7 @@ from users import user_token
 from annotations.rows import fit_points, fit_response
 from annotations.schemas import Role
 from annotations.store import Store
-from app.deps import TOKEN_COOKIE, TokenCache
-from app.fast_fit import FastFit
+from app.fast_fit import MAX_FAST_BODY_BYTES, FastFit
 
 ROW = [[120.0, 380.0], [150.5, 250.25], [200.0, 120.0], [260.0, 10.0]]
 
@@ -35,9 +33,10 @@ def test_a_labeler_gets_the_fit_of_the_points(server, admin, degree):
     assert len(answer.json()["u"]) == degree + 1
 
 
-def test_the_browser_cookie_is_enough(server, admin):
+def test_the_browser_session_is_enough(server, admin):
     with server.client(token=None) as browser:
-        browser.cookies.set(TOKEN_COOKIE, user_token(admin, "cookie", "labeler"))
+        browser.headers["origin"] = server.url  # what a browser sends from the server's own page
+        assert browser.post("/api/login", json={"token": user_token(admin, "cookie", "labeler")}).status_code == 200
         answer = browser.post("/api/fit", json={"points": ROW, "width": 640, "height": 384})
     assert answer.status_code == 200 and answer.json() == expected(ROW)
 
@@ -51,9 +50,11 @@ def test_a_body_sent_in_chunks_or_too_big_for_the_fast_path_gets_the_same_answer
 
     chunked = admin.post("/api/fit", content=chunks(), headers={"content-type": "application/json"})
     assert chunked.status_code == 200 and chunked.json() == expected(ROW)
-    padded = body[:-1] + b" " * 300_000 + b"}"  # over the fast path's limit: the route answers
+    padded = body[:-1] + b" " * (MAX_FAST_BODY_BYTES - len(body)) + b"}"  # at the fast path's limit: the route answers
     big = admin.post("/api/fit", content=padded, headers={"content-type": "application/json"})
     assert big.status_code == 200 and big.json() == expected(ROW)
+    too_big = admin.post("/api/fit", content=padded + b" ", headers={"content-type": "application/json"})
+    assert too_big.status_code == 413 and "256 kB" in too_big.json()["detail"]
 
 
 def test_errors_are_the_routes_own_and_the_connection_stays_usable(server, admin):
@@ -85,7 +86,7 @@ def test_errors_are_the_routes_own_and_the_connection_stays_usable(server, admin
 def test_a_successful_fit_is_answered_without_the_app_behind_and_an_error_reaches_it(tmp_path):
     """The point of the fast path: FastAPI's layers only see the requests that fail."""
     store = Store(f"sqlite:///{tmp_path / 'rowdetr.db'}", tmp_path / "images")
-    token = store.add_user("ana", Role.labeler).token
+    user = store.add_user("ana", Role.labeler).user
     reached: list[bytes] = []
 
     async def behind(scope, receive, send):  # stands where the FastAPI app would be
@@ -98,8 +99,6 @@ def test_a_successful_fit_is_answered_without_the_app_behind_and_an_error_reache
         reached.append(body)
         await send({"type": "http.response.start", "status": 418, "headers": []})
         await send({"type": "http.response.body", "body": b""})
-
-    behind.state = SimpleNamespace(tokens=TokenCache(store))  # what the app's lifespan sets
 
     async def post(body: bytes, in_pieces: int = 1) -> tuple[int, bytes]:
         size = -(-len(body) // in_pieces)
@@ -114,7 +113,8 @@ def test_a_successful_fit_is_answered_without_the_app_behind_and_an_error_reache
             sent.append(message)
 
         scope = {"type": "http", "method": "POST", "path": "/api/fit", "query_string": b"",
-                 "headers": [(b"content-type", b"application/json"), (b"authorization", f"Bearer {token}".encode())]}
+                 "headers": [(b"content-type", b"application/json")],
+                 "state": {"user": user}}  # what the request guard in front leaves
         await FastFit(behind)(scope, receive, send)
         return sent[0]["status"], sent[1]["body"]
 

@@ -10,6 +10,7 @@ from xml.etree import ElementTree
 
 import numpy as np
 import pytest
+from samples import zip_of
 
 from annotations import formats
 from annotations.formats import FORMATS, FormatError, ImageAnnotation, export_annotations, import_annotations
@@ -44,12 +45,6 @@ def sample_images() -> list[ImageAnnotation]:
     ]
 
 
-def zip_of(files: dict[str, bytes | str]) -> bytes:
-    buffer = io.BytesIO()
-    with zipfile.ZipFile(buffer, "w") as archive:
-        for name, content in files.items():
-            archive.writestr(name, content)
-    return buffer.getvalue()
 
 
 def zip_members(data: bytes) -> dict[str, bytes]:
@@ -461,7 +456,11 @@ def test_unknown_format():
 
 
 def test_export_refuses_a_label_xml_cannot_hold():
-    row = make_rows([RowInput(points=[[1, 2], [3, 4]], label="bell\x07")], W, H)
+    """Saves and imports refuse such labels (tests/test_text_safety.py); one stored before then still cannot
+    make an unreadable file."""
+    [row] = make_rows([RowInput(points=[[1, 2], [3, 4]])], W, H)
+    stored = [ImageAnnotation("a.jpg", W, H, [row.model_copy(update={"label": "bell\x07"})])]
     with pytest.raises(ValueError, match="control character"):
-        export_annotations("cvat", [ImageAnnotation("a.jpg", W, H, row)])
-    assert import_annotations("labelme", export_annotations("labelme", [ImageAnnotation("a.jpg", W, H, row)])[0])
+        export_annotations("cvat", stored)
+    with pytest.raises(FormatError, match=r"^a\.json: shapes\[0\]: label: contains control character U\+0007$"):
+        import_annotations("labelme", export_annotations("labelme", stored)[0])

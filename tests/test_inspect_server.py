@@ -11,7 +11,9 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from browser import log_in
 from rerun.chunk import RrdReader
+from users import new_user
 
 from app.server_process import ADMIN_TOKEN
 from rowdetr.data.synthetic import generate
@@ -97,14 +99,62 @@ def test_viewer_files_come_from_the_installed_rerun_package(server):
         assert anonymous.get("/inspect/viewer/secret.txt").status_code == 404
 
 
-def test_viser_view_is_launched_on_loopback(admin, image):
+def test_the_viser_view_is_each_users_own_and_needs_their_login(server, admin, image):
     iid = image[0]
     launched = admin.post(f"/api/images/{iid}/viser")
     assert launched.status_code == 200, launched.text
     url = launched.json()["url"]
-    assert url.startswith("http://127.0.0.1:") and launched.json()["image"].startswith(f"{iid} ")
-    assert httpx.get(url, timeout=10).status_code == 200
-    assert admin.post(f"/api/images/{iid}/viser").json()["url"] == url  # one view per server
+    assert url == f"{server.url}/inspect/viser/" and launched.json()["image"].startswith(f"{iid} ")
+    assert admin.get(url).status_code == 200 and "<html" in admin.get(url).text
+    assert httpx.get(url, timeout=10).status_code == 401  # no login, no view
+    assert admin.post(f"/api/images/{iid}/viser").json()["url"] == url  # one view per user
+    project_id = admin.get(f"/api/images/{iid}").json()["project_id"]
+    with server.client(new_user(admin)["token"]) as stranger:  # not a member of the image's project
+        assert stranger.post(f"/api/images/{iid}/viser").status_code == 403
+        assert stranger.get(url).status_code == 404  # they opened no view: they see none, not the admin's
+    with server.client(new_user(admin, projects=[project_id])["token"]) as member:
+        assert member.post(f"/api/images/{iid}/viser").status_code == 200
+
+
+def test_the_viser_view_runs_through_the_server_in_headless_chromium(server, admin, image):
+    from playwright.sync_api import sync_playwright
+
+    url = admin.post(f"/api/images/{image[0]}/viser").json()["url"]
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        try:
+            context = browser.new_context(viewport={"width": 1280, "height": 720})
+            log_in(context, server.url, ADMIN_TOKEN)
+            page = context.new_page()
+            console: list[str] = []
+            page.on("console", lambda message: console.append(message.text))
+            page.goto(url)
+            page.get_by_text("RowDetr inspector").first.wait_for(timeout=45_000)  # viser's GUI, over its socket
+            deadline = time.monotonic() + 20
+            while not any(text.startswith("Connected!") for text in console) and time.monotonic() < deadline:
+                page.wait_for_timeout(200)
+            assert any(text.startswith("Connected!") for text in console), console
+        finally:
+            browser.close()
+
+
+def test_the_viser_socket_needs_the_users_login_and_their_origin(server, admin, image):
+    """Browsers open websockets to any site with its cookies: only the server's own pages may open this one."""
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    url = admin.post(f"/api/images/{image[0]}/viser").json()["url"]
+    with httpx.Client(base_url=server.url, headers={"origin": server.url}) as browser:
+        assert browser.post("/api/login", json={"token": ADMIN_TOKEN}).status_code == 200
+        cookie = f"rowdetr_session={browser.cookies['rowdetr_session']}"
+    socket_url = url.replace("http://", "ws://").rstrip("/")
+    with connect(socket_url, subprotocols=["viser-v1.1.1"], additional_headers={
+            "Cookie": cookie, "Origin": server.url}, open_timeout=20) as socket:
+        assert socket.subprotocol == "viser-v1.1.1"
+    for headers in ({"Cookie": cookie, "Origin": f"http://127.0.0.1:{server.port + 1}"}, {"Origin": server.url}):
+        with pytest.raises(InvalidStatus) as refused:
+            connect(socket_url, subprotocols=["viser-v1.1.1"], additional_headers=headers, open_timeout=20)
+        assert refused.value.response.status_code == 403
 
 
 def test_inspect_page_shows_the_rerun_viewer_in_headless_chromium(server, image):
@@ -114,7 +164,7 @@ def test_inspect_page_shows_the_rerun_viewer_in_headless_chromium(server, image)
         browser = playwright.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
         try:
             context = browser.new_context(viewport={"width": 1400, "height": 860})
-            context.add_cookies([{"name": "rowdetr_token", "value": ADMIN_TOKEN, "url": server.url}])
+            log_in(context, server.url, ADMIN_TOKEN)
             page = context.new_page()
             # The viewer is WebAssembly drawing through software GL: on this 2-core VM it can hold the
             # renderer so long that a plain protocol call (a bounding box) waited past the 30 s default.

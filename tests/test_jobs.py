@@ -11,10 +11,8 @@ import pytest
 from annotations.schemas import Job, JobStatus, PrelabelRequest, ProjectCreate, Row, RowSource, Status
 from annotations.store import Store
 from app.jobs import EDIT_VERTICES, PrelabelRunner, model_rows, vertices_along
-from app.model_service import ModelService
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import PredictedRow, Prediction, encode_image
-from rowdetr.weights import default_checkpoint
 
 
 def arc_length_reference(polyline: np.ndarray, count: int) -> np.ndarray:
@@ -64,13 +62,6 @@ def store(tmp_path):
     store = Store(f"sqlite:///{tmp_path / 'rowdetr.db'}", tmp_path / "images")
     yield store
     store.close()
-
-
-@pytest.fixture
-def model(store):
-    model = ModelService(default_checkpoint(), store, torch_threads=1)
-    yield model
-    model.close()
 
 
 def field_images(count: int) -> list[bytes]:

@@ -19,15 +19,12 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from samples import synthetic_png
 from users import user_token
 
 from app.server_process import LiveServer
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import encode_image
-
-
-def synthetic_png(seed: int, size: tuple[int, int] = (640, 384)) -> bytes:
-    return encode_image(generate("mixed", seed, size).image)
 
 
 def upload(client, pid: int, files: dict[str, bytes]):
@@ -188,7 +185,7 @@ def test_concurrent_saves_one_conflict_no_lost_row(server, image):
 def test_next_image_skips_what_another_labeler_holds(server, admin, project):
     pid = project["id"]
     upload(admin, pid, {f"q{i}.png": synthetic_png(200 + i, (320, 192)) for i in range(2)})
-    tokens = [user_token(admin, name, "labeler") for name in ("alice", "bob", "carol")]
+    tokens = [user_token(admin, name, "labeler", [pid]) for name in ("alice", "bob", "carol")]
     with server.client(tokens[0]) as alice, server.client(tokens[1]) as bob, server.client(tokens[2]) as carol:
         first = alice.get(f"/api/projects/{pid}/next").json()
         assert alice.get(f"/api/projects/{pid}/next").json()["id"] == first["id"]  # still alice's
@@ -208,7 +205,7 @@ def test_next_image_can_skip_to_the_following_one(server, admin, project):
     pid = project["id"]
     ids = [i["id"] for i in upload(admin, pid, {f"s{i}.png": synthetic_png(230 + i, (320, 192))
                                                 for i in range(3)}).json()]
-    with server.client(user_token(admin, "dana", "labeler")) as dana:
+    with server.client(user_token(admin, "dana", "labeler", [pid])) as dana:
         assert dana.get(f"/api/projects/{pid}/next").json()["id"] == ids[0]
         assert dana.get(f"/api/projects/{pid}/next", params={"skip": ids[0]}).json()["id"] == ids[1]
         assert dana.get(f"/api/projects/{pid}/next", params={"skip": ids[1]}).json()["id"] == ids[2]
@@ -233,7 +230,7 @@ def test_without_a_token_only_health_answers(server, image):
 
 
 def test_labeler_cannot_delete_projects_or_review(server, admin, project, image):
-    token = user_token(admin, "labeler", "labeler")
+    token = user_token(admin, "labeler", "labeler", [project["id"]])
     with server.client(token) as labeler:
         assert labeler.get("/api/projects").status_code == 200
         denied = labeler.delete(f"/api/projects/{project['id']}")
@@ -246,7 +243,7 @@ def test_labeler_cannot_delete_projects_or_review(server, admin, project, image)
         assert labeler.put(f"/api/images/{image['id']}/annotation",
                            json={"base_version": 0, "rows": rows, "status": "submitted"}).status_code == 200
         assert labeler.post("/api/users", json={"name": "x", "role": "admin"}).status_code == 403
-    reviewer = user_token(admin, "reviewer", "reviewer")
+    reviewer = user_token(admin, "reviewer", "reviewer", [project["id"]])
     with server.client(reviewer) as client:
         ok = client.put(f"/api/images/{image['id']}/annotation",
                         json={"base_version": 1, "rows": rows, "status": "reviewed", "comment": "fine"})
@@ -455,14 +452,13 @@ def test_first_start_prints_admin_login_and_seeds_demo(tmp_path):
     live = LiveServer(tmp_path / "data", seed_demo=True, admin_token=None).start()
     try:
         log = live.log()
-        match = re.search(r"log in: (http://127\.0\.0\.1:\d+)/login\?token=(\S+)", log)
+        match = re.search(r"log in: (http://127\.0\.0\.1:\d+)/#token=(\S+)", log)  # the fragment stays in the browser
         assert match, log
         token = match.group(2)
-        with httpx.Client(base_url=live.url, timeout=30) as browser:
+        with httpx.Client(base_url=live.url, timeout=30, headers={"origin": live.url}) as browser:
             assert browser.get("/api/projects").status_code == 401
-            landing = browser.get(f"/login?token={token}")  # the printed link: sets the cookie, opens the UI
-            assert landing.status_code == 303 and landing.headers["location"] == "/"
-            assert "rowdetr_token" in browser.cookies
+            assert browser.post("/api/login", json={"token": token}).status_code == 200
+            assert "rowdetr_session" in browser.cookies and token not in browser.cookies["rowdetr_session"]
             projects = browser.get("/api/projects").json()
             assert [(p["name"], p["image_count"]) for p in projects] == [("demo", 12)]
             assert browser.post("/api/logout").status_code == 204

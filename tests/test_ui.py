@@ -8,18 +8,17 @@ and what the server stored (the API), never numbers written into the test.
 from __future__ import annotations
 
 import os
+import re
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-from browser import CHROMIUM, CURVE_POINT_JS, HIT_JS, VERTEX_CENTER_JS, VERTICES_JS, launch_chromium
+from browser import CHROMIUM, CURVE_POINT_JS, HIT_JS, VERTEX_CENTER_JS, VERTICES_JS, launch_chromium, log_in
 from playwright.sync_api import Page, expect, sync_playwright
+from samples import synthetic_png
 from users import new_user
-
-from rowdetr.data.synthetic import generate
-from rowdetr.inference import encode_image
 
 ROOT = Path(__file__).resolve().parent.parent
 SCREENSHOT = ROOT / "docs" / "images" / "editor.png"  # rewritten only with ROWDETR_UPDATE_SCREENSHOTS=1
@@ -29,8 +28,6 @@ VISIBLE_MODEL_ROWS = "[data-row-id][data-source=model]:not([data-hidden])"
 expect.set_options(timeout=15_000)  # the machine running the suite may be busy with other tests
 
 
-def synthetic_png(seed: int, size: tuple[int, int] = (640, 384)) -> bytes:
-    return encode_image(generate("mixed", seed, size).image)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -61,8 +58,8 @@ def project(admin):
 
 
 @pytest.fixture()
-def labeler(admin):
-    return new_user(admin)
+def labeler(admin, project):
+    return new_user(admin, projects=[project["id"]])
 
 
 @pytest.fixture()
@@ -76,8 +73,10 @@ def open_page(chromium, server):
         page = context.new_page()
         errors = []
         page.on("pageerror", lambda error: errors.append(str(error)))
+        # the server's Content-Security-Policy allows no inline script or style: a page that needs one breaks
+        page.on("console", lambda m: errors.append(m.text) if "Content Security Policy" in m.text else None)
         page.js_errors = errors
-        page.goto(f"{server.url}/login?token={user['token']}")  # sets the cookie, redirects to /
+        log_in(context, server.url, user["token"])
         page.goto(f"{server.url}/{hash_}")
         return page
 
@@ -195,7 +194,7 @@ def strongest_row(page: Page) -> str:
 
 def test_login_projects_queue_and_next_image_skips_held_ones(server, admin, project, labeler, chromium):
     first_id = project["images"][0]["id"]
-    other = new_user(admin)
+    other = new_user(admin, projects=[project["id"]])
     with server.client(other["token"]) as client:  # another labeler takes the first image
         held = client.get(f"/api/projects/{project['id']}/next")
     assert held.status_code == 200 and held.json()["id"] == first_id
@@ -359,7 +358,7 @@ def test_unsaved_edit_survives_reload_and_flagged_rows_are_not_sent(admin, proje
 
 def test_two_pages_editing_the_same_image_get_the_conflict_and_lose_nothing(admin, project, labeler, open_page):
     image_id = project["images"][2]["id"]
-    other = new_user(admin)
+    other = new_user(admin, projects=[project["id"]])
     first = open_image(open_page, labeler, image_id)
     second = open_image(open_page, other, image_id)
 
@@ -384,6 +383,7 @@ def test_two_pages_editing_the_same_image_get_the_conflict_and_lose_nothing(admi
     assert annotation(admin, image_id)["version"] == 1
 
     second.get_by_role("button", name="Keep mine").click()
+    second.get_by_role("button", name="Take over and save").click()  # the first labeler still holds the image
     wait_saved(second)
     expect(conflict).to_be_hidden()
     stored = annotation(admin, image_id)
@@ -416,7 +416,7 @@ def test_queue_page_follows_a_pre_label_job_started_elsewhere(admin, open_page):
     files = [("files", (f"tiny_{i}.png", synthetic_png(900 + i, (64, 64)), "image/png")) for i in range(150)]
     assert admin.post(f"/api/projects/{pid}/images", files=files).status_code == 201
     job = admin.post(f"/api/projects/{pid}/prelabel", json={}).json()  # a pipeline starts it, not this page
-    reviewer = new_user(admin, "reviewer")
+    reviewer = new_user(admin, "reviewer", projects=[pid])
     page = open_page(reviewer, f"#/p/{pid}")
     expect(page.locator(".job")).to_contain_text(f"Pre-label job {job['id']}: ")
     # when it ends the queue reloads with the new counts
@@ -488,7 +488,8 @@ def test_keyboard_only_next_select_accept_move_insert_delete_save_submit(server,
     assert {r["id"]: r for r in annotation(admin, image_id)["rows"]}[row_id]["points"][1] == moved
 
     page.keyboard.press("Control+Enter")  # submit and next
-    page.wait_for_function(f"location.hash.split('?')[0] !== '#/i/{image_id}'")
+    expect(page).not_to_have_url(re.compile(rf"#/i/{image_id}(\?.*)?$"))  # polled from here: the page's policy
+    # allows no script from elsewhere, a test's included
     page.wait_for_selector(ROWS, state="attached")
     submitted = annotation(admin, image_id)
     assert submitted["status"] == "submitted" and submitted["updated_by"] == labeler["name"]
@@ -508,14 +509,14 @@ def test_review_mode_approves_and_rejects_with_a_comment_and_the_labeler_sees_it
             "base_version": 0, "status": "submitted",
             "rows": [{"points": [[100.0, 380.0], [140.0, 200.0], [170.0, 20.0]]}]})
         assert submitted.status_code == 200, submitted.text
-    reviewer = new_user(admin, "reviewer")
+    reviewer = new_user(admin, "reviewer", projects=[project["id"]])
     page = open_page(reviewer, f"#/p/{project['id']}")
     page.get_by_role("button", name="Review queue").click()
     page.wait_for_selector(ROWS, state="attached")
     expect(page.locator(".editor")).to_have_attribute("data-mode", "review")
     assert page.url.endswith(f"#/i/{approved_id}?mode=review")
     page.keyboard.press("Control+Enter")  # approve, and on to the next submitted image
-    page.wait_for_function(f"location.hash === '#/i/{image_id}?mode=review'")
+    expect(page).to_have_url(re.compile(rf"#/i/{image_id}\?mode=review$"))
     page.wait_for_selector(ROWS, state="attached")
     assert annotation(admin, approved_id)["status"] == "reviewed"
     page.get_by_role("button", name="Reject…").click()
@@ -578,7 +579,7 @@ def test_readme_screenshot_of_the_editor_with_pre_labels(admin, project, open_pa
     """The README's picture of the editor. A test run leaves the checked-in file alone (a run in a fresh
     clone would otherwise end with a modified file); `ROWDETR_UPDATE_SCREENSHOTS=1` rewrites it."""
     path = SCREENSHOT if os.environ.get("ROWDETR_UPDATE_SCREENSHOTS") == "1" else tmp_path / SCREENSHOT.name
-    page = open_image(open_page, new_user(admin, name="ana"), project["images"][0]["id"])
+    page = open_image(open_page, new_user(admin, name="ana", projects=[project["id"]]), project["images"][0]["id"])
     page.wait_for_load_state("networkidle")
     page.keyboard.press("Tab")
     page.keyboard.press("a")  # one confirmed row beside the pre-labels, selected, a vertex active

@@ -7,13 +7,15 @@ import time
 import httpx
 
 
-def new_user(admin: httpx.Client, role: str = "labeler", name: str | None = None) -> dict:
-    """A new user of `role` (a unique name unless one is given): {"name", "token"}."""
-    response = admin.post("/api/users", json={"name": name or f"{role}{time.monotonic_ns()}", "role": role})
+def new_user(admin: httpx.Client, role: str = "labeler", name: str | None = None, projects: tuple[int, ...] = ()
+             ) -> dict:
+    """A new user of `role` (a unique name unless one is given), a member of `projects`: {"name", "token"}."""
+    response = admin.post("/api/users", json={"name": name or f"{role}{time.monotonic_ns()}", "role": role,
+                                              "projects": list(projects)})
     assert response.status_code == 201, response.text
     return {"name": response.json()["user"]["name"], "token": response.json()["token"]}
 
 
-def user_token(admin: httpx.Client, name: str, role: str) -> str:
-    """The token of a new user named `name` plus a unique suffix."""
-    return new_user(admin, role, f"{name}{time.monotonic_ns()}")["token"]
+def user_token(admin: httpx.Client, name: str, role: str, projects: tuple[int, ...] = ()) -> str:
+    """The token of a new user named `name` plus a unique suffix, a member of `projects`."""
+    return new_user(admin, role, f"{name}{time.monotonic_ns()}", projects)["token"]

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Response, status
+import numpy as np
+from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from fastapi.responses import FileResponse
 
 from annotations.rows import make_rows
@@ -16,30 +17,33 @@ from annotations.schemas import (
     RestoreRequest,
     Revision,
     Role,
+    Row,
+    RowSource,
     Status,
-    User,
 )
+from annotations.store import NotFound, Store
 
-from ..deps import Id, LabelerDep, ModelDep, SettingsDep, StoreDep, Version
+from ..deps import Id, ImageAccess, ImageLabeler, LabelerDep, ModelDep, SettingsDep, StoreDep, Version, image_labeler
 from ..model_service import above
 from ..responses import json_response
 
-router = APIRouter(prefix="/api/images", tags=["images"])
+# Every route here is about one image: only members of its project reach them (admins reach all).
+router = APIRouter(prefix="/api/images", tags=["images"], dependencies=[Depends(image_labeler)])
 
 REVIEW_STATUSES = (Status.reviewed, Status.rejected)
 MEDIA_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".bmp": "image/bmp",
                ".tif": "image/tiff", ".tiff": "image/tiff", ".webp": "image/webp"}
 
 
-def may_set(user: User, new_status: Status) -> bool:
+def may_set(role: Role, new_status: Status) -> bool:
     """Reviewed and rejected are a reviewer's verdicts; every other settable status is anyone's."""
-    return new_status not in REVIEW_STATUSES or user.role.rank >= Role.reviewer.rank
+    return new_status not in REVIEW_STATUSES or role.rank >= Role.reviewer.rank
 
 
-def check_may_set(user: User, new_status: Status) -> None:
-    if not may_set(user, new_status):
+def check_may_set(access: ImageAccess, new_status: Status) -> None:
+    if not may_set(access.role, new_status):
         raise HTTPException(status.HTTP_403_FORBIDDEN, f"status: only reviewers may set {new_status.value}; "
-                            f"{user.name} is a {user.role.value}")
+                            f"{access.user.name} is a {access.role.value} in project {access.project_id}")
 
 
 @router.get("/{iid}", response_model=Image)
@@ -47,11 +51,31 @@ def get_image(iid: Id, store: StoreDep, _: LabelerDep) -> Image:
     return store.get_image(iid)
 
 
-@router.get("/{iid}/file")
-def image_file(iid: Id, store: StoreDep, _: LabelerDep) -> FileResponse:
+def file_response(store: Store, iid: int, headers: dict[str, str]) -> FileResponse:
     path = store.image_file(iid)
     return FileResponse(path, media_type=MEDIA_TYPES.get(path.suffix.lower(), "application/octet-stream"),
-                        headers={"Cache-Control": "private, max-age=31536000, immutable"})
+                        headers=headers)
+
+
+@router.get("/{iid}/file/{sha256}")
+def image_file_by_content(iid: Id, sha256: str, store: StoreDep, _: LabelerDep) -> FileResponse:
+    """The image's bytes at a URL named by their SHA-256, cached for good: other bytes are another URL,
+    so a browser can never show one image's pixels for another's. 404 unless they are this image's."""
+    if store.get_image(iid).sha256 != sha256:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"sha256: image {iid} has no file {sha256[:64]!r}")
+    return file_response(store, iid, {"Cache-Control": "private, max-age=31536000, immutable"})
+
+
+@router.get("/{iid}/file")
+def image_file(iid: Id, request: Request, store: StoreDep, _: LabelerDep) -> Response:
+    """The image's bytes at a URL named by its id: revalidated at every use (its ETag is the SHA-256), since
+    what an id names is the server's to say; the UI uses the long-cached URL of `image_file_by_content`."""
+    etag = f'"{store.get_image(iid).sha256}"'
+    headers = {"Cache-Control": "no-cache", "ETag": etag}
+    seen = {tag.strip().removeprefix("W/") for tag in request.headers.get("if-none-match", "").split(",")}
+    if etag in seen or "*" in seen:
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
+    return file_response(store, iid, headers)
 
 
 @router.post("/{iid}/hold", response_model=Image)
@@ -86,15 +110,89 @@ def get_annotation(iid: Id, store: StoreDep, _: LabelerDep) -> Response:
     return json_response(store.get_annotation(iid))
 
 
+#: How far a model row's point may lie from the polyline the server predicted: the editor and the jobs place
+#: their vertices on it, rounded to 0.01 px; a dragged vertex moves further and makes the row "edited".
+PROVENANCE_PX = 1.5
+SCORE_TOLERANCE = 1e-6
+
+
+def _near(points: list[list[float]], polyline: list[list[float]]) -> bool:
+    """Whether every point lies within PROVENANCE_PX of the polyline (of its segments, or of its one point)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 1, 2)
+    line = np.asarray(polyline, dtype=np.float64).reshape(-1, 2)
+    if len(line) == 0:
+        return False
+    a, ab = line[:-1], np.diff(line, axis=0)
+    if len(line) == 1:
+        a, ab = line, np.zeros((1, 2))
+    length2 = (ab**2).sum(axis=1)
+    t = np.clip(((p - a) * ab).sum(axis=2) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    gaps = np.linalg.norm(p - (a + t[..., None] * ab), axis=2)  # (point, segment)
+    return bool((gaps.min(axis=1) <= PROVENANCE_PX).all())
+
+
+def _same_score(a: float | None, b: float | None) -> bool:
+    return a is None and b is None or a is not None and b is not None and abs(a - b) <= SCORE_TOLERANCE
+
+
+def check_provenance(rows: list[Row], predictions: list[PredictResponse], base: list[Row]) -> None:
+    """Refuse model rows the server did not predict, and edited rows with a score it never gave (422).
+
+    A model row must be a predicted row of this image (its score, its points on that row's polyline), or
+    the base revision's model row of the same id (as a pre-label job or an import stored it). So a score
+    on a row always is the model's, and "model" always means that nobody changed it.
+    """
+    predicted = [(row.score, row.polyline) for prediction in predictions for row in prediction.rows]
+    stored = {row.id: row for row in base if row.source == RowSource.model}
+    scores = [score for score, _ in predicted] + [r.score for r in base if r.source != RowSource.human]
+    for index, row in enumerate(rows):
+        if row.source == RowSource.model:
+            same = stored.get(row.id)
+            if same is not None and _same_score(same.score, row.score) and _near(row.points, same.points):
+                continue
+            if row.score is not None and any(_same_score(score, row.score) and _near(row.points, polyline)
+                                             for score, polyline in predicted):
+                continue
+            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, f"rows[{index}].source: the server made no "
+                                "such prediction for this image; send source human")
+        if row.source == RowSource.edited and row.score is not None and not any(
+                _same_score(score, row.score) for score in scores):
+            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, f"rows[{index}].score: the server gave no "
+                                f"row of this image the score {row.score}; send source human without a score")
+
+
+def base_rows(store: Store, iid: int, version: int) -> list[Row]:
+    """The rows of the revision a save was made from (none for a version never saved: that save conflicts)."""
+    if version == 0:
+        return []
+    try:
+        return store.get_revision(iid, version).rows
+    except NotFound:
+        return []
+
+
 @router.put("/{iid}/annotation", response_model=Annotation)
-def save_annotation(iid: Id, body: AnnotationUpdate, store: StoreDep, user: LabelerDep) -> Response:
-    """Fit every row and save a new revision; a stale base_version is a 409 and nothing is written."""
-    image = store.get_image(iid)
-    rows = make_rows(body.rows, image.width, image.height)
+def save_annotation(iid: Id, body: AnnotationUpdate, store: StoreDep, model: ModelDep, settings: SettingsDep,
+                    access: ImageLabeler) -> Response:
+    """Fit every row and save a new revision; a stale base_version is a 409 and nothing is written.
+
+    The workflow's rules hold here, not only in the editor: a rejection says what to fix, model rows are
+    the model's, a reviewed image is a reviewer's to change (403) and another user's hold is a 409 unless
+    the client takes the image over. The last two are decided inside the store's write transaction.
+    """
+    image, user = access.image, access.user
     new_status = body.status or Status.in_progress
-    check_may_set(user, new_status)
+    if new_status == Status.rejected and not (body.comment or "").strip():
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, "comment: a rejection needs a comment saying "
+                            "what to fix")
+    rows = make_rows(body.rows, image.width, image.height)
+    check_may_set(access, new_status)
+    if any(row.source != RowSource.human for row in rows):
+        check_provenance(rows, model.known_predictions(iid), base_rows(store, iid, body.base_version))
     return json_response(store.save_annotation(iid, body.base_version, rows, new_status, user.name,
-                                               comment=body.comment, seconds_spent=body.seconds_spent))
+                                               comment=body.comment, seconds_spent=body.seconds_spent,
+                                               role=access.role, respect_holds=True, take_over=body.take_over,
+                                               hold_seconds=settings.hold_seconds))
 
 
 @router.get("/{iid}/history", response_model=list[Revision])
@@ -109,10 +207,14 @@ def revision(iid: Id, version: Version, store: StoreDep, _: LabelerDep) -> Annot
 
 
 @router.post("/{iid}/history/{version}/restore", response_model=Annotation)
-def restore(iid: Id, version: Version, body: RestoreRequest, store: StoreDep, user: LabelerDep) -> Annotation:
-    """Save an old revision's rows as a new revision (history is never rewritten)."""
+def restore(iid: Id, version: Version, body: RestoreRequest, store: StoreDep, access: ImageLabeler) -> Annotation:
+    """Save an old revision's rows as a new revision (history is never rewritten).
+
+    Below reviewer, not over a reviewed image (403, decided in the write transaction). Holds do not stop
+    a restore: its rows are the server's own, and the hold's owner sees a version conflict at their save.
+    """
     old = store.get_revision(iid, version)
-    keep = old.status in SETTABLE_STATUSES and may_set(user, old.status)
+    keep = old.status in SETTABLE_STATUSES and may_set(access.role, old.status)
     new_status = old.status if keep else Status.in_progress
-    return store.save_annotation(iid, body.base_version, old.rows, new_status, user.name,
-                                 comment=f"restored version {version}")
+    return store.save_annotation(iid, body.base_version, old.rows, new_status, access.user.name,
+                                 comment=f"restored version {version}", role=access.role)

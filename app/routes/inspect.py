@@ -6,27 +6,24 @@
 - `GET /inspect/viewer/{file}`: the rerun web viewer, from the installed rerun-sdk's own files (see
   rowdetr.inspect.viewer_assets); public like /static, since they are the package's files.
   static/inspect.html shows it in an iframe: `/inspect/viewer/index.html?url=<rrd url>&renderer=webgl`.
-- `POST /api/images/{iid}/viser`: adds the image to this server's viser view (started on first use,
-  on 127.0.0.1 and a free port) and answers its URL.
+- The viser view of an image is app/routes/viser.py's.
 
 Forward passes go to the model's own thread, like every other prediction of the server.
 """
 
 from __future__ import annotations
 
-import threading
 from typing import Annotated, TypeVar
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query, Request, status
 from fastapi.responses import FileResponse, Response
-from pydantic import BaseModel
 
 from annotations.store import Store
 from rowdetr.inference import DEFAULT_THRESHOLD, Prediction, decode_image
 from rowdetr.inspect.frames import InspectFrame, QuerySelectionError, parse_queries
 
-from ..deps import Id, LabelerDep, ModelDep, StoreDep
+from ..deps import Id, ImageLabeler, ModelDep, StoreDep
 from ..model_service import ModelService
 
 router = APIRouter(tags=["inspect"])
@@ -36,11 +33,6 @@ VIEWER_MEDIA_TYPES = {"index.html": "text/html; charset=utf-8", "re_viewer.js": 
                       "re_viewer_bg.wasm": "application/wasm", "favicon.ico": "image/x-icon",
                       "apple-touch-icon.png": "image/png", "sw.js": "text/javascript"}
 T = TypeVar("T")
-
-
-class ViserLaunch(BaseModel):
-    url: str  # the viser view, on this machine's loopback
-    image: str  # the name the image has in the view's image chooser
 
 
 def inspect_frame(store: Store, model: ModelService, iid: int, threshold: float) -> InspectFrame:
@@ -56,7 +48,7 @@ def inspect_frame(store: Store, model: ModelService, iid: int, threshold: float)
 @router.get("/api/images/{iid}/inspect.rrd", response_class=Response,
             responses={200: {"content": {RRD_MEDIA_TYPE: {}}, "description": "a rerun recording (.rrd)"}})
 def inspect_recording(
-    iid: Id, store: StoreDep, model: ModelDep, _: LabelerDep,
+    iid: Id, store: StoreDep, model: ModelDep, _: ImageLabeler,
     threshold: Annotated[float, Query(ge=0.0, le=1.0, description="final rows scoring at least this")]
     = DEFAULT_THRESHOLD,
     queries: Annotated[str | None, Query(description="comma-separated query ids to include (default: all)")]
@@ -65,7 +57,6 @@ def inspect_recording(
     """One image's rerun recording: proposals, every decoder layer, PolySampler and attention points."""
     from rowdetr.inspect.recording import recording_bytes
 
-    store.get_image(iid)  # 404 before any work
     try:
         selected = parse_queries(queries, model.predictor.config.num_queries)
     except QuerySelectionError as error:
@@ -95,22 +86,3 @@ def viewer_file(name: str, request: Request) -> FileResponse:
                         "rerun-final-length": str(path.stat().st_size)})
         return FileResponse(folder / f"{name}.gz", media_type=VIEWER_MEDIA_TYPES[name], headers=headers)
     return FileResponse(path, media_type=VIEWER_MEDIA_TYPES[name], headers=headers)
-
-
-_viser_lock = threading.Lock()
-
-
-@router.post("/api/images/{iid}/viser", response_model=ViserLaunch)
-def launch_viser(iid: Id, request: Request, store: StoreDep, model: ModelDep, _: LabelerDep) -> ViserLaunch:
-    """Add the image to the server's viser view (started on first use, 127.0.0.1 only) and give its URL."""
-    from rowdetr.inspect.viser_view import FrameCatalog, ViserInspector
-
-    image = store.get_image(iid)
-    name = f"{iid} {image.filename}"
-    with _viser_lock:
-        inspector: ViserInspector | None = getattr(request.app.state, "viser", None)
-        if inspector is None:
-            inspector = ViserInspector(FrameCatalog(), host="127.0.0.1", port=0)  # 0: a free port
-            request.app.state.viser = inspector
-    inspector.catalog.add(name, lambda: inspect_frame(store, model, iid, DEFAULT_THRESHOLD))
-    return ViserLaunch(url=inspector.url, image=name)

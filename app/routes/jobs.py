@@ -6,38 +6,39 @@ from fastapi import APIRouter, Response
 
 from annotations.schemas import Job, PrelabelRequest
 
-from ..deps import Id, LabelerDep, ModelDep, ReviewerDep, RunnerDep, StoreDep
+from ..deps import Id, JobLabeler, JobReviewer, ModelDep, ProjectLabeler, ProjectReviewer, RunnerDep, StoreDep
 from ..responses import json_response
 
 router = APIRouter(tags=["jobs"])
 
 
 @router.post("/api/projects/{pid}/prelabel", response_model=Job, status_code=202)
-def start_prelabel(pid: Id, store: StoreDep, model: ModelDep, runner: RunnerDep, user: ReviewerDep,
+def start_prelabel(pid: Id, store: StoreDep, model: ModelDep, runner: RunnerDep, access: ProjectReviewer,
                    body: PrelabelRequest | None = None) -> Job:
     """Queue a pre-label job; a project with a queued or running job answers 409 with that job."""
     store.get_project(pid)
-    job = store.create_job(pid, body or PrelabelRequest(), created_by=user.name, model_version=model.model_version)
+    job = store.create_job(pid, body or PrelabelRequest(), created_by=access.user.name,
+                           model_version=model.model_version)
     runner.submit(job)
     return job
 
 
 @router.get("/api/projects/{pid}/jobs", response_model=list[Job])
-def list_jobs(pid: Id, store: StoreDep, _: LabelerDep) -> list[Job]:
+def list_jobs(pid: Id, store: StoreDep, _: ProjectLabeler) -> list[Job]:
     """Every job of a project, newest first, so any page can show a running job's progress."""
     return store.list_jobs(pid)
 
 
 @router.get("/api/jobs/{jid}", response_model=Job)
-async def get_job(jid: Id, store: StoreDep, _: LabelerDep) -> Response:
+async def get_job(jid: Id, access: JobLabeler) -> Response:
     """A job's progress: what a progress bar polls, several times a second while a job runs.
 
     Answered on the event loop (one indexed read, no hop to the thread pool) and serialized once: as a
     plain route a poll cost the server ~4.5 ms of CPU, taken from the model's cores while it pre-labels.
     """
-    return json_response(store.get_job(jid))
+    return json_response(access.job)
 
 
 @router.post("/api/jobs/{jid}/cancel", response_model=Job)
-def cancel_job(jid: Id, store: StoreDep, _: ReviewerDep) -> Job:
+def cancel_job(jid: Id, store: StoreDep, _: JobReviewer) -> Job:
     return store.cancel_job(jid)

@@ -7,9 +7,29 @@ from typing import Annotated
 from fastapi import APIRouter, File, HTTPException, Query, UploadFile, status
 
 from annotations.images import ImageInfo, ImageRejected, inspect_image
-from annotations.schemas import Image, ImagePage, Project, ProjectCreate, Status
+from annotations.schemas import (
+    Image,
+    ImagePage,
+    Member,
+    MemberUpdate,
+    Project,
+    ProjectCreate,
+    Role,
+    Status,
+    text_problem,
+)
 
-from ..deps import MAX_ID, AdminDep, Id, LabelerDep, ReviewerDep, SettingsDep, StoreDep
+from ..deps import (
+    MAX_ID,
+    AdminDep,
+    Id,
+    LabelerDep,
+    ProjectLabeler,
+    ProjectReviewer,
+    ReviewerDep,
+    SettingsDep,
+    StoreDep,
+)
 
 router = APIRouter(prefix="/api/projects", tags=["projects"])
 
@@ -19,17 +39,19 @@ MAX_FILES_PER_UPLOAD = 500
 
 
 @router.post("", response_model=Project, status_code=201)
-def create_project(body: ProjectCreate, store: StoreDep, _: ReviewerDep) -> Project:
-    return store.create_project(body)
+def create_project(body: ProjectCreate, store: StoreDep, user: ReviewerDep) -> Project:
+    """A reviewer who creates a project becomes its reviewer; an admin sees every project anyway."""
+    return store.create_project(body, creator=user)
 
 
 @router.get("", response_model=list[Project])
-def list_projects(store: StoreDep, _: LabelerDep) -> list[Project]:
-    return store.list_projects()
+def list_projects(store: StoreDep, user: LabelerDep) -> list[Project]:
+    """The projects the user is a member of (every project, for an admin)."""
+    return store.list_projects(visible_to=user)
 
 
 @router.get("/{pid}", response_model=Project)
-def get_project(pid: Id, store: StoreDep, _: LabelerDep) -> Project:
+def get_project(pid: Id, store: StoreDep, _: ProjectLabeler) -> Project:
     return store.get_project(pid)
 
 
@@ -41,7 +63,7 @@ def delete_project(pid: Id, store: StoreDep, _: AdminDep) -> None:
 
 @router.post("/{pid}/images", response_model=list[Image], status_code=201)
 def upload_images(pid: Id, files: Annotated[list[UploadFile], File(description="one or many image files")],
-                  store: StoreDep, settings: SettingsDep, _: ReviewerDep) -> list[Image]:
+                  store: StoreDep, settings: SettingsDep, _: ProjectReviewer) -> list[Image]:
     """Every file is checked before any is stored: one bad file rejects the upload and stores nothing."""
     store.get_project(pid)
     if len(files) > MAX_FILES_PER_UPLOAD:
@@ -50,6 +72,8 @@ def upload_images(pid: Id, files: Annotated[list[UploadFile], File(description="
     checked: list[tuple[str, bytes, ImageInfo]] = []
     for index, upload in enumerate(files):
         name = upload.filename or f"image-{index}"
+        if (problem := text_problem(name)) is not None:  # the name goes into every export
+            raise ImageRejected(f"files[{index}]", f"file name {problem}")
         data = upload.file.read(settings.max_upload_bytes + 1)
         if len(data) > settings.max_upload_bytes:
             raise HTTPException(status.HTTP_413_REQUEST_ENTITY_TOO_LARGE,
@@ -64,7 +88,7 @@ def upload_images(pid: Id, files: Annotated[list[UploadFile], File(description="
 
 
 @router.get("/{pid}/images", response_model=ImagePage)
-def list_images(pid: Id, store: StoreDep, _: LabelerDep,
+def list_images(pid: Id, store: StoreDep, _: ProjectLabeler,
                 status_: Annotated[Status | None, Query(alias="status")] = None,
                 limit: Annotated[int, Query(ge=1, le=1000)] = 100,
                 offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0) -> ImagePage:
@@ -73,7 +97,7 @@ def list_images(pid: Id, store: StoreDep, _: LabelerDep,
 
 
 @router.get("/{pid}/next", response_model=Image)
-def next_image(pid: Id, store: StoreDep, settings: SettingsDep, user: LabelerDep,
+def next_image(pid: Id, store: StoreDep, settings: SettingsDep, access: ProjectLabeler,
                status_: Annotated[list[Status] | None, Query(alias="status")] = None,
                skip: Annotated[int | None, Query(ge=1, le=MAX_ID, description="give this image back and move past it")]
                = None
@@ -81,9 +105,30 @@ def next_image(pid: Id, store: StoreDep, settings: SettingsDep, user: LabelerDep
     """The next image to work on, held for this user so no other labeler gets it meanwhile."""
     store.get_project(pid)
     statuses = status_ or LABELING_STATUSES
-    image = store.next_image(pid, user.name, statuses, hold_seconds=settings.hold_seconds, skip=skip)
+    image = store.next_image(pid, access.user.name, statuses, hold_seconds=settings.hold_seconds, skip=skip)
     if image is None:
         wanted = ", ".join(s.value for s in statuses)
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"status: no image left with status {wanted} "
                             f"that another labeler does not hold")
     return image
+
+
+@router.get("/{pid}/members", response_model=list[Member])
+def list_members(pid: Id, store: StoreDep, _: ProjectReviewer) -> list[Member]:
+    """Who works in the project and as what (admins, who see every project, are not listed)."""
+    return store.members(pid)
+
+
+@router.put("/{pid}/members/{name}", response_model=Member)
+def set_member(pid: Id, name: str, body: MemberUpdate, store: StoreDep, _: AdminDep) -> Member:
+    """Add a user to the project, or change their role in it."""
+    if body.role == Role.admin:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, "role: admins see every project; a member is "
+                            "a labeler or a reviewer")
+    return store.set_member(pid, name, body.role)
+
+
+@router.delete("/{pid}/members/{name}", status_code=204)
+def remove_member(pid: Id, name: str, store: StoreDep, _: AdminDep) -> None:
+    """Take a user out of the project: from their next request on they cannot see it."""
+    store.remove_member(pid, name)

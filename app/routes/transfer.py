@@ -1,4 +1,9 @@
-"""Export a project's annotations to a file, and import one back (rowdetr, LabelMe, CVAT)."""
+"""Export a project's annotations to a file, and import one back (rowdetr, LabelMe, CVAT).
+
+Both routes are plain `def` on purpose: parsing, fitting and saving a big import (or building an export)
+is long CPU work, and FastAPI runs plain routes in its thread pool, so the event loop keeps answering
+other users meanwhile. Never make them `async def`.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,7 @@ from collections.abc import Iterator
 from typing import Annotated, Literal
 from urllib.parse import quote
 
-from fastapi import APIRouter, File, HTTPException, Query, UploadFile, status
+from fastapi import APIRouter, Depends, File, HTTPException, Query, UploadFile, status
 from fastapi.responses import Response
 from pydantic import BaseModel
 
@@ -14,9 +19,9 @@ from annotations.formats import ImageAnnotation, export_annotations, import_anno
 from annotations.schemas import SETTABLE_STATUSES, Image, Status
 from annotations.store import Store
 
-from ..deps import Id, LabelerDep, ReviewerDep, SettingsDep, StoreDep
+from ..deps import Id, ProjectReviewer, SettingsDep, StoreDep, project_labeler
 
-router = APIRouter(prefix="/api/projects/{pid}", tags=["transfer"])
+router = APIRouter(prefix="/api/projects/{pid}", tags=["transfer"], dependencies=[Depends(project_labeler)])
 
 FormatName = Literal["rowdetr", "labelme", "cvat"]
 
@@ -37,14 +42,17 @@ def project_images(store: Store, pid: int) -> Iterator[Image]:
 
 
 @router.get("/export")
-def export(pid: Id, store: StoreDep, _: LabelerDep, format: FormatName = "rowdetr") -> Response:
+def export(pid: Id, store: StoreDep, format: FormatName = "rowdetr") -> Response:
     project = store.get_project(pid)
     images = []
     for image in project_images(store, pid):
         annotation = store.get_annotation(image.id)
         images.append(ImageAnnotation(filename=image.filename, width=image.width, height=image.height,
                                       rows=annotation.rows, status=annotation.status))
-    content, media_type, filename = export_annotations(format, images)
+    try:
+        content, media_type, filename = export_annotations(format, images)
+    except ValueError as error:  # text stored before such text was refused, which this format cannot hold
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, f"format: {error}") from error
     name = f"{project.name}-{filename}"
     ascii_name = "".join(c if c.isascii() and (c.isalnum() or c in "-_.") else "_" for c in name)
     # filename= for old clients (ASCII), filename*= (RFC 6266) keeps a project name like "Feld Süd"
@@ -54,7 +62,7 @@ def export(pid: Id, store: StoreDep, _: LabelerDep, format: FormatName = "rowdet
 
 @router.post("/import", response_model=ImportResult)
 def import_file(pid: Id, file: Annotated[UploadFile, File()], store: StoreDep, settings: SettingsDep,
-                user: ReviewerDep, format: Annotated[FormatName, Query()] = "rowdetr") -> ImportResult:
+                access: ProjectReviewer, format: Annotated[FormatName, Query()] = "rowdetr") -> ImportResult:
     """Replace the rows of the images named in the file (a new revision each; history keeps the old).
 
     The whole file is parsed and checked first: a bad file, or one naming an image the project does
@@ -83,7 +91,7 @@ def import_file(pid: Id, file: Annotated[UploadFile, File()], store: StoreDep, s
         image = by_name[item.filename]
         new_status = item.status if item.status in SETTABLE_STATUSES else Status.in_progress
         current = store.get_annotation(image.id)
-        store.save_annotation(image.id, current.version, item.rows, new_status, user.name,
+        store.save_annotation(image.id, current.version, item.rows, new_status, access.user.name,
                               comment=f"imported ({format})")
         rows += len(item.rows)
     return ImportResult(images=len(parsed), rows=rows)

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, HTTPException, status
 
-from annotations.schemas import NewUser, User, UserCreate
+from annotations.schemas import NewUser, Role, User, UserCreate
 
 from ..deps import AdminDep, StoreDep
 
@@ -13,9 +13,34 @@ router = APIRouter(prefix="/api/users", tags=["users"])
 
 @router.get("", response_model=list[User])
 def list_users(store: StoreDep, _: AdminDep) -> list[User]:
+    """Every user with their token's state (`token_revoked_at`)."""
     return store.list_users()
 
 
 @router.post("", response_model=NewUser, status_code=201)
 def add_user(body: UserCreate, store: StoreDep, _: AdminDep) -> NewUser:
-    return store.add_user(body.name, body.role)
+    """A new user, a member with their role of each project in `projects` (checked before anyone is made)."""
+    for index, pid in enumerate(body.projects):
+        store.get_project(pid)  # 404 names the project before the user exists
+        if body.role == Role.admin:
+            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
+                                f"projects[{index}]: an admin sees every project and is no member of one")
+    created = store.add_user(body.name, body.role)
+    for pid in body.projects:
+        store.set_member(pid, body.name, body.role)
+    return created
+
+
+@router.post("/{name}/revoke", response_model=User)
+def revoke(name: str, store: StoreDep, admin: AdminDep) -> User:
+    """The user's token and every session of theirs stop working from the next request, on every server."""
+    if name == admin.name:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, "name: an admin cannot revoke their own token "
+                            "(another admin can, or `rowdetr users revoke`)")
+    return store.revoke_token(name)
+
+
+@router.post("/{name}/token", response_model=NewUser)
+def new_token(name: str, store: StoreDep, _: AdminDep) -> NewUser:
+    """A fresh token for the user, shown once; the old one stops working and their sessions end."""
+    return store.new_token(name)

@@ -66,10 +66,14 @@ export const api = {
   hold: (iid) => request('POST', `/api/images/${iid}/hold`),
   release: (iid) => request('POST', `/api/images/${iid}/release`),
   image: (iid) => request('GET', `/api/images/${iid}`),
-  imageUrl: (iid) => `/api/images/${iid}/file`,
+  /** An image's file at a URL named by its content, so the browser may cache it for good. */
+  imageUrl: (image) => `/api/images/${image.id}/file/${image.sha256}`,
   predict: (iid, threshold) => request('POST', `/api/images/${iid}/predict`, { threshold }),
   annotation: (iid) => request('GET', `/api/images/${iid}/annotation`),
-  /** PUT the rows on top of base_version; a 409 ApiError's body has `current` (the other version). */
+  /**
+   * PUT the rows on top of base_version; a 409 ApiError's body has `current` (the other version), or
+   * has none when another user holds the image (then `take_over: true` in the body saves anyway).
+   */
   save: (iid, body) => request('PUT', `/api/images/${iid}/annotation`, body),
   history: (iid) => request('GET', `/api/images/${iid}/history`),
   fit: (points, width, height, degree = 2) => request('POST', '/api/fit', { points, width, height, degree }),

@@ -43,10 +43,23 @@ async function logout() {
   showLogin('Logged out.');
 }
 
-function showLogin(notice) {
+/**
+ * A login link (`/#token=...`, printed at the server's first start) offers its token in the login form
+ * and leaves the address bar and history at once. It never logs in by itself: a link from another
+ * site could otherwise log this browser in as someone else.
+ */
+function takeLinkToken() {
+  const match = location.hash.match(/^#token=([^&]*)/);
+  if (!match) return null;
+  history.replaceState(null, '', `${location.pathname}${location.search}#/`);
+  return decodeURIComponent(match[1]);
+}
+
+function showLogin(notice, token = null) {
   renderHeader();
   page = renderLogin(root, {
     notice,
+    token,
     onLogin: (me) => {
       user = me;
       renderHeader();
@@ -89,7 +102,12 @@ function route() {
 }
 
 async function start() {
+  const linkToken = takeLinkToken();
   window.addEventListener('hashchange', route);
+  if (linkToken) {
+    showLogin('Log in with the token from your link: press Log in.', linkToken);
+    return;
+  }
   try {
     user = await api.me();
   } catch (error) {

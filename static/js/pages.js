@@ -19,7 +19,7 @@ function errorText(error) {
 }
 
 /** The login form: a token (from the admin), kept by the server in an HTTP-only cookie. */
-export function renderLogin(root, { onLogin, notice }) {
+export function renderLogin(root, { onLogin, notice, token = null }) {
   const input = h('input', {
     type: 'password',
     name: 'token',
@@ -28,6 +28,7 @@ export function renderLogin(root, { onLogin, notice }) {
     placeholder: 'paste your token',
     'aria-label': 'token',
   });
+  if (token) input.value = token;
   const message = h('p', { class: 'message', role: 'status', 'aria-live': 'polite' }, notice || '');
   const form = h(
     'form',
@@ -56,7 +57,7 @@ export function renderLogin(root, { onLogin, notice }) {
     }
   });
   root.replaceChildren(form);
-  input.focus();
+  (token ? form.querySelector('button') : input).focus();
   return {};
 }
 
@@ -171,6 +172,7 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
       bar.value = job.done;
       text.textContent =
         `Pre-label job ${job.id}: ${job.status}, ${job.done}/${job.total} images` +
+        `${job.skipped ? ` · ${job.skipped} skipped (people saved them meanwhile)` : ''}` +
         `${job.errors ? `, ${job.errors} failed (${job.error_messages.slice(-1)[0] || ''})` : ''}`;
       if (!['queued', 'running'].includes(job.status) || !active) break;
       await new Promise((resolve) => setTimeout(resolve, 1000));

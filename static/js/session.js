@@ -117,6 +117,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     selected: h('p', { class: 'selected-row' }),
     comment: h('div', { class: 'previous-comment', hidden: true }),
     conflict: h('section', { class: 'conflict', hidden: true, role: 'alert' }),
+    held: h('section', { class: 'take-over', hidden: true, role: 'alert' }),
     rejectForm: h('form', { class: 'reject-form', hidden: true }),
     message: h('span', { class: 'message', role: 'status', 'aria-live': 'polite' }),
     dirty: h('span', { class: 'dirty' }),
@@ -218,6 +219,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
           h('div', { class: 'image-title' }, ui.title, ui.status),
           ui.inspect,
           ui.conflict,
+          ui.held,
           ui.rejectForm,
           ui.comment,
           ui.counts,
@@ -323,7 +325,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     if (closed) return;
     if (image.held_by && image.held_by !== user.name) {
       message = {
-        text: `${image.held_by} is working on this image: your saves may conflict with theirs`,
+        text: `${image.held_by} is working on this image: saving asks you to take it over first`,
         kind: 'warn',
       };
     } else {
@@ -409,7 +411,11 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     return saveChain;
   }
 
-  async function saveNow({ status, comment, finishing = false } = {}) {
+  /**
+   * `takeOver` saves although another user holds the image (the hold passes to this user); `retry`
+   * is what "Take over and save" runs when the server refuses because of such a hold.
+   */
+  async function saveNow({ status, comment, finishing = false, takeOver = false, retry = null } = {}) {
     if (store.state.drag) store.dispatch({ type: 'dragEnd' });
     const state = store.state;
     if (!state.image) return false;
@@ -439,6 +445,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       status: target,
       seconds_spent: seconds,
       ...(comment ? { comment } : {}),
+      ...(takeOver ? { take_over: true } : {}),
     };
     store.dispatch({ type: 'saving', on: true });
     try {
@@ -449,6 +456,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
         notes.push(`${plural(hidden.length, 'pre-label')} below ${state.threshold.toFixed(2)} left out`);
       const text = [`Saved version ${saved.version} (${saved.status.replace('_', ' ')})`, ...notes].join(' · ');
       store.dispatch({ type: 'saved', annotation: saved, sentKey: rowsKey(rows), text });
+      ui.held.hidden = true;
       if (finishing)
         clearDraft(user.name, imageId); // moving on: the left-out rows are not work to keep
       else persistDraft(store.state);
@@ -458,6 +466,9 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       store.dispatch({ type: 'saving', on: false });
       if (error instanceof ApiError && error.status === 409 && error.body && error.body.current) {
         conflict(error.body.current, error.message);
+      } else if (error instanceof ApiError && error.status === 409) {
+        // no `current`: not a newer version but another user's hold on the image
+        offerTakeOver(error.message, retry || (() => save({ status, comment, finishing, takeOver: true })));
       } else {
         failed(error, 'Not saved');
       }
@@ -466,9 +477,10 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   }
 
   /** Submit, approve or reject, then open the next image of the queue that status belongs to. */
-  async function finish(status, comment) {
+  async function finish(status, comment, takeOver = false) {
     // A rejection sends the rows as they are (the labeler fixes them); submit and approve send what is seen.
-    if (!(await save({ status, comment, finishing: status !== 'rejected' }))) return;
+    const options = { status, comment, finishing: status !== 'rejected', takeOver };
+    if (!(await save({ ...options, retry: () => finish(status, comment, true) }))) return;
     const toReview = review || status !== 'submitted';
     await openNext(toReview, null, `${status === 'submitted' ? 'Submitted' : 'Saved'} ${store.state.image.filename}.`);
   }
@@ -501,8 +513,46 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       await api.hold(imageId);
     } catch (error) {
       if (!(error instanceof ApiError)) throw error;
-      if (error.status === 409) say(`${error.message}: your saves may conflict with theirs`, 'warn');
+      if (error.status === 409) say(`${error.message}: saving asks you to take it over first`, 'warn');
     }
+  }
+
+  /** Another user holds the image: say who and until when, and let this user take it over. */
+  function offerTakeOver(detail, retry) {
+    const text = detail.replace(/^take_over: /, '').replace(/; send take_over.*$/, '');
+    say(`Not saved: ${text}`, 'error');
+    ui.held.hidden = false;
+    ui.held.replaceChildren(
+      h('h3', {}, 'Someone else holds this image'),
+      h('p', {}, text),
+      h(
+        'div',
+        { class: 'buttons' },
+        h(
+          'button',
+          {
+            type: 'button',
+            class: 'primary',
+            title: 'Save your rows anyway; the image is then held by you',
+            onclick: () => {
+              ui.held.hidden = true;
+              retry();
+            },
+          },
+          'Take over and save',
+        ),
+        h(
+          'button',
+          {
+            type: 'button',
+            onclick: () => {
+              ui.held.hidden = true;
+            },
+          },
+          'Cancel',
+        ),
+      ),
+    );
   }
 
   function openReject() {

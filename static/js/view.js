@@ -12,6 +12,7 @@
  * Every row is a <g data-row-id data-source>, every vertex handle a <circle data-vertex-index>.
  */
 
+import { api } from './api.js';
 import { FitError, curvePath, curvePoint, fitPoints, polylinePath } from './geometry.js';
 import { isHidden } from './editor.js';
 
@@ -191,7 +192,7 @@ export function attachView(canvas, store) {
     const state = store.state;
     const previous = last || {};
     if (state.image !== previous.image && state.image) {
-      canvas.photo.setAttribute('href', `/api/images/${state.image.id}/file`);
+      canvas.photo.setAttribute('href', api.imageUrl(state.image));
       canvas.photo.setAttribute('width', state.size.width);
       canvas.photo.setAttribute('height', state.size.height);
     }
