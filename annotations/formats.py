@@ -61,6 +61,9 @@ MAX_IMAGE_SIDE = 65535
 # rows of the most points, their two coordinates and room for everything else.
 MAX_XML_TAG_BYTES = 1024 * 1024
 MAX_JSON_VALUES = 4 * MAX_ROWS_PER_IMAGE * MAX_POINTS_PER_ROW
+#: Points in one import, all images together: every image within its own limits can still add up to
+#: millions. 2 M is a project of 20 000 images of 10 rows of 10 vertices; larger ones import in parts.
+MAX_IMPORT_POINTS = 2_000_000
 MAX_JSON_DEPTH = 32  # the formats nest 5 levels
 _MAX_CVAT_ATTRIBUTE_TEXT = 1024  # a row id, source or score
 _READ_CHUNK = 64 * 1024  # what is unpacked and parsed at a time
@@ -280,15 +283,20 @@ def import_annotations(fmt: str, data: bytes) -> list[ImageAnnotation]:
 
 class _ImageSet:
     """The images read so far. Two files (or <image>s) for one image would leave it to chance which one wins,
-    so the second is refused as soon as it is read."""
+    so the second is refused as soon as it is read; past MAX_IMPORT_POINTS in all, the import is refused."""
 
     def __init__(self) -> None:
         self.images: list[ImageAnnotation] = []
         self._file_of: dict[str, str] = {}
+        self._points = 0
 
     def add(self, name: str, image: ImageAnnotation) -> None:
         if image.filename in self._file_of:
             raise FormatError(name, f"image {image.filename!r} is also annotated in {self._file_of[image.filename]}")
+        self._points += sum(len(row.points) for row in image.rows)
+        if self._points > MAX_IMPORT_POINTS:
+            raise FormatError(name, f"more than {MAX_IMPORT_POINTS} points in one import, the limit for all its "
+                                    f"images together; import the project in parts")
         self._file_of[image.filename] = name
         self.images.append(image)
 

@@ -448,6 +448,19 @@ def test_archive_limits(monkeypatch):
     assert len(import_annotations("rowdetr", zip_of(extra))) == 5
 
 
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_an_import_is_limited_in_points_for_all_its_images_together(fmt, monkeypatch):
+    """Each image within its own limits can still add up to millions of points: the import is refused first."""
+    [row] = make_rows([RowInput(points=[[1, 2], [3, 4], [5, 6]])], W, H)
+    images = [ImageAnnotation(f"{i}.jpg", W, H, [row]) for i in range(4)]
+    exported = export_annotations(fmt, images)[0]
+    monkeypatch.setattr(formats, "MAX_IMPORT_POINTS", 4 * 3)
+    assert len(import_annotations(fmt, exported)) == 4  # at the limit
+    monkeypatch.setattr(formats, "MAX_IMPORT_POINTS", 4 * 3 - 1)
+    with pytest.raises(FormatError, match="more than 11 points in one import"):
+        import_annotations(fmt, exported)
+
+
 def test_unknown_format():
     with pytest.raises(ValueError, match="unknown format 'coco'"):
         export_annotations("coco", [])
