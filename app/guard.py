@@ -89,6 +89,9 @@ def body_limits(settings: Settings) -> list[BodyLimit]:
     ]
 
 
+DEFAULT_LIMIT = BodyLimit("*", re.compile(".*"), DEFAULT_BODY_LIMIT, "a request to this route")
+
+
 class BodyTooLarge(Exception):  # noqa: N818
     """A body streamed past its route's limit."""
 
@@ -150,6 +153,9 @@ class RequestGuard:
             await _refuse(send, 413, f"body: {limit.what} may be at most {_size(limit.limit)}"
                                      + (f", this one is {_size(int(declared))}" if declared.isdigit() else ""))
             return
+        if declared is None and "transfer-encoding" not in headers:  # no body at all: nothing to count
+            await self._secured_app(scope, receive, send)
+            return
         await self._within(limit, scope, receive, send)
 
     async def _websocket(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -197,7 +203,7 @@ class RequestGuard:
         for rule in self.limits:
             if rule.method == method and rule.path.fullmatch(path):
                 return rule
-        return BodyLimit(method, re.compile(re.escape(path)), DEFAULT_BODY_LIMIT, f"a {method} {path} request")
+        return DEFAULT_LIMIT
 
     async def _within(self, limit: BodyLimit, scope: Scope, receive: Receive, send: Send) -> None:
         """Run the app, counting the body as it streams in; past the limit, the app's answer becomes a 413."""
