@@ -1,14 +1,16 @@
 """Who a request comes from: a bearer token (pipelines) or a browser session (the login cookie).
 
 The login cookie holds a random session id, never the token: logging out or revoking a user ends the
-session on the server, and a stolen cookie dies with its session (idle and absolute limits). Both
-credentials are checked against the database on every request (one indexed quick read each), so a
+session on the server, and a stolen cookie dies with its session (idle and absolute limits). A valid
+credential is checked against the database on every request (one indexed quick read), so a
 revocation, made by this process, another server process or the `rowdetr users` command, is refused
-at the very next request.
+at the very next request. Only refusals are remembered, for a few seconds: a client repeating a bad
+token costs the database nothing, and no cache can let a revoked one through.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -52,17 +54,33 @@ def request_credential(headers: Headers) -> Credential | None:
     return None
 
 
+REFUSED_FOR_S = 5.0  # how long a refused credential is answered from memory
+MAX_REFUSED = 10_000  # refusals remembered at most (then forgotten all at once, rather than grow)
+
+
 class Authenticator:
-    """Credentials to users, with the session limits of the server's settings."""
+    """Credentials to users, with the session limits of the server's settings. Thread-safe: each call is
+    one database read, and the memory of refusals is a dict the GIL keeps whole."""
 
     def __init__(self, store: Store, idle_seconds: float):
         self.store = store
         self.idle_seconds = idle_seconds
+        self._refused: dict[str, float] = {}  # credential's hash -> when its refusal is forgotten
 
     def user(self, credential: Credential) -> User | None:
+        key = hashlib.sha256(f"{credential.kind}:{credential.secret}".encode()).hexdigest()
+        now = time.monotonic()
+        if self._refused.get(key, 0.0) > now:
+            return None
         if credential.kind == CredentialKind.bearer:
-            return self.store.user_for_token(credential.secret)
-        return self.store.user_for_session(credential.secret, self.idle_seconds)
+            user = self.store.user_for_token(credential.secret)
+        else:
+            user = self.store.user_for_session(credential.secret, self.idle_seconds)
+        if user is None:
+            if len(self._refused) >= MAX_REFUSED:
+                self._refused.clear()
+            self._refused[key] = now + REFUSED_FOR_S
+        return user
 
 
 class FailedLogins:

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import argparse
 import copy
+import gc
 import logging
 import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from rowdetr import cli as library_cli
 from rowdetr.cli import CliError
@@ -60,8 +63,39 @@ def run_serve(args: argparse.Namespace) -> None:
         raise CliError(str(error)) from None
     # Access lines are logged at info: below that level uvicorn would still format each one's fields.
     access_log = args.log_level.lower() in ("trace", "debug", "info")
-    uvicorn.run(create_server(settings), host=args.host, port=args.port, log_level=args.log_level,
+    uvicorn.run(tune_process(create_server(settings)), host=args.host, port=args.port, log_level=args.log_level,
                 access_log=access_log, log_config=_log_config())
+
+
+#: How long a thread may hold the GIL before another may take it (CPython's default is 5 ms).
+GIL_SWITCH_INTERVAL_S = 0.0005
+
+
+def tune_process(app: ASGIApp) -> ASGIApp:
+    """`app` for a process that is only this server: its start-up objects frozen, a shorter GIL switch.
+
+    Settings of the whole process, so `rowdetr serve` makes them and not the app (tests and other hosts
+    start apps in processes of their own). Torch releases the GIL inside each operator and takes it back
+    between them; with another thread running Python (a job's writes, a request) the model thread would
+    wait up to the switch interval after every operator. Everything made at start (torch, the model, the
+    app) lives as long as the server: frozen, the collector's full passes no longer walk it.
+    """
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+
+    async def tuned(scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "lifespan":
+            await app(scope, receive, send)
+            return
+
+        async def started(message: Message) -> None:
+            if message["type"] == "lifespan.startup.complete":
+                gc.collect()
+                gc.freeze()
+            await send(message)
+
+        await app(scope, receive, started)
+
+    return tuned
 
 
 def _log_config() -> dict:

@@ -1,7 +1,9 @@
 """What routes get injected: the store, the model, the job runner, the user and their role in a project.
 
 Requests are authenticated before FastAPI sees them (app/guard.py: a bearer token or the browser's
-session cookie), and the user is left in the request's state. Roles are ordered: an admin may do what
+session cookie), and the user is left in the request's state. The checks that read the database (a
+user's role in a project) are plain functions, which FastAPI runs in its thread pool, off the event
+loop; the ones that only read memory are async. Roles are ordered: an admin may do what
 a reviewer may, a reviewer what a labeler may. Outside any project a user acts with their own role;
 inside one with their role as its member (admins everywhere as admins), so a labeler sees and edits
 only the projects they belong to.
@@ -99,29 +101,29 @@ def _access(request: Request, project_id: int, needed: Role) -> tuple[User, Role
     return user, _check_rank(user, role, needed, f"project {project_id}")
 
 
-def in_project(needed: Role) -> Callable[..., Awaitable[ProjectAccess]]:
+def in_project(needed: Role) -> Callable[..., ProjectAccess]:
     """A dependency for /api/projects/{pid}/...: 404 for no such project, 403 for a non-member or a lower role."""
 
-    async def check(pid: Id, request: Request) -> ProjectAccess:
+    def check(pid: Id, request: Request) -> ProjectAccess:
         return ProjectAccess(*_access(request, pid, needed), pid)
 
     return check
 
 
-def on_image(needed: Role) -> Callable[..., Awaitable[ImageAccess]]:
+def on_image(needed: Role) -> Callable[..., ImageAccess]:
     """A dependency for /api/images/{iid}/...: the image (one quick read), and the user's role in its project."""
 
-    async def check(iid: Id, request: Request) -> ImageAccess:
+    def check(iid: Id, request: Request) -> ImageAccess:
         image = request.app.state.store.get_image(iid)
         return ImageAccess(*_access(request, image.project_id, needed), image.project_id, image)
 
     return check
 
 
-def on_job(needed: Role) -> Callable[..., Awaitable[JobAccess]]:
+def on_job(needed: Role) -> Callable[..., JobAccess]:
     """A dependency for /api/jobs/{jid}/...: the job, and the user's role in its project."""
 
-    async def check(jid: Id, request: Request) -> JobAccess:
+    def check(jid: Id, request: Request) -> JobAccess:
         job = request.app.state.store.get_job(jid)
         return JobAccess(*_access(request, job.project_id, needed), job.project_id, job)
 

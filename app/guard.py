@@ -7,9 +7,10 @@ security headers every answer leaves with.
    DNS name was rebound to this machine cannot talk to it.
 2. **Credential.** Every route but the public ones (health, login, the UI's static files, and the API
    description unless the server is remote) needs a valid bearer token or session cookie, checked
-   here from the headers alone. A request without one is answered 401 at once and its body is never
-   read (the connection is closed instead), so an anonymous 1.5 GB upload costs the server nothing.
-   The user found is left in the request's state for the routes.
+   here from the headers alone (the database read in the thread pool, off the event loop). A request
+   without one is answered 401 at once and its body is never read (the connection is closed instead),
+   so an anonymous 1.5 GB upload costs the server nothing. The user found is left in the request's
+   state for the routes.
 3. **Origin.** A browser sends the session cookie with requests that other sites' pages make too.
    A state-changing request authenticated by the cookie must come from this server's own origin
    (its `Origin` header, or `Sec-Fetch-Site: same-origin`); otherwise 403. Bearer tokens are never
@@ -28,8 +29,10 @@ import json
 import re
 from dataclasses import dataclass
 
+from fastapi import FastAPI
+from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import Headers
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from starlette.types import Message, Receive, Scope, Send
 
 from .auth import Authenticator, Credential, CredentialKind, FailedLogins, request_credential
 from .config import Settings
@@ -107,11 +110,10 @@ def _script_hashes(html: bytes) -> str:
 
 
 class RequestGuard:
-    """`RequestGuard(app, settings)`: the app behind the checks above. `app.state.auth` is set at start."""
+    """`RequestGuard(app, settings)`: the app behind the checks above (`app.state.auth` is set at its start)."""
 
-    def __init__(self, app: ASGIApp, settings: Settings, state_of: ASGIApp | None = None):
+    def __init__(self, app: FastAPI, settings: Settings):
         self.app = app
-        self.state_of = state_of or app  # the FastAPI app whose state holds the authenticator
         self.settings = settings
         self.limits = body_limits(settings)
         self.hosts = {host.lower() for host in (*LOOPBACK_HOSTS, settings.host, *settings.allowed_hosts)}
@@ -142,7 +144,7 @@ class RequestGuard:
         state = scope.setdefault("state", {})
         state["failed_logins"] = self.failed_logins
         if not self._public(method, path):
-            user = None if credential is None else self._auth().user(credential)
+            user = None if credential is None else await run_in_threadpool(self._auth().user, credential)
             if user is None:
                 await _refuse(send, 401, _unauthenticated(credential), {"www-authenticate": "Bearer"})
                 return
@@ -163,7 +165,7 @@ class RequestGuard:
         websockets to any site with its cookies, and no CORS rule stops a foreign page's socket."""
         headers = Headers(scope=scope)
         credential = request_credential(headers)
-        user = None if credential is None else self._auth().user(credential)
+        user = None if credential is None else await run_in_threadpool(self._auth().user, credential)
         same_origin = headers.get("origin") in (None, f"http://{headers.get('host', '')}",
                                                 f"https://{headers.get('host', '')}")
         if (self._host_name(headers.get("host", "").lower()) not in self.hosts or user is None
@@ -174,7 +176,7 @@ class RequestGuard:
         await self.app(scope, receive, send)
 
     def _auth(self) -> Authenticator:
-        return self.state_of.state.auth
+        return self.app.state.auth
 
     @staticmethod
     def _host_name(host: str) -> str:

@@ -4,7 +4,7 @@ A job's state lives in the database, not in this thread: a batch's rows and the 
 committed together (`Store.apply_prelabels`), so after a crash or restart `start()` picks up every
 queued or running job and continues after the last image it finished, writing no image twice.
 The model never waits for this thread: while it predicts one batch, the next is gathered (its images
-chosen, its files read) and queued behind it, and the batch before is written by a second thread.
+chosen, its files read and decoded) and queued behind it, and the batch before is written by a second thread.
 Without that queueing the model idled between batches and jobs ran at 0.64-0.82x the predictor's batch
 rate; with it, 0.89-0.93x (a real server, four jobs alternating with the bare predictor in each run).
 Cancellation is seen between batches: a cancelled job has no next images, and the batch already
@@ -30,7 +30,7 @@ import numpy as np
 
 from annotations.schemas import Image, Job, JobStatus, PredictResponse, Row, RowSource
 from annotations.store import NotFound, Store
-from rowdetr.inference import Prediction
+from rowdetr.inference import ImageDecodeError, ModelImage, Prediction
 
 from .model_service import ModelService
 
@@ -41,18 +41,32 @@ VANISHED = "pre-label job %d was deleted with its project: treated as cancelled"
 RESTART_PAUSE_S = 1.0  # after a crash the worker waits this long, so that a failing database is not hammered
 
 
+def _round_cents(x: float) -> float:
+    """x to 0.01 px as the editor rounds (`Math.round(x * 100) / 100`: the product, then halves up).
+
+    Python's `round(x, 2)` rounds the exact binary value half to even, so 0.125 or 1.115 came out 0.01 px
+    away from the editor's vertices for the same polyline; this repeats the editor's operations instead.
+    """
+    scaled = x * 100
+    whole = math.floor(scaled)
+    return (whole + (scaled - whole >= 0.5)) / 100
+
+
 def vertices_along(polyline: np.ndarray | list[list[float]], count: int = EDIT_VERTICES) -> list[list[float]]:
     """`count` points evenly spaced by arc length along a polyline (both ends included), rounded to 0.01 px.
 
-    Plain Python, not numpy: a row's polyline has ~25 points, where numpy's per-call cost made this
-    ~50 µs a row, most of what writing a pre-label batch cost; this takes ~10 µs.
+    The browser's `verticesAlong` (static/js/geometry.js) makes the same vertices bit for bit from a
+    prediction, so both do the same float operations in the same order; tests/test_js_fit.py holds them
+    together. Plain Python, not numpy: a row's polyline has ~25 points, where numpy's per-call cost
+    made this ~50 µs a row, most of what writing a pre-label batch cost; this takes ~10 µs.
     """
     points = polyline.tolist() if isinstance(polyline, np.ndarray) else polyline
     if len(points) <= count:
-        return [[round(x, 2), round(y, 2)] for x, y in points]
+        return [[_round_cents(x), _round_cents(y)] for x, y in points]
     arc = [0.0]
     for (x0, y0), (x1, y1) in itertools.pairwise(points):
-        arc.append(arc[-1] + math.hypot(x1 - x0, y1 - y0))
+        dx, dy = x1 - x0, y1 - y0
+        arc.append(arc[-1] + math.sqrt(dx * dx + dy * dy))  # not math.hypot: its last bit can differ
     vertices = []
     segment = 0  # points[segment] -> points[segment + 1] holds the target
     for k in range(count):
@@ -60,9 +74,10 @@ def vertices_along(polyline: np.ndarray | list[list[float]], count: int = EDIT_V
         while segment < len(points) - 2 and arc[segment + 1] < target:
             segment += 1
         span = arc[segment + 1] - arc[segment]
-        t = (target - arc[segment]) / span if span > 0 else 0.0
+        # Clamped: arc[-1] * k / (count - 1) can land an ulp past the end for the last vertex.
+        t = min(max((target - arc[segment]) / span, 0.0), 1.0) if span > 0 else 0.0
         (x0, y0), (x1, y1) = points[segment], points[segment + 1]
-        vertices.append([round(x0 + t * (x1 - x0), 2), round(y0 + t * (y1 - y0), 2)])
+        vertices.append([_round_cents(x0 + t * (x1 - x0)), _round_cents(y0 + t * (y1 - y0))])
     return vertices
 
 
@@ -87,12 +102,15 @@ def model_rows(prediction: PredictResponse | Prediction, threshold: float) -> li
 
 @dataclass
 class Batch:
-    """A batch of a job's images as the model needs it: what the cache already answers, the others' file bytes."""
+    """A batch of a job's images as the model needs it: what the cache already answers, the others decoded.
+
+    Decoded here, on the job's thread, at the model's input size: the model's thread only runs the model.
+    """
 
     images: list[Image]
     cached: dict[int, PredictResponse]
-    encoded: dict[int, bytes] = field(default_factory=dict)  # image id -> file bytes, in the batch's order
-    unreadable: dict[int, OSError] = field(default_factory=dict)  # image id -> why its file could not be read
+    decoded: dict[int, ModelImage] = field(default_factory=dict)  # image id -> model input, in the batch's order
+    unreadable: dict[int, OSError | ImageDecodeError] = field(default_factory=dict)  # image id -> why it is unreadable
 
 
 class PrelabelRunner:
@@ -223,16 +241,16 @@ class PrelabelRunner:
         files = self.store.image_files(missing) if missing else {}
         for image_id in missing:
             try:
-                batch.encoded[image_id] = files[image_id].read_bytes()
-            except OSError as error:
+                batch.decoded[image_id] = self.model.predictor.prepare(files[image_id])
+            except (OSError, ImageDecodeError) as error:
                 batch.unreadable[image_id] = error
         return batch
 
     def _forward(self, batch: Batch | None, threshold: float) -> Future[list[Prediction]] | None:
         """The model's pass over the batch's uncached images, queued on the model's thread; None if there are none."""
-        if batch is None or not batch.encoded:
+        if batch is None or not batch.decoded:
             return None
-        return self.model.predict_raw(list(batch.encoded.values()), threshold, self.batch_size)
+        return self.model.predict_raw(list(batch.decoded.values()), threshold, self.batch_size)
 
     def _predictions(self, batch: Batch, forward: Future[list[Prediction]] | None, threshold: float
                      ) -> list[PredictResponse | Prediction | Exception]:
@@ -245,9 +263,9 @@ class PrelabelRunner:
         fresh: dict[int, Prediction | Exception] = dict(batch.unreadable)
         try:
             if forward is not None:
-                fresh.update(zip(batch.encoded, forward.result(), strict=True))
+                fresh.update(zip(batch.decoded, forward.result(), strict=True))
         except Exception:
-            for image_id, data in batch.encoded.items():  # find the image that broke the batch
+            for image_id, data in batch.decoded.items():  # find the image that broke the batch
                 try:
                     fresh[image_id] = self.model.predict_raw([data], threshold, batch_size=1).result()[0]
                 except Exception as error:

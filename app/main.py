@@ -1,16 +1,14 @@
 """The FastAPI application: `create_app(settings)` wires the store, the model and the job runner.
 
 Start it with `rowdetr serve` (see app/cli.py), which serves `create_server(settings)`: the app behind
-the request guard (app/guard.py: host, credential, origin and size checked before a body is read) and
-the fast path for /api/fit (app/fast_fit.py). Everything long-lived is made in the lifespan and
+the request guard (app/guard.py: host, credential, origin and size checked before a body is read).
+Everything long-lived is made in the lifespan and
 kept on `app.state`, so tests can start as many independent servers as they like.
 """
 
 from __future__ import annotations
 
-import gc
 import logging
-import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -27,7 +25,6 @@ from .auth import Authenticator
 from .bootstrap import ensure_admin, seed_demo_project
 from .config import Settings
 from .errors import install_error_handlers
-from .fast_fit import FastFit
 from .guard import RequestGuard
 from .jobs import PrelabelRunner
 from .model_service import ModelService
@@ -35,7 +32,6 @@ from .routes import fit, images, inspect, jobs, projects, system, transfer, user
 
 log = logging.getLogger("rowdetr.server")
 
-GIL_SWITCH_INTERVAL_S = 0.0005
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
 
@@ -67,17 +63,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # The row fit's compiled kernels load from their cache now (or compile, ~30 s, if it is missing or
         # stale), not during a labeler's first fit or save.
         row_kernels.warm_up()
-        # Everything made so far (torch, the model, the app) lives as long as the server. Freezing it
-        # takes it out of the garbage collector's full passes, which otherwise walk that whole heap
-        # every few thousand allocations: a pre-label batch's writes took 2.8 ms an image before
-        # freezing, 0.9 ms after.
-        gc.collect()
-        gc.freeze()
-        # Torch releases the GIL inside each operator and takes it back between them. While another
-        # thread runs Python (a pre-label batch's writes, a request), the model thread waits up to the
-        # switch interval for the GIL after every operator: 5 ms by default, 0.5 ms here. Pre-labeling
-        # went from 68-74 to 79-80 images/s with nothing else changed.
-        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         runner.start()
         log.info("serving model %s on %s (%s)", model.model_version, store.kind, settings.data_dir)
         try:
@@ -112,7 +97,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 
 def create_server(settings: Settings | None = None) -> RequestGuard:
-    """What `rowdetr serve` runs: the guard, then the fast path for successful fits, then the app."""
+    """What `rowdetr serve` runs: the app behind the request guard."""
     settings = settings or Settings()
-    app = create_app(settings)
-    return RequestGuard(FastFit(app), settings, state_of=app)
+    return RequestGuard(create_app(settings), settings)

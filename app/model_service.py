@@ -44,7 +44,7 @@ import numpy as np
 
 from annotations.schemas import MIN_THRESHOLD, PredictedRow, PredictResponse
 from annotations.store import Store
-from rowdetr.inference import Prediction, Predictor
+from rowdetr.inference import ModelImage, Prediction, Predictor
 
 T = TypeVar("T")
 
@@ -107,9 +107,11 @@ class ModelService:
     def model_version(self) -> str:
         return self.predictor.model_version
 
-    def predict_raw(self, images: list[bytes], threshold: float, batch_size: int = 8) -> Future[list[Prediction]]:
-        """The predictor's own results for encoded images (rows >= threshold), to be computed on the model's
-        thread: the future is returned at once, so a caller can get its next inputs ready meanwhile."""
+    def predict_raw(self, images: list[ModelImage | bytes], threshold: float, batch_size: int = 8
+                    ) -> Future[list[Prediction]]:
+        """The predictor's own results (rows >= threshold), to be computed on the model's thread: the future is
+        returned at once, so a caller can get its next inputs ready meanwhile (`predictor.prepare` decodes
+        them off the model's thread; encoded images are decoded on it)."""
         return self._submit(self.predictor.predict_batch, images, threshold, False, batch_size, priority=BACKGROUND)
 
     def run(self, fn: Callable[..., T], *args: Any) -> T:
@@ -124,10 +126,11 @@ class ModelService:
     async def predict_image(self, image_id: int) -> PredictResponse:
         """The prediction of a stored image: from the cache, else computed (and cached later).
 
-        Awaited on the event loop, the forward pass on the model's thread: no hop through the web
-        server's thread pool, which cost ~1 ms per hop on this machine.
+        Awaited on the event loop: the cache lookup runs in a worker thread and the forward pass on the
+        model's thread, so the loop itself never waits for the database or torch.
         """
-        cached, path = self.store.prediction_or_file(image_id, self.model_version)  # NotFound for a deleted image
+        # NotFound for a deleted image
+        cached, path = await asyncio.to_thread(self.store.prediction_or_file, image_id, self.model_version)
         if cached is not None:
             return cached
         pending = self._pending.get(image_id)

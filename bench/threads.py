@@ -33,11 +33,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # the test suite's live server
 
+from live_server import LiveServer  # noqa: E402
 from loadgen import Connection, run, timed  # noqa: E402
 from timing import StolenTime, percent  # noqa: E402
 
-from app.server_process import LiveServer  # noqa: E402
 from rowdetr.data.synthetic import generate  # noqa: E402
 from rowdetr.inference import encode_image  # noqa: E402
 

@@ -30,9 +30,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 from browser import VERTEX_CENTER_JS, launch_chromium  # noqa: E402
+from live_server import ADMIN_TOKEN, LiveServer  # noqa: E402
 from playwright.sync_api import sync_playwright  # noqa: E402
 
-from app.server_process import ADMIN_TOKEN, LiveServer  # noqa: E402
 from rowdetr.data.synthetic import generate  # noqa: E402
 from rowdetr.inference import encode_image  # noqa: E402
 

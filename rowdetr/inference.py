@@ -7,10 +7,16 @@ the original image: only the sampled polyline is scaled to the original pixels.
 A DETR-style model should not predict a row twice, but a small one sometimes does: rows whose
 curve lies within `duplicate_distance` (PolyOptLoss, normalized units²) of a higher-scoring row
 are dropped. 1e-4 is a mean distance of 1 % of the image, far closer than two crop rows.
+
+Since the model only sees its input size, a large JPEG is decoded at 1/2, 1/4 or 1/8 scale (libjpeg
+scales in the DCT, skipping most of the work) and then resized; its original size comes from the
+frame header, so rows are still returned in the original pixels. `Predictor.prepare` does all of
+that, off the model's thread if the caller wishes; `predict_batch` does it for what it is given.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,10 +35,22 @@ ImageInput = np.ndarray | str | Path | bytes
 DEFAULT_THRESHOLD = 0.5
 DUPLICATE_DISTANCE = 1e-4
 POLYLINE_STEP_PX = 10.0
+JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # C4 DHT, C8 JPG, CC DAC are not frames
+JPEG_STANDALONE_MARKERS = frozenset([0x01, *range(0xD0, 0xD8)])  # TEM and RSTn carry no length
+REDUCED_FLAGS = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
 
 class ImageDecodeError(ValueError):
     """The bytes or file are not an image OpenCV can decode."""
+
+
+@dataclass(frozen=True)
+class ModelImage:
+    """An image as the model takes it: pixels at the model's input size, and the size its rows are drawn in."""
+
+    pixels: np.ndarray  # (input height, input width, 3) RGB uint8
+    width: int  # of the original image as displayed (EXIF orientation applied)
+    height: int
 
 
 @dataclass(frozen=True)
@@ -95,16 +113,99 @@ def encode_image(image_rgb: np.ndarray, extension: str = ".png", quality: int = 
 
 
 def decode_image(image: ImageInput) -> np.ndarray:
-    """Any supported input → RGB uint8 (H, W, 3). Arrays are taken as RGB already."""
+    """Any supported input → RGB uint8 (H, W, 3) at full size. Arrays are taken as RGB already."""
     if isinstance(image, np.ndarray):
-        array = image
+        return _as_rgb(image)
+    return _decode(image, _read(image), cv2.IMREAD_COLOR)
+
+
+def jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's frame header as stored (before EXIF orientation); None if there is none."""
+    if not data.startswith(b"\xff\xd8"):
+        return None
+    pos = 2
+    while pos + 4 <= len(data):
+        if data[pos] != 0xFF:
+            return None
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte before a marker
+            pos += 1
+        elif marker in JPEG_STANDALONE_MARKERS:
+            pos += 2
+        elif marker in JPEG_SOF_MARKERS:
+            if pos + 9 > len(data):
+                return None
+            return int.from_bytes(data[pos + 7:pos + 9], "big"), int.from_bytes(data[pos + 5:pos + 7], "big")
+        elif marker in (0xDA, 0xD9):  # start of scan or end of image: no frame header came first
+            return None
+        else:
+            pos += 2 + int.from_bytes(data[pos + 2:pos + 4], "big")
+    return None
+
+
+def reduction(width: int, height: int, min_side: int) -> int:
+    """The largest JPEG scale denominator (8, 4, 2 or 1) that keeps both sides at least `min_side`.
+
+    Both sides, whatever the model's aspect: EXIF orientation can swap them after decoding.
+    """
+    for denominator in (8, 4, 2):
+        if math.ceil(min(width, height) / denominator) >= min_side:
+            return denominator
+    return 1
+
+
+def decode_reduced(image: str | Path | bytes, min_side: int) -> tuple[np.ndarray, int, int]:
+    """RGB pixels with both sides at least `min_side` (or the full image), and the original displayed (width, height).
+
+    Only JPEG decodes at reduced scale; other formats are decoded in full.
+    """
+    data = _read(image)
+    stored = jpeg_size(data)
+    denominator = reduction(*stored, min_side) if stored else 1
+    if denominator == 1:
+        pixels = _decode(image, data, cv2.IMREAD_COLOR)
+        return pixels, pixels.shape[1], pixels.shape[0]
+    pixels = _decode(image, data, REDUCED_FLAGS[denominator])  # applies EXIF orientation like IMREAD_COLOR
+    width, height = stored
+    reduced = (math.ceil(width / denominator), math.ceil(height / denominator))  # libjpeg rounds sides up
+    shape = (pixels.shape[1], pixels.shape[0])
+    if shape == reduced:
+        return pixels, width, height
+    if shape == reduced[::-1]:  # EXIF rotated it a quarter turn
+        return pixels, height, width
+    # A decoder that scaled otherwise than the header says: the full decode is the truth.
+    pixels = _decode(image, data, cv2.IMREAD_COLOR)
+    return pixels, pixels.shape[1], pixels.shape[0]
+
+
+def prepare_image(image: ImageInput | ModelImage, input_size: tuple[int, int]) -> ModelImage:
+    """Any input as the model takes it at `input_size` (width, height), decoded no larger than it needs."""
+    if isinstance(image, ModelImage):
+        return image
+    width, height = input_size
+    if isinstance(image, np.ndarray):
+        pixels = _as_rgb(image)
+        original_width, original_height = pixels.shape[1], pixels.shape[0]
     else:
-        data = image if isinstance(image, bytes) else Path(image).read_bytes()
-        decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
-        if decoded is None:
-            source = "the bytes" if isinstance(image, bytes) else str(image)
-            raise ImageDecodeError(f"{source} are not a readable image")
-        array = cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)  # IMREAD_COLOR: always 3 channels, BGR
+        pixels, original_width, original_height = decode_reduced(image, max(width, height))
+    if pixels.shape[:2] != (height, width):
+        pixels = cv2.resize(pixels, (width, height), interpolation=cv2.INTER_AREA)
+    return ModelImage(pixels=pixels, width=original_width, height=original_height)
+
+
+def _read(image: str | Path | bytes) -> bytes:
+    return image if isinstance(image, bytes) else Path(image).read_bytes()
+
+
+def _decode(image: str | Path | bytes, data: bytes, flags: int) -> np.ndarray:
+    decoded = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
+    if decoded is None:
+        source = "the bytes" if isinstance(image, bytes) else str(image)
+        raise ImageDecodeError(f"{source} are not a readable image")
+    return cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)  # IMREAD_COLOR and its reduced kin: always 3 channels, BGR
+
+
+def _as_rgb(array: np.ndarray) -> np.ndarray:
     if array.ndim == 2:
         array = np.repeat(array[..., None], 3, axis=2)
     if array.ndim != 3 or array.shape[2] not in (3, 4):
@@ -187,36 +288,37 @@ class Predictor:
     def input_size(self) -> tuple[int, int]:
         return self.config.input_width, self.config.input_height
 
-    def _to_tensor(self, images: list[np.ndarray]) -> torch.Tensor:
-        width, height = self.input_size
-        resized = [
-            img if img.shape[1] == width and img.shape[0] == height
-            else cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
-            for img in images
-        ]
-        batch = torch.from_numpy(np.stack(resized)).permute(0, 3, 1, 2)  # (B, 3, H, W) uint8
+    def prepare(self, image: ImageInput | ModelImage) -> ModelImage:
+        """An image decoded and resized for this model; safe on any thread, so the model's need not do it."""
+        return prepare_image(image, self.input_size)
+
+    def _to_tensor(self, images: list[ModelImage]) -> torch.Tensor:
+        batch = torch.from_numpy(np.stack([img.pixels for img in images])).permute(0, 3, 1, 2)  # (B, 3, H, W) uint8
         return normalize_images(batch.to(self.device))
 
     @torch.inference_mode()
     def predict_batch(
         self,
-        images: list[ImageInput],
+        images: list[ImageInput | ModelImage],
         threshold: float = DEFAULT_THRESHOLD,
         intermediates: bool = False,
         batch_size: int = 8,
     ) -> list[Prediction]:
-        """Predict many images, `batch_size` at a time; one `Prediction` per image, in order."""
+        """Predict many images, `batch_size` at a time; one `Prediction` per image, in order.
+
+        Images already `prepare`d are taken as they are; the others are prepared here.
+        """
         results: list[Prediction] = []
         for start in range(0, len(images), batch_size):
             began = time.perf_counter()
-            decoded = [decode_image(img) for img in images[start : start + batch_size]]
+            decoded = [self.prepare(img) for img in images[start : start + batch_size]]
             output = self.model(self._to_tensor(decoded), return_intermediates=intermediates)
             curves = output.curves.float()
             scores = output.scores.float()
             elapsed = (time.perf_counter() - began) * 1000 / len(decoded)
             curves_np, scores_np = curves.cpu().numpy(), scores.cpu().numpy()
             for b, image in enumerate(decoded):
-                height, width = image.shape[:2]
+                width, height = image.width, image.height
                 queries = select_rows(curves[b], scores[b], threshold)
                 results.append(
                     Prediction(
@@ -230,6 +332,6 @@ class Predictor:
                 )
         return results
 
-    def predict(self, image: ImageInput, threshold: float = DEFAULT_THRESHOLD, intermediates: bool = False
+    def predict(self, image: ImageInput | ModelImage, threshold: float = DEFAULT_THRESHOLD, intermediates: bool = False
                 ) -> Prediction:
         return self.predict_batch([image], threshold, intermediates, batch_size=1)[0]

@@ -15,6 +15,7 @@ missing=()
 command -v pg_ctlcluster >/dev/null || missing+=(postgresql)
 [ -x /usr/bin/chromium ] || missing+=(chromium)
 command -v mkfs.ext4 >/dev/null || missing+=(e2fsprogs)  # the disk-error tests mount a small ext4 image
+command -v node >/dev/null || missing+=(nodejs)  # the editor's JavaScript fit is checked against Python's
 if [ ${#missing[@]} -gt 0 ]; then
   echo "services: installing ${missing[*]} (apt)"
   apt-get update -qq

@@ -6,9 +6,8 @@ import secrets
 import pytest
 import sqlalchemy as sa
 from hypothesis import settings
+from live_server import LiveServer
 from sqlalchemy.pool import NullPool
-
-from app.server_process import LiveServer
 
 # Property tests run 60 examples each by default (fast enough for every commit);
 # `pytest --hypothesis-profile=thorough` runs 800.

@@ -24,10 +24,9 @@ from pathlib import Path
 import httpx
 import pytest
 from browser import launch_chromium, log_in
+from live_server import LiveServer
 from samples import synthetic_png
 from users import new_user
-
-from app.server_process import LiveServer
 
 ROWS = [{"points": [[100.0, 380.0], [120.0, 200.0], [140.0, 10.0]]}]
 
@@ -419,7 +418,9 @@ def test_a_labeler_sees_and_edits_only_the_projects_they_belong_to(server, admin
     other_pid, other_iid = project_with_image(admin, "elsewhere")
     job = admin.post(f"/api/projects/{other_pid}/prelabel", json={})
     assert job.status_code == 202, job.text
-    while admin.get(f"/api/jobs/{job.json()['id']}").json()["status"] in ("queued", "running"):
+    deadline = time.monotonic() + 120
+    while (state := admin.get(f"/api/jobs/{job.json()['id']}").json())["status"] in ("queued", "running"):
+        assert time.monotonic() < deadline, state
         time.sleep(0.1)
     labeler = new_user(admin, projects=[pid])
     with server.client(labeler["token"]) as client:
@@ -549,3 +550,27 @@ def test_the_role_in_the_project_decides_what_a_save_may_do(server, admin):
         refused = client.put(f"/api/images/{other_iid}/annotation", json={
             **verdict, "base_version": admin.get(f"/api/images/{other_iid}").json()["version"]})
         assert refused.status_code == 403 and f"labeler in project {other_pid}" in refused.json()["detail"]
+
+
+def test_a_refused_token_is_answered_from_memory_and_a_good_one_is_always_checked(tmp_path):
+    import sqlalchemy as sa
+
+    from annotations.schemas import Role
+    from annotations.store import Store
+    from app.auth import Authenticator, Credential, CredentialKind
+
+    store = Store(f"sqlite:///{tmp_path / 'auth.db'}", tmp_path / "images")
+    statements: list[str] = []
+    sa.event.listen(store.engine, "before_cursor_execute", lambda *args: statements.append(args[2]))
+    try:
+        auth = Authenticator(store, idle_seconds=3600)
+        guess = Credential(CredentialKind.bearer, "not-a-token")
+        assert [auth.user(guess) for _ in range(10)] == [None] * 10
+        assert sum("FROM users" in s for s in statements) == 1  # ten guesses, one read
+        new = store.add_user("rita", Role.labeler)
+        good = Credential(CredentialKind.bearer, new.token)
+        assert auth.user(good).name == "rita"
+        store.revoke_token("rita")
+        assert auth.user(good) is None  # checked again: no memory of a good answer
+    finally:
+        store.close()

@@ -74,7 +74,9 @@ def test_predictor_accepts_arrays_bytes_and_paths_of_any_size(checkpoint, tmp_pa
             assert row.coeffs.shape == (2, 3)
             assert np.all(row.polyline >= 0) and np.all(row.polyline <= [332, 200])
     np.testing.assert_allclose(results[0].rows[0].coeffs, results[1].rows[0].coeffs, atol=1e-6)
-    assert all(row.score >= 0.0 for row in results[0].rows)
+    scores = [row.score for row in results[0].rows]
+    assert scores == sorted(scores, reverse=True)  # best first, as the editor lists them
+    assert [r.score for r in predictor.predict(image, threshold=0.5).rows] == [s for s in scores if s >= 0.5]
     assert predictor.predict(image, threshold=1.01).rows == []
 
 

@@ -21,10 +21,9 @@ from pathlib import Path
 
 import httpx
 import sqlalchemy as sa
+from live_server import LiveServer
 from samples import synthetic_png
 from sqlalchemy.pool import NullPool
-
-from app.server_process import LiveServer
 
 ROWS = [{"points": [[100.0 + 40 * j, 380.0], [110.0 + 40 * j, 200.0], [120.0 + 40 * j, 10.0]]} for j in range(12)]
 

@@ -20,9 +20,10 @@ import httpx
 import numpy as np
 import pytest
 import torch
+from browser import launch_chromium
+from live_server import free_port
 from rerun.chunk import RrdReader
 
-from app.server_process import free_port
 from rowdetr.cli import main
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import Prediction, Predictor
@@ -43,8 +44,6 @@ from rowdetr.weights import default_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 SCREENSHOTS = os.environ.get("ROWDETR_SCREENSHOT_DIR")  # set to save the README pictures
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
 @pytest.fixture(scope="module")
@@ -234,7 +233,7 @@ def test_viser_gives_each_browser_tab_its_own_state(inspector, frame, tmp_path):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        browser = launch_chromium(playwright)
         try:
             pages = [browser.new_page(viewport={"width": 1280, "height": 720}) for _ in range(2)]
             for page in pages:

@@ -11,16 +11,14 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from browser import log_in
+from browser import launch_chromium, log_in
+from live_server import ADMIN_TOKEN
 from rerun.chunk import RrdReader
 from users import new_user
 
-from app.server_process import ADMIN_TOKEN
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import encode_image
 
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 SCREENSHOTS = os.environ.get("ROWDETR_SCREENSHOT_DIR")  # set to save the README picture
 RRD_ROUTE = "/api/images/{iid}/inspect.rrd"
 
@@ -121,7 +119,7 @@ def test_the_viser_view_runs_through_the_server_in_headless_chromium(server, adm
 
     url = admin.post(f"/api/images/{image[0]}/viser").json()["url"]
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        browser = launch_chromium(playwright)
         try:
             context = browser.new_context(viewport={"width": 1280, "height": 720})
             log_in(context, server.url, ADMIN_TOKEN)
@@ -161,7 +159,7 @@ def test_inspect_page_shows_the_rerun_viewer_in_headless_chromium(server, image)
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        browser = launch_chromium(playwright)
         try:
             context = browser.new_context(viewport={"width": 1400, "height": 860})
             log_in(context, server.url, ADMIN_TOKEN)

@@ -409,10 +409,12 @@ def test_load_backbone_weights_round_trip(tmp_path):
 
 
 def test_parameter_count_full_resnet18():
-    model = build_model("full")
-    n = count_parameters(model)
-    print(f"RowDetr[resnet18] full config: {n / 1e6:.2f} M parameters (paper: 31 M)")
-    assert 15e6 < n < 40e6
+    from rowdetr.model.fusion import fuse_for_inference
+
+    trained = build_model("full")
+    assert round(count_parameters(trained) / 1e6, 2) == 26.47  # RowDetr[resnet18] as it trains
+    # as it predicts (BatchNorm folded, RepVGG branches merged): the figure of README.md's speed table
+    assert round(count_parameters(fuse_for_inference(trained.eval())) / 1e6, 2) == 25.67
 
 
 # ----------------------------------------------------------------------------------------------

@@ -19,10 +19,10 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from live_server import LiveServer
 from samples import synthetic_png
 from users import user_token
 
-from app.server_process import LiveServer
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import encode_image
 
@@ -409,7 +409,9 @@ def test_prelabel_job_survives_a_crash(tmp_path):
             job = client.post(f"/api/projects/{pid}/prelabel", json={}).json()
             busy = client.post(f"/api/projects/{pid}/prelabel", json={})
             assert busy.status_code == 409 and busy.json()["job"]["id"] == job["id"]
+            deadline = time.monotonic() + 120
             while (progress := client.get(f"/api/jobs/{job['id']}").json())["done"] < 5:
+                assert time.monotonic() < deadline, progress
                 time.sleep(0.005)
         live.kill()
         assert 5 <= progress["done"] < progress["total"] == 60, progress

@@ -8,7 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from app.server_process import LiveServer
+from live_server import LiveServer
+
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import encode_image
 

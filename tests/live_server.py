@@ -1,5 +1,4 @@
-"""`rowdetr serve` in a child process on 127.0.0.1: for the end-to-end tests, the benchmarks, and
-pipelines that want a private server.
+"""`rowdetr serve` in a child process on 127.0.0.1, for the end-to-end tests and the benchmarks.
 
 Each `LiveServer` owns a data folder (SQLite + image files, or `--db`) and an admin token;
 `client(token)` gives an httpx client with that bearer token. `kill()` is SIGKILL: what a crash or a

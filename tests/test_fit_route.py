@@ -1,21 +1,15 @@
-"""POST /api/fit through the fast path in front of FastAPI (app/fast_fit.py), on a real server.
-
-A fit that succeeds is answered by the middleware; everything else must reach the FastAPI route with
-its body intact and get the route's own error. These tests hold both halves to the same contract.
-"""
+"""POST /api/fit on a real server: the fit a save would store, and the API's errors for everything else."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 
 import pytest
 from users import user_token
 
 from annotations.rows import fit_points, fit_response
-from annotations.schemas import Role
-from annotations.store import Store
-from app.fast_fit import MAX_FAST_BODY_BYTES, FastFit
+
+FIT_LIMIT = 256 * 1024  # the most a fit's body may weigh
 
 ROW = [[120.0, 380.0], [150.5, 250.25], [200.0, 120.0], [260.0, 10.0]]
 
@@ -41,7 +35,7 @@ def test_the_browser_session_is_enough(server, admin):
     assert answer.status_code == 200 and answer.json() == expected(ROW)
 
 
-def test_a_body_sent_in_chunks_or_too_big_for_the_fast_path_gets_the_same_answer(admin):
+def test_a_body_sent_in_chunks_gets_the_same_answer_and_one_past_the_limit_a_413(admin):
     body = json.dumps({"points": ROW, "width": 640, "height": 384}).encode()
 
     def chunks():
@@ -50,7 +44,7 @@ def test_a_body_sent_in_chunks_or_too_big_for_the_fast_path_gets_the_same_answer
 
     chunked = admin.post("/api/fit", content=chunks(), headers={"content-type": "application/json"})
     assert chunked.status_code == 200 and chunked.json() == expected(ROW)
-    padded = body[:-1] + b" " * (MAX_FAST_BODY_BYTES - len(body)) + b"}"  # at the fast path's limit: the route answers
+    padded = body[:-1] + b" " * (FIT_LIMIT - len(body)) + b"}"  # exactly at the limit
     big = admin.post("/api/fit", content=padded, headers={"content-type": "application/json"})
     assert big.status_code == 200 and big.json() == expected(ROW)
     too_big = admin.post("/api/fit", content=padded + b" ", headers={"content-type": "application/json"})
@@ -81,46 +75,3 @@ def test_errors_are_the_routes_own_and_the_connection_stays_usable(server, admin
     as_text = admin.post("/api/fit", content=json.dumps({"points": ROW, "width": 640, "height": 384}),
                          headers={"content-type": "text/plain"})
     assert as_text.status_code == 422, as_text.text  # FastAPI's rule: a JSON body is sent as JSON
-
-
-def test_a_successful_fit_is_answered_without_the_app_behind_and_an_error_reaches_it(tmp_path):
-    """The point of the fast path: FastAPI's layers only see the requests that fail."""
-    store = Store(f"sqlite:///{tmp_path / 'rowdetr.db'}", tmp_path / "images")
-    user = store.add_user("ana", Role.labeler).user
-    reached: list[bytes] = []
-
-    async def behind(scope, receive, send):  # stands where the FastAPI app would be
-        body = b""
-        while True:
-            message = await receive()
-            body += message.get("body", b"")
-            if not message.get("more_body"):
-                break
-        reached.append(body)
-        await send({"type": "http.response.start", "status": 418, "headers": []})
-        await send({"type": "http.response.body", "body": b""})
-
-    async def post(body: bytes, in_pieces: int = 1) -> tuple[int, bytes]:
-        size = -(-len(body) // in_pieces)
-        messages = [{"type": "http.request", "body": body[i:i + size], "more_body": i + size < len(body)}
-                    for i in range(0, len(body), size)]
-        sent: list[dict] = []
-
-        async def receive():
-            return messages.pop(0) if messages else {"type": "http.disconnect"}
-
-        async def send(message):
-            sent.append(message)
-
-        scope = {"type": "http", "method": "POST", "path": "/api/fit", "query_string": b"",
-                 "headers": [(b"content-type", b"application/json")],
-                 "state": {"user": user}}  # what the request guard in front leaves
-        await FastFit(behind)(scope, receive, send)
-        return sent[0]["status"], sent[1]["body"]
-
-    good = json.dumps({"points": ROW, "width": 640, "height": 384}).encode()
-    status, body = asyncio.run(post(good, in_pieces=3))
-    assert status == 200 and json.loads(body) == expected(ROW) and reached == []
-    bad = json.dumps({"points": ROW[:1], "width": 640, "height": 384}).encode()
-    assert asyncio.run(post(bad, in_pieces=2))[0] == 418 and reached == [bad]  # replayed whole
-    store.close()
