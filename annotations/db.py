@@ -196,7 +196,7 @@ def _to_json(value: object) -> str:
 
 
 #: JSON columns (rows of revisions and predictions) are written and read by pydantic-core's Rust codec:
-#: 5-7x faster than the json module when dumping a revision's rows, which a pre-label job does for
+#: it dumps a revision's rows much faster than the json module, and a pre-label job dumps them for
 #: every image. Floats round-trip exactly either way.
 JSON_CODEC = {"json_serializer": _to_json, "json_deserializer": pydantic_core.from_json}
 

@@ -1,12 +1,10 @@
 """A few database connections kept open for the store's hottest reads, each statement committing on its own.
 
 The reads a server makes most often are one or two indexed statements: the lookup before a predict,
-a progress bar's poll of a job, a pre-label batch's next images. Through an ORM session each paid
-more for the session than for the statement. Measured on this 2-core machine for one job row, hot
-and then with caches cooled by 20 ms pauses: ORM session 1.15 / 2.85 ms; Core on a connection from
-the pool 0.33 / 1.28 ms; Core on a connection kept open 0.12 / 0.62 ms. The pool's checkout and
-reset (a ROLLBACK), the BEGIN every SQLite read starts with, and on PostgreSQL the pre-ping round
-trip are most of a one-row read.
+a progress bar's poll of a job, a pre-label batch's next images. Through an ORM session each would
+pay more for the session than for the statement, and even a pooled connection's checkout and reset
+(a ROLLBACK), the BEGIN every SQLite read starts with, and on PostgreSQL the pre-ping round trip
+are most of a one-row read: a connection kept open skips them all.
 
 These connections run in autocommit mode: a read sees the latest commit and holds no transaction
 (nor, on PostgreSQL, an "idle in transaction" session) open between calls. A read that needs a
@@ -38,7 +36,7 @@ class QuickReads:
         the database dropped the kept one.
 
         Statements are module constants with `bindparam`s: building one per call (operators, coercions,
-        its cache key) cost as much as running it (0.4 of 0.8 ms for the predict lookup).
+        its cache key) would cost about as much as running it.
         """
         for attempt in (1, 2):
             connection = self._take()

@@ -51,7 +51,7 @@ def _check_points(points: Sequence[Sequence[float]], width: int, height: int) ->
         if len(point) != 2:
             raise RowError(f"point {i} must be [x, y], got {list(point)!r}")
         x, y = point
-        # Floats (what JSON and the API's schema give) pass at once; the ABC check is ~10x slower.
+        # Floats (what JSON and the API's schema give) pass at once, before the much slower ABC check.
         if not (type(x) is float and type(y) is float) and not all(
                 isinstance(c, numbers.Real) and not isinstance(c, bool | np.bool_) for c in (x, y)):
             raise RowError(f"point {i} must be two numbers, got {list(point)!r}")
@@ -86,7 +86,7 @@ def fit_response(fit: RowFit) -> FitResponse:
     """What /api/fit returns: the curve, each point's λ, the curve drawn in pixels and how well it fits.
 
     Built unvalidated (`model_construct`): every value is a float numpy just made, and validating the
-    ~200 numbers again was a tenth of a fit.
+    few hundred numbers again would add a noticeable share to the fit itself.
     """
     return FitResponse.model_construct(
         u=fit.coeffs[0].tolist(),

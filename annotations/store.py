@@ -180,7 +180,7 @@ def prelabel_statuses(params: PrelabelRequest) -> tuple[Status, ...]:
 def merge_model_rows(current: list[Row], model_rows: list[Row]) -> list[Row]:
     """Every row a person made, exactly as it is, then the new model rows (the old ones are dropped)."""
     kept = [row for row in current if row.source != RowSource.model]
-    # a copy only where the source must change: model_copy costs ~0.15 ms a row, most of a batch's write
+    # a copy only where the source must change: model_copy is slow enough to dominate a batch's write
     return kept + [row if row.source == RowSource.model else row.model_copy(update={"source": RowSource.model})
                    for row in model_rows]
 
@@ -534,7 +534,7 @@ class Store:
         """One image's metadata and status; NotFound if there is none.
 
         A quick read: every route of one image starts with it (a save needs the image's size to fit its
-        rows), and through a session it took 1.6 ms of a save's ~5 ms in the store, hot.
+        rows), and through a session it would be a large share of a save's time in the store.
         """
         records = self._quick.rows(IMAGE_BY_ID, id=iid)
         if not records:
@@ -694,8 +694,8 @@ class Store:
         review or hold waits for this transaction's row lock, or this one for theirs, and the WHERE is then
         evaluated on the row as they left it; on SQLite writers run one at a time. ReviewLocked or
         HeldByOther when that is why nothing matched, NotFound for an image that is not there.
-        Core statements on the session's connection, not the ORM's unit of work: the flush of one new
-        revision cost more than the fit of its rows (a save took 1.9-2.8 ms in the store that way).
+        Core statements on the session's connection, not the ORM's unit of work: the ORM's flush of one
+        new revision costs more than the fit of its rows.
         """
         connection = s.connection()
         params = {"image_id": iid, "base": base_version, "new_status": status.value, "user": user, "now": now,
@@ -752,7 +752,7 @@ class Store:
         """An image's cached prediction (None if there is none yet) and its file, in one query.
 
         What "predict" needs before it may run the model; NotFound if there is no such image.
-        A quick read, on the event loop before every predict.
+        A quick read, made before every predict.
         """
         records = self._quick.rows(PREDICTION_OR_FILE, id=iid, model_version=model_version)
         if not records:

@@ -138,6 +138,7 @@ def run_users_add(args: argparse.Namespace) -> None:
         if args.name not in existing:
             created = store.add_user(args.name, role)
             print(f"user {created.user.name} ({created.user.role.value}) token: {created.token}")
+            print(f"log in: {login_link(args.url, created.token)}")
         for name in args.project:
             member = store.set_member(projects.get(name) or int(name), args.name, role)
             print(f"user {args.name} is a {member.role.value} of project {name}")
@@ -172,6 +173,12 @@ def run_users_new_token(args: argparse.Namespace) -> None:
     finally:
         store.close()
     print(f"user {created.user.name} ({created.user.role.value}) token: {created.token}")
+    print(f"log in: {login_link(args.url, created.token)}")
+
+
+def login_link(server_url: str, token: str) -> str:
+    """The link that opens the login form with the token filled in (the fragment never reaches a server)."""
+    return f"{server_url.rstrip('/')}/#token={token}"
 
 
 def run_users_list(args: argparse.Namespace) -> None:
@@ -190,6 +197,10 @@ def add_server_commands(commands: argparse._SubParsersAction) -> None:
                             help=f"data folder: SQLite database and image files (default ./{DEFAULT_DATA_DIR})")
         parser.add_argument("--db", help="database URL instead of the data folder's SQLite file, e.g. "
                                          "postgresql+psycopg://user:password@127.0.0.1/rowdetr")
+
+    def url_option(parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("--url", default="http://127.0.0.1:8000",
+                            help="the server's address, for the printed login link (default http://127.0.0.1:8000)")
 
     serve = commands.add_parser("serve", help="run the labeling server (API at /docs)")
     data_options(serve)
@@ -219,6 +230,7 @@ def add_server_commands(commands: argparse._SubParsersAction) -> None:
     add.add_argument("--project", action="append", default=[], metavar="P",
                      help="a project (name or id) the user works in (repeatable)")
     data_options(add)
+    url_option(add)
     add.set_defaults(handler=run_users_add)
     for name, handler, help_text in (
             ("revoke", run_users_revoke, "revoke a user's token and end their sessions at once"),
@@ -226,6 +238,8 @@ def add_server_commands(commands: argparse._SubParsersAction) -> None:
         command = users_commands.add_parser(name, help=help_text)
         command.add_argument("name")
         data_options(command)
+        if name == "new-token":
+            url_option(command)
         command.set_defaults(handler=handler)
     listing = users_commands.add_parser("list", help="every user, their token's state and live sessions")
     data_options(listing)

@@ -25,7 +25,7 @@ def default_torch_threads() -> int:
 
     A torch operator waits for the slowest of its OpenMP threads, so on a machine shared with other work
     a team as large as the machine stalls whenever a neighbour takes one of its cores; a smaller team
-    also leaves the web server's own threads a core (README, "The server": the measurement).
+    also leaves the web server's own threads a core (bench/threads.py compares thread counts beside busy neighbours).
     """
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(1, cores // 2)

@@ -25,8 +25,8 @@ from .jobs import PrelabelRunner
 from .model_service import ModelService
 
 
-# The getters are async on purpose: FastAPI runs a plain `def` dependency in its thread pool, a hop of
-# ~0.3 ms on this machine for what is an attribute read.
+# The getters are async on purpose: FastAPI runs a plain `def` dependency in its thread pool, a hop
+# that costs far more than the attribute read it would wrap.
 async def get_store(request: Request) -> Store:
     return request.app.state.store
 

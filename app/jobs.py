@@ -5,8 +5,8 @@ committed together (`Store.apply_prelabels`), so after a crash or restart `start
 queued or running job and continues after the last image it finished, writing no image twice.
 The model never waits for this thread: while it predicts one batch, the next is gathered (its images
 chosen, its files read and decoded) and queued behind it, and the batch before is written by a second thread.
-Without that queueing the model idled between batches and jobs ran at 0.64-0.82x the predictor's batch
-rate; with it, 0.89-0.93x (a real server, four jobs alternating with the bare predictor in each run).
+Without that queueing the model would idle between batches, and a job would fall well behind the bare
+predictor's batch rate (bench/server.py compares the two).
 Cancellation is seen between batches: a cancelled job has no next images, and the batch already
 queued is predicted but not written (`Store.apply_prelabels` writes nothing for an inactive job).
 
@@ -44,7 +44,7 @@ RESTART_PAUSE_S = 1.0  # after a crash the worker waits this long, so that a fai
 def _round_cents(x: float) -> float:
     """x to 0.01 px as the editor rounds (`Math.round(x * 100) / 100`: the product, then halves up).
 
-    Python's `round(x, 2)` rounds the exact binary value half to even, so 0.125 or 1.115 came out 0.01 px
+    Python's `round(x, 2)` rounds the exact binary value half to even, so 0.125 or 1.115 would land 0.01 px
     away from the editor's vertices for the same polyline; this repeats the editor's operations instead.
     """
     scaled = x * 100
@@ -57,8 +57,8 @@ def vertices_along(polyline: np.ndarray | list[list[float]], count: int = EDIT_V
 
     The browser's `verticesAlong` (static/js/geometry.js) makes the same vertices bit for bit from a
     prediction, so both do the same float operations in the same order; tests/test_js_fit.py holds them
-    together. Plain Python, not numpy: a row's polyline has ~25 points, where numpy's per-call cost
-    made this ~50 µs a row, most of what writing a pre-label batch cost; this takes ~10 µs.
+    together. Plain Python, not numpy: a row's polyline has too few points for numpy's per-call
+    cost to pay off, and this runs for every row a pre-label batch writes.
     """
     points = polyline.tolist() if isinstance(polyline, np.ndarray) else polyline
     if len(points) <= count:
@@ -85,7 +85,7 @@ def model_row(u: list[float], v: list[float], score: float, polyline) -> Row:
     """One predicted row as a stored row: source model, the model's own curve, a few vertices to edit.
 
     Built without validation (`model_construct`): every value is the model's own float, and
-    validating ~10 rows an image was a fifth of a pre-label batch's write time.
+    validating every row of every image again would be a large part of a pre-label batch's write.
     """
     return Row.model_construct(id=uuid.uuid4().hex[:12], label="row", points=vertices_along(polyline), u=list(u),
                                v=list(v), source=RowSource.model, score=round(float(score), 4))

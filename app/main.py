@@ -60,8 +60,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         runner = PrelabelRunner(store, model, batch_size=settings.prelabel_batch)
         app.state.settings, app.state.store, app.state.model, app.state.runner = settings, store, model, runner
         app.state.auth = Authenticator(store, idle_seconds=settings.session_idle_seconds)
-        # The row fit's compiled kernels load from their cache now (or compile, ~30 s, if it is missing or
-        # stale), not during a labeler's first fit or save.
+        # The row fit's compiled kernels load from their cache now (or compile, which takes a while, if it
+        # is missing or stale), not during a labeler's first fit or save.
         row_kernels.warm_up()
         runner.start()
         log.info("serving model %s on %s (%s)", model.model_version, store.kind, settings.data_dir)

@@ -1,4 +1,4 @@
-"""The predictor as the server uses it: one model, one lock, predictions cached per model_version.
+"""The predictor as the server uses it: one model on one thread, predictions cached per model_version.
 
 Predictions are cached with every row scoring at least `MIN_THRESHOLD` (the lowest threshold the API
 accepts), so any threshold a client asks for later is answered from the cache by filtering.
@@ -7,22 +7,17 @@ The model is loaded and run on one dedicated thread, for its whole life; a perso
 before a pre-label job's queued batches. That serializes forward passes (on a CPU two concurrent
 passes are slower than two in a row), and it keeps torch to one OpenMP worker team: each further
 thread that calls torch starts a team of its own while the first one's workers keep spinning, and
-every pass then took twice as long as the bare predictor's (measured: 16 ms in the loading thread,
-33 ms from a second thread).
+every pass then takes far longer than the bare predictor's.
 
-torch's OpenMP workers keep libgomp's default spin count (GOMP_SPINCOUNT 300,000): between two
-operators of a forward pass they spin for the next one instead of sleeping. Lowered to 20,000, they
-fell asleep between operators and each wake-up went through the kernel: a bare forward pass took
-64 ms instead of 46 (medians, four alternating processes on this 2-core VM). Two servers side by side,
-alternating against the bare predictor (four runs): an uncached predict took 0.96-1.08x the bare
-predictor's time with the default and 1.10-1.19x with 20,000; pre-label jobs ran at 0.86-0.91x and
-0.89-0.97x of its batch rate (a sleeping worker leaves the job's writer a core). A person waits for
-the first, so the default stays. Spinning ends with the pass: 0.1 ms of CPU in the 100 ms after a
-predict, at either setting.
+torch's OpenMP workers keep libgomp's default spin count (GOMP_SPINCOUNT): between two operators of
+a forward pass they spin for the next one instead of sleeping. With a lower count they fall asleep
+between operators and every wake-up goes through the kernel, which makes an uncached predict, what a
+person waits for, slower; it would only leave a pre-label job's writer a little more of a core.
+Spinning ends with the pass, so an idle server spends next to nothing on it.
 
 New predictions are cached by that thread too, when it has nothing else to do: written beside a
-forward pass (in the web server's thread pool) a cache write took the GIL and a core from torch,
-and written right after each one it delayed the next back-to-back predict by its ~3 ms. So writes
+forward pass (in the web server's thread pool) a cache write takes the GIL and a core from torch,
+and written right after each one it delays the next back-to-back predict. So writes
 wait until the model has been idle for `CACHE_IDLE_S`, or until `CACHE_BATCH` (256) are pending, and go to
 the database in one transaction. Until then the pending answers are served from memory.
 """
@@ -49,7 +44,7 @@ from rowdetr.inference import ModelImage, Prediction, Predictor
 T = TypeVar("T")
 
 CACHE_IDLE_S = 0.05  # write pending predictions once the model has had nothing to do this long
-CACHE_BATCH = 256  # ... or once this many are pending (flushing 32 at a time cost back-to-back predicts ~3 ms)
+CACHE_BATCH = 256  # ... or once this many are pending (each flush delays back-to-back predicts: few, large ones)
 log = logging.getLogger("rowdetr.model")
 
 
@@ -69,7 +64,7 @@ class Task:
 
 def _to_response(prediction: Prediction) -> PredictResponse:
     """The predictor's rows as the API's answer, built unvalidated: every value is a float the model just
-    made (validating a dozen rows of ~25 points cost ~0.4 ms an uncached predict)."""
+    made, and validating every point of every row again would add to each uncached predict."""
     rows = [PredictedRow.model_construct(u=row.coeffs[0].tolist(), v=row.coeffs[1].tolist(), score=float(row.score),
                                          polyline=np.round(row.polyline, 2).tolist())
             for row in prediction.rows]

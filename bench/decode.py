@@ -3,8 +3,8 @@
     .venv/bin/python bench/decode.py [--runs 15] [--width 4000 --height 3000] [--quality 92]
 
 The image is a synthetic field drawn at the full size (a camera's texture, not an upscaled blur), as
-JPEG. Both ways end with the model's input (the demo checkpoint's size): `full` is what the
-predictor did before (`cv2.IMREAD_COLOR`, then `INTER_AREA`), `reduced` is `Predictor.prepare`. The
+JPEG. Both ways end with the model's input (the demo checkpoint's size): `full` is the plain way
+(`cv2.IMREAD_COLOR`, then `INTER_AREA`), `reduced` is `Predictor.prepare`. The
 two are timed alternately, so a drift in the machine's speed falls on both.
 """
 

@@ -1,14 +1,14 @@
 """A lean HTTP/1.1 load generator for the server benchmark: asyncio, one keep-alive connection per client.
 
-The benchmark measures the server, so the client should cost as little as possible: on a 2-core
-machine the clients share the server's cores. 16 httpx clients in 16 threads spent more CPU than the
-server's /api/fit itself, and a thread that had its answer waited for the GIL (up to the 5 ms switch
-interval) before it could stop its clock. Here every client is a coroutine on one event loop, sends
-pre-encoded requests and reads just the status line, the headers it needs and the body.
+The benchmark measures the server, so the client should cost as little as possible: on a machine of
+few cores the clients share the server's cores. A full HTTP client in a thread per client would
+spend more CPU than the server's /api/fit itself, and a thread that had its answer would wait for
+the GIL (up to the switch interval) before it could stop its clock. Here every client is a coroutine
+on one event loop, sends pre-encoded requests and reads just the status line, the headers it needs
+and the body.
 
-The event loop is uvloop's, as the server's is (`run`): with 16 clients at 20 Hz the clients spent
-0.45 ms of CPU a request on asyncio's own loop and 0.33 ms on uvloop's, and the /api/fit p50 at 16
-clients went 1.22 -> 1.03 ms (five alternating rounds each; the two cores are shared with the server).
+The event loop is uvloop's, as the server's is (`run`): it spends less CPU per request than
+asyncio's own loop, CPU the clients would otherwise take from the server they measure.
 
 Latency is counted from each request's scheduled send time (`paced`), so a server that falls behind
 pays for the queue it built (no coordinated omission).

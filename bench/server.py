@@ -4,10 +4,10 @@
 
 Starts a real `rowdetr serve` (demo model, SQLite, 127.0.0.1) in a child process and drives it with
 N clients on loopback (`bench/loadgen.py`: coroutines on one event loop, one keep-alive connection
-each, so the clients take as little of the two cores as they can). The bare `Predictor` runs in this
-process, alternating with the server's (image by image for single predicts, job by job for
-pre-labeling), so each ratio compares like with like on the same machine at the same moment (this
-VM's speed drifts by 10-20 % from minute to minute):
+each, so the clients take as little of the machine's cores as they can). The bare `Predictor` runs in
+this process, alternating with the server's (image by image for single predicts, job by job for
+pre-labeling), so each ratio compares like with like on the same machine at the same moment (a VM's
+speed can drift from minute to minute):
 
 - uncached predict: server p50 / bare predictor median, one image at a time (target ≤ 1.2×)
 - pre-labeling: pre-label jobs' images/s (the job's own start and end times) / the predictor's
@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -189,7 +190,7 @@ async def uncached_versus_bare(live: LiveServer, predictor: Predictor, rounds: l
     """Image by image, the bare predictor and then the server on the same image (a new id each round).
 
     Pairing each server predict with a bare one a moment before it leaves the VM's drift out of the
-    ratio (alternating rounds of 32 images still gave 1.07x and 1.38x in two runs of one version).
+    ratio, which alternating whole rounds of images does not: the speed drifts within a round too.
     """
     server_ms, bare_ms = [], []
     connection = await Connection(live.port, live.admin_token).open()
@@ -262,7 +263,7 @@ def main() -> None:
         finally:
             live.stop()
 
-    print(f"\nserver: {model_version}, SQLite, 127.0.0.1, {args.threads} torch threads; this 2-core CPU")
+    print(f"\nserver: {model_version}, SQLite, 127.0.0.1, {args.threads} torch threads; {os.cpu_count()} cores")
     print("(stolen: the share of this VM's CPU time its hypervisor gave to other guests meanwhile)")
     print(f"{'request':<26} {'clients':>7} {'n':>5} {'p50 ms':>8} {'p95 ms':>8} {'p99 ms':>8} {'stolen':>8}")
     for r in results:

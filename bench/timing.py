@@ -22,8 +22,8 @@ def median_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
 class StolenTime:
     """The share of the machine's CPU time the hypervisor gave to other guests (Linux's "steal").
 
-    This VM's speed drifts (the bare predictor took 41-250 ms an image on one day), and a benchmark run
-    that misses a target should say whether the machine was the cause: `share()` is steal over all CPU
+    A VM's speed drifts while other guests take its CPU, and a benchmark run that misses a target
+    should say whether the machine was the cause: `share()` is steal over all CPU
     time since the meter was made, from /proc/stat's first line; None where there is no /proc/stat.
     """
 

@@ -249,10 +249,25 @@ def select_rows(
         return []
     distance = pairwise_poly_opt_loss(curves[order].float(), curves[order].float()).cpu().numpy()  # (n, n)
     kept: list[int] = []
-    for i in range(len(order)):  # numpy, not tensor indexing: ~100x cheaper per comparison
+    for i in range(len(order)):  # numpy, not tensor indexing: far cheaper per comparison
         if all(distance[i, j] >= duplicate_distance for j in kept):
             kept.append(i)
     return [int(order[i]) for i in kept]
+
+
+def to_original_frame(curves: np.ndarray, input_size: tuple[int, int], original_size: tuple[int, int]
+                      ) -> np.ndarray:
+    """Curves normalized to the model's input (u = x_in / w) as curves normalized to the original image.
+
+    Pixel centres sit at whole coordinates in both images (as cv2.resize and the data set's labels
+    have it), so x_in maps back to (x_in + 1/2)·W/w − 1/2: a shift of the constant terms, which is a
+    pixel or more on a photo many times the input's size.
+    """
+    (w, h), (width, height) = input_size, original_size
+    shifted = curves.copy()
+    shifted[..., 0, -1] += 0.5 / w - 0.5 / width
+    shifted[..., 1, -1] += 0.5 / h - 0.5 / height
+    return shifted
 
 
 def rows_from_curves(
@@ -325,7 +340,8 @@ class Predictor:
                         width=width,
                         height=height,
                         model_version=self.model_version,
-                        rows=rows_from_curves(curves_np[b], scores_np[b], queries, width, height),
+                        rows=rows_from_curves(to_original_frame(curves_np[b], self.input_size, (width, height)),
+                                              scores_np[b], queries, width, height),
                         elapsed_ms=elapsed,
                         intermediates=_intermediates(output, b) if intermediates else None,
                     )

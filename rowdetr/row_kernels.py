@@ -3,9 +3,8 @@ them along the row, λ, the least-squares fit and the resampled polyline.
 
 `rowdetr.geometry` checks its input's types, gives the errors and wraps the results; these kernels do
 the arithmetic. They are loops over a row's few points rather than numpy array operations because a
-row is small: for 20 points numpy spent its time in its ~80 calls, not in the work. A 20-point fit and
-its polyline took 0.49-0.58 ms through numpy here and ~1.1 ms when the caches are cold (as they are
-for a server request after a pause); compiled, 0.05-0.06 ms and 0.28 ms.
+row is small: for a few dozen points numpy spends its time in the overhead of its many calls, not in
+the work, and more so with cold caches (as they are for a server request after a pause).
 
 The rules are numpy's, so results match the array version to rounding: ties go to the lower index,
 as a stable sort would; the least squares is LAPACK's gelsd with numpy's default cutoff.
@@ -247,8 +246,8 @@ def _refusal(status: int, detail: int, degree: int):
 @_jit
 def fit_row(points_px: np.ndarray, width: float, height: float, margin: float, tolerance: float, degree: int,
             lower_degree: bool):
-    """The whole fit of a row's pixel points (n, 2), in one call (each call from Python costs ~2 µs, ~60 µs
-    with cold caches: a server's fit made four).
+    """The whole fit of a row's pixel points (n, 2), in one call: every call from Python into compiled
+    code has a fixed cost, larger with cold caches, so the fit is one call rather than one per step.
 
     Returns (status, detail, order of the distinct points' first inputs along the row, λ (n,) of each
     given point, coefficients (2, degree + 1), RMS distance in pixels). With `lower_degree`, fewer than

@@ -18,7 +18,7 @@ fi
 .venv/bin/python -m pip install --quiet -e ".[dev]"
 
 .venv/bin/python -c "import torch, numpy, cv2, scipy; print('torch', torch.__version__, '| numpy', numpy.__version__)"
-# Compile the row fit's kernels once (~25 s here) into their on-disk cache, so no test or server pays it.
+# Compile the row fit's kernels once into their on-disk cache, so that no test or server pays for it.
 .venv/bin/python -m rowdetr.row_kernels
 bash scripts/services.sh
 echo "set-up done: activate with 'source .venv/bin/activate'"

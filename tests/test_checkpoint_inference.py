@@ -110,3 +110,15 @@ def test_intermediates_on_request(checkpoint):
     assert inter.attention_locations.shape[:3] == (M, heads, 3)
     assert inter.attention_locations.shape[-1] == 2
     np.testing.assert_allclose(inter.attention_weights.sum(axis=(2, 3)), 1.0, atol=1e-5)
+
+
+def test_rows_map_back_to_the_original_pixel_centres():
+    """Pixel centres sit at whole coordinates in both images: input x maps to (x + 1/2)·W/w − 1/2."""
+    from rowdetr.inference import to_original_frame
+
+    curves = np.zeros((1, 2, 3))
+    curves[0, 0, -1], curves[0, 1, -1] = 10 / 320, 20 / 192  # a point at input pixel (10, 20)
+    back = to_original_frame(curves, (320, 192), (4000, 2400))
+    assert back[0, 0, -1] * 4000 == pytest.approx((10 + 0.5) * 4000 / 320 - 0.5)  # 130.75, not 125
+    assert back[0, 1, -1] * 2400 == pytest.approx((20 + 0.5) * 2400 / 192 - 0.5)
+    assert np.array_equal(to_original_frame(curves, (320, 192), (320, 192)), curves)  # same size: unchanged

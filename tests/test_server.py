@@ -483,6 +483,7 @@ def test_users_add_prints_a_working_token(tmp_path):
     done = subprocess.run(command, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     token = re.search(r"token: (\S+)", done.stdout).group(1)
+    assert f"log in: http://127.0.0.1:8000/#token={token}" in done.stdout  # the link the login form takes
     again = subprocess.run(command, capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "already exists" in again.stderr
     bad = subprocess.run(command[:5] + ["bob", "--role", "boss", "--data", str(data)], capture_output=True, text=True)

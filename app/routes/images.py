@@ -96,15 +96,15 @@ async def predict(iid: Id, model: ModelDep, _: LabelerDep, body: PredictRequest 
     """The model's rows above `threshold`, cached per image and model_version (cached after answering).
 
     The answer is a PredictResponse the server made itself, serialized as it is: FastAPI's check of the
-    response model would validate every row's polyline again (~0.4 ms an image).
+    response model would validate every row's polyline again.
     """
     threshold = (body or PredictRequest()).threshold
     return json_response(above(await model.predict_image(iid), threshold))
 
 
 # An image's annotation is read when a labeler opens the image and written at every save; the store
-# builds it from validated rows, so it is sent as it is (FastAPI's second validation of the answer ran
-# in another thread-pool hop).
+# builds it from validated rows, so it is sent as it is (FastAPI's second validation of the answer would
+# run in another thread-pool hop).
 @router.get("/{iid}/annotation", response_model=Annotation)
 def get_annotation(iid: Id, store: StoreDep, _: LabelerDep) -> Response:
     return json_response(store.get_annotation(iid))

@@ -33,8 +33,9 @@ def list_jobs(pid: Id, store: StoreDep, _: ProjectLabeler) -> list[Job]:
 async def get_job(jid: Id, access: JobLabeler) -> Response:
     """A job's progress: what a progress bar polls, several times a second while a job runs.
 
-    Answered on the event loop (one indexed read, no hop to the thread pool) and serialized once: as a
-    plain route a poll cost the server ~4.5 ms of CPU, taken from the model's cores while it pre-labels.
+    Its access dependency reads the job (one indexed quick read, in the thread pool); the route itself is
+    async and serializes the job once, so a poll adds no second thread-pool hop and no validation of the
+    answer: CPU a poll spends is taken from the model's cores while it pre-labels.
     """
     return json_response(access.job)
 

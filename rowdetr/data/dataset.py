@@ -152,7 +152,8 @@ class RowDataset(Dataset):
         source_h, source_w = image.shape[:2]
         if (source_w, source_h) != (width, height):
             image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
-            rows = [r * [width / source_w, height / source_h] for r in rows]
+            # Pixel centres sit at integers (as in hflip and cv2.resize), so x maps to (x + ½)·s − ½.
+            rows = [(r + 0.5) * [width / source_w, height / source_h] - 0.5 for r in rows]
         if self.augment_config is not None:
             rng = np.random.default_rng((self.seed, self.epoch, index))
             image, rows = augment(image, rows, rng, self.augment_config)

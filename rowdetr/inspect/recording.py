@@ -16,7 +16,7 @@ Entity layout (pixels of the original image, see `rowdetr.inspect.frames` for th
 Every entity carries the query id as class id, and one annotation context at the root gives each
 class its colour and name: a query keeps its colour in every view, and selecting a class in the viewer
 isolates one query. Attention points go in one entity per level, not per query: one entity per query
-made files five times bigger. Time is the `frame` sequence (0 for a single image); the wall-clock
+makes files several times bigger. Time is the `frame` sequence (0 for a single image); the wall-clock
 timeline and recording properties are off, so the same input gives the same file.
 """
 

@@ -134,7 +134,7 @@ def _extract(target: Path) -> None:
 
 
 def viewer_dir(root: Path | None = None) -> Path:
-    """The folder holding this rerun version's web viewer files, extracting them on first use (~5 s)."""
+    """The folder holding this rerun version's web viewer files, extracting them on first use (seconds)."""
     target = (root or cache_root()) / f"rerun-web-viewer-{rerun_version()}"
     if all((target / name).is_file() for name in VIEWER_FILES):
         return target

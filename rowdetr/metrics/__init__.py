@@ -5,8 +5,9 @@
 - `lpd` (pixels and fraction of W) and `lpd_rowdetr` (the reference code's variant);
 - `mpd`: mean poly distance; `crda`: CRBD's crop row detection accuracy.
 
-Only numpy at import time (scipy is imported when a matching is computed), so the server can
-score annotations without loading torch.
+Nothing here imports torch, so `rowdetr eval` scores prediction files without loading the model.
+Importing the metrics loads numpy and `rowdetr.geometry`'s compiled row fit (numba, which loads
+scipy itself); scipy's Hungarian solver is imported when a matching is first computed.
 """
 
 from rowdetr.metrics.crda import crda

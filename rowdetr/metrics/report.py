@@ -57,7 +57,7 @@ def evaluate(images: list[EvalImage], degree: int = 2) -> MetricsReport:
         tusimple=tusimple(images),
         tusimple_rowdetr=tusimple_rowdetr(images),
         lpd=lpd(images),
-        lpd_rowdetr=lpd_rowdetr(images),
+        lpd_rowdetr=lpd_rowdetr(images, degree),
         mpd=mpd(images, degree),
         crda=crda(images),
     )

@@ -1,14 +1,14 @@
 """Every size of the RowDetr network, in one dataclass.
 
 `RowDetrConfig` is what a checkpoint stores (`to_dict()` / `from_dict()`), and what `build_model`
-turns into a network. Three presets:
+turns into a network. Four presets:
 
 - ``"tiny"``: for unit tests (a few milliseconds per forward on a CPU, 160x96 input).
 - ``"demo"``: small enough to train on a CPU at 320x192 (the shipped demo model).
 - ``"full"``: the paper's RowDetr[resnet18] at 640x384.
 - ``"fast"``: the paper's layout with a slimmer encoder and decoder (d_model 96, one RepVGG block per
-  CSP layer at half width), so that on a CPU they add at most ~30 % to the backbone's own latency;
-  the paper's sizes add ~150 % there (see bench/model.py).
+  CSP layer at half width), sized for bench/model.py's target: on a CPU they may add at most 30 % to
+  the backbone's own latency, where the paper's sizes add more than the backbone itself costs.
 
 Conventions used everywhere in `rowdetr.model`:
 
@@ -193,7 +193,7 @@ PRESETS = {"tiny": tiny_config, "demo": demo_config, "full": full_config, "fast"
 
 
 def get_config(name: str, **overrides: Any) -> RowDetrConfig:
-    """A preset by name ("tiny", "demo", "full"), with fields overridden."""
+    """A preset by name ("tiny", "demo", "full", "fast"), with fields overridden."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     return PRESETS[name](**overrides)

@@ -1,8 +1,13 @@
 """The decoder: per layer, self-attention -> PolySampler + deformable cross-attention -> FFN.
 
 Iterative refinement (the reference code never updated its curves between layers): layer i starts
-from curve c_i (detached), predicts a coefficient delta and outputs c_i + delta_i; layer i+1 starts
-from that output, detached (RT-DETR / DINO style: each layer's loss trains only that layer's delta).
+from curve c_i, predicts a coefficient delta and outputs c_i + delta_i, which layer i+1 starts from.
+Every c_i is detached, in the supervised output as well as in the layer's input (Deformable DETR's
+iterative refinement, "look forward once" in DINO's terms): layer i's curve head is trained by layer
+i's loss alone, learning to correct the curve it is handed, and a later layer's loss reaches earlier
+layers only through the content queries, never through the curves they passed on. RT-DETR (v1 and
+v2) differs here: in training it supervises layer i >= 1 with delta_i plus the previous layer's
+undetached curve ("look forward twice"), so that loss trains the earlier curve heads too.
 Layer 0 starts from the encoder's (detached) top-M proposals. Each layer has its own PolySampler,
 curve head (delta, last layer zero-initialized) and logit head; the query position embedding, an
 MLP over the flattened (2*(k+1)) input coefficients, is shared by all layers.

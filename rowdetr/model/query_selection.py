@@ -95,7 +95,7 @@ class QuerySelection(nn.Module):
         proposal_logits = logits.gather(1, top)  # (B, M)
         features = out.gather(1, top[:, :, None].expand(B, M, d))  # (B, M, d)
         # The polynomial head runs on the M selected tokens only: the other N - M proposals are never
-        # used (a third of the encoder-side cost at 640x384 on a CPU).
+        # used, and running the head on all N would be a large part of the encoder side's cost on a CPU.
         prior = prior_curves(token_centers(shapes, memory.device, memory.dtype),
                              self.prior_half_length, self.degree)  # (N, 2, k+1)
         proposal_curves = prior[top] + self.poly_head(features).view(B, M, 2, k1)  # (B, M, 2, k+1)

@@ -144,7 +144,7 @@ class RowDetr(nn.Module):
 
 
 def build_model(config: RowDetrConfig | str = "full") -> RowDetr:
-    """A RowDetr from a config, or from a preset name ("tiny", "demo", "full")."""
+    """A RowDetr from a config, or from a preset name ("tiny", "demo", "full", "fast")."""
     if isinstance(config, str):
         config = get_config(config)
     return RowDetr(config)

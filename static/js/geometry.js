@@ -1,7 +1,8 @@
 /**
  * Row geometry in the browser: a port of the server's fit (`annotations/rows.fit_points` on top of
  * `rowdetr/geometry.fit_row`), so the curve drawn while a vertex is dragged is the curve the server
- * stores on save, without a round trip per frame. tests/test_ui.py checks it against POST /api/fit.
+ * stores on save, without a round trip per frame. tests/test_js_fit.py checks it against the Python
+ * fit in Node, and tests/test_ui.py against POST /api/fit in a browser.
  *
  * A row is the points a person clicked, in image pixels [x, y]. Its curve is u = U(λ), v = V(λ) in
  * normalized coordinates (u = x / W, v = y / H), λ the normalized chord length along the ordered
@@ -40,7 +41,7 @@ export function fitPoints(points, width, height, degree = DEGREE) {
     }
   });
   const normalized = points.map(([x, y]) => [x / width, y / height]);
-  // Distinct points in the order they first appear (the server's np.unique + argsort dance).
+  // Distinct points in the order they first appear (as the server's row_kernels.distinct_points).
   const keyIndex = new Map();
   const distinct = [];
   const inputToPoint = normalized.map((p) => {

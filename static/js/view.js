@@ -5,9 +5,9 @@
  * and a row's elements are touched only when its (immutable) value, its selection or its visibility
  * changed. Dragging a vertex of one row among 60 x 40 therefore costs one path and one circle per
  * frame. Zoom and pan change one transform. Handles and labels keep their screen size through the
- * CSS variable --zoom (see app.css); setting it restyles every handle (~20 ms for 2400 of them), so
- * during a wheel zoom it follows only once the zoom rests for ZOOM_SETTLE_MS (meanwhile the handles
- * scale with the image).
+ * CSS variable --zoom (see app.css); setting it restyles every handle, which takes longer than a
+ * frame with thousands of them, so during a wheel zoom it follows only once the zoom rests for
+ * ZOOM_SETTLE_MS (meanwhile the handles scale with the image).
  *
  * Every row is a <g data-row-id data-source>, every vertex handle a <circle data-vertex-index>.
  */

@@ -43,7 +43,7 @@ def row_chunks(r0: int, r1: int, width: int) -> list[slice]:
 
     Per-pixel work done on whole images makes many megabyte-sized temporaries, and the allocator
     hands each one fresh pages from the kernel (page faults cost as much as the arithmetic). Under
-    that size, temporaries are recycled from the heap and stay in cache: about twice as fast.
+    that size, temporaries are recycled from the heap and stay in cache.
     """
     step = max(1, _CHUNK_BYTES // (4 * max(1, width)))
     return [slice(a, min(a + step, r1)) for a in range(r0, r1, step)]
