@@ -413,7 +413,7 @@ def test_parameter_count_full_resnet18():
 
     trained = build_model("full")
     assert round(count_parameters(trained) / 1e6, 2) == 26.47  # RowDetr[resnet18] as it trains
-    # as it predicts (BatchNorm folded, RepVGG branches merged): the figure of README.md's speed table
+    # as it predicts (BatchNorm folded, RepVGG branches merged): the figure of docs/benchmarks.md's model table
     assert round(count_parameters(fuse_for_inference(trained.eval())) / 1e6, 2) == 25.67
 
 
