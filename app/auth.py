@@ -59,8 +59,9 @@ MAX_REFUSED = 10_000  # refusals remembered at most (then forgotten all at once,
 
 
 class Authenticator:
-    """Credentials to users, with the session limits of the server's settings. Thread-safe: each call is
-    one database read, and the memory of refusals is a dict the GIL keeps whole."""
+    """Credentials to users, with the session limits of the server's settings. Each call is one indexed
+    quick read (annotations.quick_reads), and a session's may renew it (a write); the memory of refusals
+    is a dict the GIL keeps whole, so any thread may call it."""
 
     def __init__(self, store: Store, idle_seconds: float):
         self.store = store

@@ -7,7 +7,7 @@ security headers every answer leaves with.
    DNS name was rebound to this machine cannot talk to it.
 2. **Credential.** Every route but the public ones (health, login, the UI's static files, and the API
    description unless the server is remote) needs a valid bearer token or session cookie, checked
-   here from the headers alone (the database read in the thread pool, off the event loop). A request
+   here from the headers alone (a token on the event loop, a session in the thread pool). A request
    without one is answered 401 at once and its body is never read (the connection is closed instead),
    so an anonymous 1.5 GB upload costs the server nothing. The user found is left in the request's
    state for the routes.
@@ -33,6 +33,8 @@ from fastapi import FastAPI
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import Headers
 from starlette.types import Message, Receive, Scope, Send
+
+from annotations.schemas import User
 
 from .auth import Authenticator, Credential, CredentialKind, FailedLogins, request_credential
 from .config import Settings
@@ -144,7 +146,7 @@ class RequestGuard:
         state = scope.setdefault("state", {})
         state["failed_logins"] = self.failed_logins
         if not self._public(method, path):
-            user = None if credential is None else await run_in_threadpool(self._auth().user, credential)
+            user = None if credential is None else await self._user(credential)
             if user is None:
                 await _refuse(send, 401, _unauthenticated(credential), {"www-authenticate": "Bearer"})
                 return
@@ -165,7 +167,7 @@ class RequestGuard:
         websockets to any site with its cookies, and no CORS rule stops a foreign page's socket."""
         headers = Headers(scope=scope)
         credential = request_credential(headers)
-        user = None if credential is None else await run_in_threadpool(self._auth().user, credential)
+        user = None if credential is None else await self._user(credential)
         same_origin = headers.get("origin") in (None, f"http://{headers.get('host', '')}",
                                                 f"https://{headers.get('host', '')}")
         if (self._host_name(headers.get("host", "").lower()) not in self.hosts or user is None
@@ -174,6 +176,14 @@ class RequestGuard:
             return
         scope.setdefault("state", {})["user"] = user
         await self.app(scope, receive, send)
+
+    async def _user(self, credential: Credential) -> User | None:
+        """A token's user is one indexed read, made on the loop: the thread pool's hop alone took /api/fit
+        past its p99 target in bench/server.py. A session may be renewed (a write, which can wait for
+        SQLite's lock), so it is looked up in the thread pool."""
+        if credential.kind == CredentialKind.bearer:
+            return self._auth().user(credential)
+        return await run_in_threadpool(self._auth().user, credential)
 
     def _auth(self) -> Authenticator:
         return self.app.state.auth
