@@ -3,18 +3,23 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import gc
 import logging
 import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from rowdetr import cli as library_cli
 from rowdetr.cli import CliError
+
+if TYPE_CHECKING:
+    from annotations.store import Store
 
 from .config import DEFAULT_DATA_DIR, Settings, WeakSecret, default_torch_threads
 
@@ -108,25 +113,31 @@ def _log_config() -> dict:
     return config
 
 
-def _open_store(args: argparse.Namespace):
-    from annotations.store import Store
+@contextlib.contextmanager
+def opened_store(args: argparse.Namespace) -> Iterator[Store]:
+    """The store of --data / --db, closed afterwards; the store's own refusals become one-line CLI errors."""
+    from annotations.store import Store, StoreError
 
     settings = Settings(data_dir=Path(args.data), db_url=args.db)
     settings.data_dir.mkdir(parents=True, exist_ok=True)
-    return Store(settings.database_url, settings.image_dir)
+    store = Store(settings.database_url, settings.image_dir)
+    try:
+        yield store
+    except StoreError as error:  # NotFound, Duplicate: "user 'ana' does not exist"
+        raise CliError(str(error)) from error
+    finally:
+        store.close()
 
 
 def run_users_add(args: argparse.Namespace) -> None:
     """Add a user (printing their token once), or give an existing user more projects."""
     from annotations.schemas import Role
-    from annotations.store import Duplicate, NotFound
 
     try:
         role = Role(args.role)
     except ValueError:
         raise CliError(f"--role {args.role}: choose one of {', '.join(r.value for r in Role)}") from None
-    store = _open_store(args)
-    try:
+    with opened_store(args) as store:
         projects = {p.name: p.id for p in store.list_projects()}
         for name in args.project:
             if name not in projects and not (name.isdigit() and int(name) in projects.values()):
@@ -142,36 +153,18 @@ def run_users_add(args: argparse.Namespace) -> None:
         for name in args.project:
             member = store.set_member(projects.get(name) or int(name), args.name, role)
             print(f"user {args.name} is a {member.role.value} of project {name}")
-    except (Duplicate, NotFound) as error:
-        raise CliError(str(error)) from error
-    finally:
-        store.close()
 
 
 def run_users_revoke(args: argparse.Namespace) -> None:
     """Revoke a user's token and end their sessions: every server refuses them from the next request."""
-    from annotations.store import NotFound
-
-    store = _open_store(args)
-    try:
+    with opened_store(args) as store:
         user = store.revoke_token(args.name)
-    except NotFound as error:
-        raise CliError(str(error)) from error
-    finally:
-        store.close()
     print(f"user {user.name}: token revoked and sessions ended (`rowdetr users new-token {user.name}` gives a new one)")
 
 
 def run_users_new_token(args: argparse.Namespace) -> None:
-    from annotations.store import NotFound
-
-    store = _open_store(args)
-    try:
+    with opened_store(args) as store:
         created = store.new_token(args.name)
-    except NotFound as error:
-        raise CliError(str(error)) from error
-    finally:
-        store.close()
     print(f"user {created.user.name} ({created.user.role.value}) token: {created.token}")
     print(f"log in: {login_link(args.url, created.token)}")
 
@@ -182,13 +175,10 @@ def login_link(server_url: str, token: str) -> str:
 
 
 def run_users_list(args: argparse.Namespace) -> None:
-    store = _open_store(args)
-    try:
+    with opened_store(args) as store:
         for user in store.list_users():
             state = f"revoked {user.token_revoked_at:%Y-%m-%d %H:%M}" if user.token_revoked_at else "token active"
             print(f"{user.name}\t{user.role.value}\t{state}\t{store.count_sessions(user.id)} sessions")
-    finally:
-        store.close()
 
 
 def add_server_commands(commands: argparse._SubParsersAction) -> None:

@@ -17,6 +17,7 @@ from sqlalchemy.exc import DBAPIError
 
 from annotations.formats import FormatError
 from annotations.images import ImageRejected
+from annotations.provenance import ProvenanceError
 from annotations.rows import RowError
 from annotations.store import Duplicate, HeldByOther, JobBusy, NotFound, ReviewLocked, VersionConflict
 
@@ -52,6 +53,7 @@ PLAIN_ERRORS: dict[type[Exception], tuple[int, str]] = {
     ReviewLocked: (403, ""),  # "status: image 5 is reviewed; only a reviewer or an admin may change it (...)"
     ImageRejected: (422, ""),  # its message already names the field: "files[1] (x.png): truncated PNG"
     RowError: (422, ""),  # "rows[3]: needs at least 2 distinct points, got 1"
+    ProvenanceError: (422, ""),  # "rows[2].source: the server made no such prediction for this image; ..."
     FormatError: (422, "file: "),
 }
 

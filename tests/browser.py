@@ -7,6 +7,9 @@ same, so a test that asks for its `page` fixture gets this browser too.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import pytest
 
 CHROMIUM = "/usr/bin/chromium"
@@ -66,3 +69,18 @@ def log_in(context, server_url: str, token: str) -> None:
     """Log a browser context in the way the login form does (POST /api/login): it gets a session cookie."""
     response = context.request.post(f"{server_url}/api/login", data={"token": token})
     assert response.status == 200, response.text()
+
+
+@contextlib.contextmanager
+def logged_in_page(server_url: str, token: str, viewport: dict[str, int] | None = None) -> Iterator:
+    """A page of a fresh headless Chromium, logged in to the server with `token`; the browser closes after."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        browser = launch_chromium(playwright)
+        try:
+            context = browser.new_context(viewport=viewport) if viewport else browser.new_context()
+            log_in(context, server_url, token)
+            yield context.new_page()
+        finally:
+            browser.close()

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from browser import launch_chromium, log_in
+from browser import launch_chromium, logged_in_page
 from live_server import LiveServer
 from samples import synthetic_png
 from users import new_user
@@ -307,7 +307,7 @@ class _AttackerPage(BaseHTTPRequestHandler):
 
 
 def test_a_page_on_another_port_cannot_use_a_logged_in_browser(server, admin, field):
-    from playwright.sync_api import expect, sync_playwright
+    from playwright.sync_api import expect
 
     pid, iid = field
     before = project_state(admin, pid, iid)
@@ -319,17 +319,12 @@ def test_a_page_on_another_port_cannot_use_a_logged_in_browser(server, admin, fi
     threading.Thread(target=attacker.serve_forever, daemon=True).start()
     violations: list[str] = []
     try:
-        with sync_playwright() as playwright:
-            browser = launch_chromium(playwright)
-            context = browser.new_context()
-            log_in(context, server.url, server.admin_token)
-            page = context.new_page()
+        with logged_in_page(server.url, server.admin_token) as page:
             page.on("console", lambda m: violations.append(m.text) if "Content Security Policy" in m.text else None)
             page.goto(server.url)  # the real UI, under its policy: no violation while it starts
             page.wait_for_selector(".header .user")
             page.goto(f"http://127.0.0.1:{attacker.server_port}/")
             expect(page).to_have_title("done", timeout=30_000)
-            browser.close()
     finally:
         attacker.shutdown()
     assert project_state(admin, pid, iid) == before

@@ -11,7 +11,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from browser import launch_chromium, log_in
+from browser import logged_in_page
 from live_server import ADMIN_TOKEN
 from rerun.chunk import RrdReader
 from users import new_user
@@ -115,25 +115,16 @@ def test_the_viser_view_is_each_users_own_and_needs_their_login(server, admin, i
 
 
 def test_the_viser_view_runs_through_the_server_in_headless_chromium(server, admin, image):
-    from playwright.sync_api import sync_playwright
-
     url = admin.post(f"/api/images/{image[0]}/viser").json()["url"]
-    with sync_playwright() as playwright:
-        browser = launch_chromium(playwright)
-        try:
-            context = browser.new_context(viewport={"width": 1280, "height": 720})
-            log_in(context, server.url, ADMIN_TOKEN)
-            page = context.new_page()
-            console: list[str] = []
-            page.on("console", lambda message: console.append(message.text))
-            page.goto(url)
-            page.get_by_text("RowDetr inspector").first.wait_for(timeout=45_000)  # viser's GUI, over its socket
-            deadline = time.monotonic() + 20
-            while not any(text.startswith("Connected!") for text in console) and time.monotonic() < deadline:
-                page.wait_for_timeout(200)
-            assert any(text.startswith("Connected!") for text in console), console
-        finally:
-            browser.close()
+    with logged_in_page(server.url, ADMIN_TOKEN, {"width": 1280, "height": 720}) as page:
+        console: list[str] = []
+        page.on("console", lambda message: console.append(message.text))
+        page.goto(url)
+        page.get_by_text("RowDetr inspector").first.wait_for(timeout=45_000)  # viser's GUI, over its socket
+        deadline = time.monotonic() + 20
+        while not any(text.startswith("Connected!") for text in console) and time.monotonic() < deadline:
+            page.wait_for_timeout(200)
+        assert any(text.startswith("Connected!") for text in console), console
 
 
 def test_the_viser_socket_needs_the_users_login_and_their_origin(server, admin, image):
@@ -156,33 +147,24 @@ def test_the_viser_socket_needs_the_users_login_and_their_origin(server, admin, 
 
 
 def test_inspect_page_shows_the_rerun_viewer_in_headless_chromium(server, image):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as playwright:
-        browser = launch_chromium(playwright)
-        try:
-            context = browser.new_context(viewport={"width": 1400, "height": 860})
-            log_in(context, server.url, ADMIN_TOKEN)
-            page = context.new_page()
-            # The viewer is WebAssembly drawing through software GL: on this 2-core VM it can hold the
-            # renderer so long that a plain protocol call (a bounding box) waited past the 30 s default.
-            page.set_default_timeout(90_000)
-            recordings = []
-            page.on("response", lambda r: recordings.append(r.status) if "/inspect.rrd" in r.url else None)
-            page.goto(f"{server.url}/static/inspect.html?image={image[0]}&threshold=0.5")
-            viewer = page.frame_locator("#viewer")
-            viewer.locator("#the_canvas_id.visible").wait_for(timeout=45_000)
-            src = page.locator("#viewer").get_attribute("src")
-            assert "renderer=webgl" in src and "inspect.rrd" in src
-            deadline = time.monotonic() + 20
-            while not recordings and time.monotonic() < deadline:
-                page.wait_for_timeout(200)
-            assert recordings == [200]  # the viewer fetched the recording with the login cookie
-            box = viewer.locator("#the_canvas_id").bounding_box()
-            assert box is not None and box["width"] > 800 and box["height"] > 500
-            assert page.locator("#message").text_content() == ""
-            if SCREENSHOTS:
-                page.wait_for_timeout(4000)
-                page.screenshot(path=str(Path(SCREENSHOTS) / "inspect_rerun.png"))
-        finally:
-            browser.close()
+    with logged_in_page(server.url, ADMIN_TOKEN, {"width": 1400, "height": 860}) as page:
+        # The viewer is WebAssembly drawing through software GL: on this 2-core VM it can hold the
+        # renderer so long that a plain protocol call (a bounding box) waited past the 30 s default.
+        page.set_default_timeout(90_000)
+        recordings = []
+        page.on("response", lambda r: recordings.append(r.status) if "/inspect.rrd" in r.url else None)
+        page.goto(f"{server.url}/static/inspect.html?image={image[0]}&threshold=0.5")
+        viewer = page.frame_locator("#viewer")
+        viewer.locator("#the_canvas_id.visible").wait_for(timeout=45_000)
+        src = page.locator("#viewer").get_attribute("src")
+        assert "renderer=webgl" in src and "inspect.rrd" in src
+        deadline = time.monotonic() + 20
+        while not recordings and time.monotonic() < deadline:
+            page.wait_for_timeout(200)
+        assert recordings == [200]  # the viewer fetched the recording with the login cookie
+        box = viewer.locator("#the_canvas_id").bounding_box()
+        assert box is not None and box["width"] > 800 and box["height"] > 500
+        assert page.locator("#message").text_content() == ""
+        if SCREENSHOTS:
+            page.wait_for_timeout(4000)
+            page.screenshot(path=str(Path(SCREENSHOTS) / "inspect_rerun.png"))

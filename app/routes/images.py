@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from fastapi.responses import FileResponse
 
+from annotations.provenance import check_provenance
 from annotations.rows import make_rows
 from annotations.schemas import (
     SETTABLE_STATUSES,
@@ -47,8 +47,8 @@ def check_may_set(access: ImageAccess, new_status: Status) -> None:
 
 
 @router.get("/{iid}", response_model=Image)
-def get_image(iid: Id, store: StoreDep, _: LabelerDep) -> Image:
-    return store.get_image(iid)
+def get_image(iid: Id, access: ImageLabeler) -> Image:
+    return access.image
 
 
 def file_response(store: Store, iid: int, headers: dict[str, str]) -> FileResponse:
@@ -58,19 +58,19 @@ def file_response(store: Store, iid: int, headers: dict[str, str]) -> FileRespon
 
 
 @router.get("/{iid}/file/{sha256}")
-def image_file_by_content(iid: Id, sha256: str, store: StoreDep, _: LabelerDep) -> FileResponse:
+def image_file_by_content(iid: Id, sha256: str, store: StoreDep, access: ImageLabeler) -> FileResponse:
     """The image's bytes at a URL named by their SHA-256, cached for good: other bytes are another URL,
     so a browser can never show one image's pixels for another's. 404 unless they are this image's."""
-    if store.get_image(iid).sha256 != sha256:
+    if access.image.sha256 != sha256:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"sha256: image {iid} has no file {sha256[:64]!r}")
     return file_response(store, iid, {"Cache-Control": "private, max-age=31536000, immutable"})
 
 
 @router.get("/{iid}/file")
-def image_file(iid: Id, request: Request, store: StoreDep, _: LabelerDep) -> Response:
+def image_file(iid: Id, request: Request, store: StoreDep, access: ImageLabeler) -> Response:
     """The image's bytes at a URL named by its id: revalidated at every use (its ETag is the SHA-256), since
     what an id names is the server's to say; the UI uses the long-cached URL of `image_file_by_content`."""
-    etag = f'"{store.get_image(iid).sha256}"'
+    etag = f'"{access.image.sha256}"'
     headers = {"Cache-Control": "no-cache", "ETag": etag}
     seen = {tag.strip().removeprefix("W/") for tag in request.headers.get("if-none-match", "").split(",")}
     if etag in seen or "*" in seen:
@@ -85,14 +85,13 @@ def hold(iid: Id, store: StoreDep, settings: SettingsDep, user: LabelerDep) -> I
 
 
 @router.post("/{iid}/release", status_code=204)
-def release(iid: Id, store: StoreDep, user: LabelerDep) -> None:
+def release(iid: Id, store: StoreDep, access: ImageLabeler) -> None:
     """Give back an image taken with "next" without submitting it."""
-    store.get_image(iid)
-    store.release_hold(iid, user.name)
+    store.release_hold(iid, access.user.name)
 
 
 @router.post("/{iid}/predict", response_model=PredictResponse)
-async def predict(iid: Id, model: ModelDep, _: LabelerDep, body: PredictRequest | None = None) -> Response:
+async def predict(iid: Id, model: ModelDep, body: PredictRequest | None = None) -> Response:
     """The model's rows above `threshold`, cached per image and model_version (cached after answering).
 
     The answer is a PredictResponse the server made itself, serialized as it is: FastAPI's check of the
@@ -106,59 +105,8 @@ async def predict(iid: Id, model: ModelDep, _: LabelerDep, body: PredictRequest 
 # builds it from validated rows, so it is sent as it is (FastAPI's second validation of the answer would
 # run in another thread-pool hop).
 @router.get("/{iid}/annotation", response_model=Annotation)
-def get_annotation(iid: Id, store: StoreDep, _: LabelerDep) -> Response:
+def get_annotation(iid: Id, store: StoreDep) -> Response:
     return json_response(store.get_annotation(iid))
-
-
-#: How far a model row's point may lie from the polyline the server predicted: the editor and the jobs place
-#: their vertices on it, rounded to 0.01 px; a dragged vertex moves further and makes the row "edited".
-PROVENANCE_PX = 1.5
-SCORE_TOLERANCE = 1e-6
-
-
-def _near(points: list[list[float]], polyline: list[list[float]]) -> bool:
-    """Whether every point lies within PROVENANCE_PX of the polyline (of its segments, or of its one point)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 1, 2)
-    line = np.asarray(polyline, dtype=np.float64).reshape(-1, 2)
-    if len(line) == 0:
-        return False
-    a, ab = line[:-1], np.diff(line, axis=0)
-    if len(line) == 1:
-        a, ab = line, np.zeros((1, 2))
-    length2 = (ab**2).sum(axis=1)
-    t = np.clip(((p - a) * ab).sum(axis=2) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    gaps = np.linalg.norm(p - (a + t[..., None] * ab), axis=2)  # (point, segment)
-    return bool((gaps.min(axis=1) <= PROVENANCE_PX).all())
-
-
-def _same_score(a: float | None, b: float | None) -> bool:
-    return a is None and b is None or a is not None and b is not None and abs(a - b) <= SCORE_TOLERANCE
-
-
-def check_provenance(rows: list[Row], predictions: list[PredictResponse], base: list[Row]) -> None:
-    """Refuse model rows the server did not predict, and edited rows with a score it never gave (422).
-
-    A model row must be a predicted row of this image (its score, its points on that row's polyline), or
-    the base revision's model row of the same id (as a pre-label job or an import stored it). So a score
-    on a row always is the model's, and "model" always means that nobody changed it.
-    """
-    predicted = [(row.score, row.polyline) for prediction in predictions for row in prediction.rows]
-    stored = {row.id: row for row in base if row.source == RowSource.model}
-    scores = [score for score, _ in predicted] + [r.score for r in base if r.source != RowSource.human]
-    for index, row in enumerate(rows):
-        if row.source == RowSource.model:
-            same = stored.get(row.id)
-            if same is not None and _same_score(same.score, row.score) and _near(row.points, same.points):
-                continue
-            if row.score is not None and any(_same_score(score, row.score) and _near(row.points, polyline)
-                                             for score, polyline in predicted):
-                continue
-            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, f"rows[{index}].source: the server made no "
-                                "such prediction for this image; send source human")
-        if row.source == RowSource.edited and row.score is not None and not any(
-                _same_score(score, row.score) for score in scores):
-            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, f"rows[{index}].score: the server gave no "
-                                f"row of this image the score {row.score}; send source human without a score")
 
 
 def base_rows(store: Store, iid: int, version: int) -> list[Row]:
@@ -196,13 +144,12 @@ def save_annotation(iid: Id, body: AnnotationUpdate, store: StoreDep, model: Mod
 
 
 @router.get("/{iid}/history", response_model=list[Revision])
-def history(iid: Id, store: StoreDep, _: LabelerDep) -> list[Revision]:
-    store.get_image(iid)
+def history(iid: Id, store: StoreDep) -> list[Revision]:
     return store.history(iid)
 
 
 @router.get("/{iid}/history/{version}", response_model=Annotation)
-def revision(iid: Id, version: Version, store: StoreDep, _: LabelerDep) -> Annotation:
+def revision(iid: Id, version: Version, store: StoreDep) -> Annotation:
     return store.get_revision(iid, version)
 
 
