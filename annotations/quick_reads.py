@@ -9,6 +9,8 @@ are most of a one-row read: a connection kept open skips them all.
 These connections run in autocommit mode: a read sees the latest commit and holds no transaction
 (nor, on PostgreSQL, an "idle in transaction" session) open between calls. A read that needs a
 consistent view of several statements belongs in a session, not here.
+
+bench/server.py, uncached-predict and pre-label targets; not yet measured there against the ORM (docs/benchmarks.md).
 """
 
 from __future__ import annotations

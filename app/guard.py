@@ -18,6 +18,8 @@ security headers every answer leaves with.
 4. **Size.** Each route has a body limit (`body_limits`): a Content-Length over it is refused with a
    413 naming the limit before a byte is read, and a body that streams past it (chunked) is cut off
    with the same 413.
+
+bench/server.py: behind the thread pool, this token lookup made /api/fit miss its p99 target (docs/benchmarks.md).
 """
 
 from __future__ import annotations

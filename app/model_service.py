@@ -20,6 +20,8 @@ forward pass (in the web server's thread pool) a cache write takes the GIL and a
 and written right after each one it delays the next back-to-back predict. So writes
 wait until the model has been idle for `CACHE_IDLE_S`, or until `CACHE_BATCH` (256) are pending, and go to
 the database in one transaction. Until then the pending answers are served from memory.
+
+bench/server.py: runs before this thread missed the uncached-predict and pre-label targets (docs/benchmarks.md).
 """
 
 from __future__ import annotations

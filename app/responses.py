@@ -1,4 +1,7 @@
-"""Answers the server builds itself, sent as they are."""
+"""Answers the server builds itself, sent as they are.
+
+bench/server.py, uncached-predict target; not yet measured there against FastAPI's own answer (docs/benchmarks.md).
+"""
 
 from __future__ import annotations
 

@@ -18,10 +18,13 @@ import time
 from collections.abc import Callable
 
 import cv2
+from report import add_docs_arguments, markdown_table, write_section  # bench/report.py (this folder is on sys.path)
 
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import Predictor, decode_image, decode_reduced, encode_image, prepare_image, reduction
 from rowdetr.weights import default_checkpoint
+
+DOCS_HEADING = "Decoding large photos: `bench/decode.py`"  # its section of docs/benchmarks.md
 
 
 def alternating_ms(fns: dict[str, Callable[[], object]], runs: int, warmup: int = 2) -> dict[str, float]:
@@ -44,6 +47,7 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=4000)
     parser.add_argument("--height", type=int, default=3000)
     parser.add_argument("--quality", type=int, default=92)
+    add_docs_arguments(parser)
     args = parser.parse_args()
 
     input_size = Predictor.from_checkpoint(default_checkpoint()).input_size
@@ -60,15 +64,21 @@ def main() -> None:
 
     ms = alternating_ms({"full": full, "reduced": reduced}, args.runs)
     megapixels = args.width * args.height / 1e6
-    print(f"{platform.machine()}, {os.cpu_count()} CPUs, {cv2.getNumThreads()} OpenCV threads, "
-          f"OpenCV {cv2.__version__}, {time.strftime('%Y-%m-%d')}; {args.runs} runs, medians")
-    print(f"{args.width}x{args.height} ({megapixels:.0f} MP) JPEG, quality {args.quality}, "
-          f"{len(data) / 2**20:.1f} MiB -> model input {input_size[0]}x{input_size[1]}\n")
-    print("| decode + resize | decoded at | ms | vs full |")
-    print("|---|---|---:|---:|")
-    print(f"| full (IMREAD_COLOR) | {args.width}x{args.height} | {ms['full']:.1f} | 1.00x |")
-    print(f"| reduced (IMREAD_REDUCED_COLOR_{denominator}) | {reduced_shape[1]}x{reduced_shape[0]} "
-          f"| {ms['reduced']:.1f} | {ms['full'] / ms['reduced']:.2f}x faster |")
+    settings = f"{cv2.getNumThreads()} OpenCV threads, OpenCV {cv2.__version__}"
+    image = (f"{args.width}x{args.height} ({megapixels:.0f} MP) JPEG, quality {args.quality}, "
+             f"{len(data) / 2**20:.1f} MiB -> model input {input_size[0]}x{input_size[1]}")
+    table = markdown_table(
+        ["decode + resize", "decoded at", "ms", "vs full"],
+        [["full (IMREAD_COLOR)", f"{args.width}x{args.height}", f"{ms['full']:.1f}", "1.00x"],
+         [f"reduced (IMREAD_REDUCED_COLOR_{denominator})", f"{reduced_shape[1]}x{reduced_shape[0]}",
+          f"{ms['reduced']:.1f}", f"{ms['full'] / ms['reduced']:.2f}x faster"]],
+        align="llrr")
+    print(f"{platform.machine()}, {os.cpu_count()} CPUs, {settings}, {time.strftime('%Y-%m-%d')}; "
+          f"{args.runs} runs, medians")
+    print(f"{image}\n")
+    print("\n".join(table))
+    if args.write_docs:
+        write_section(DOCS_HEADING, [table], f"{settings}; {image}; {args.runs} runs, medians", args.docs)
 
 
 if __name__ == "__main__":

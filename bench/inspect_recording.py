@@ -20,10 +20,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a scri
 
 import argparse  # noqa: E402
 
+from report import add_docs_arguments, markdown_table, write_section  # noqa: E402  (bench/report.py)
 from timing import median_ms  # noqa: E402  (bench/timing.py)
 
 SIZE_TARGET_MB = 3.0
 RATIO_TARGET = 1.5
+DOCS_HEADING = "Inspection recordings: `bench/inspect_recording.py`"  # its section of docs/benchmarks.md
 
 
 
@@ -33,6 +35,7 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--presets", default="fast,full")
+    add_docs_arguments(parser)
     args = parser.parse_args()
 
     import torch
@@ -60,18 +63,22 @@ def main() -> int:
         size_mb = len(recording_bytes(frame)) / 1e6
         rows.append((preset, weights.shape, predict_ms, build_ms, size_mb))
 
-    print(f"threads {args.threads}, runs {args.runs}, 640x384, untrained weights")
-    header = (f"| preset | M | attention points | predict ms | build ms | build / predict (< {RATIO_TARGET}) "
-              f"| size MB (< {SIZE_TARGET_MB:g}) |")
-    print(header)
-    print("|" + "---|" * 7)
+    context = f"threads {args.threads}, runs {args.runs}, 640x384, untrained weights"
+    cells = []
     failed = False
     for preset, (M, heads, L, P), predict_ms, build_ms, size_mb in rows:
         ratio = build_ms / predict_ms
         ok_ratio, ok_size = ratio < RATIO_TARGET, size_mb < SIZE_TARGET_MB
         failed |= not (ok_ratio and ok_size)
-        print(f"| {preset} | {M} | {M * heads * L * P} ({M}x{heads}x{L}x{P}) | {predict_ms:.0f} | {build_ms:.0f} "
-              f"| {ratio:.2f} {'ok' if ok_ratio else 'MISSED'} | {size_mb:.2f} {'ok' if ok_size else 'MISSED'} |")
+        cells.append([preset, str(M), f"{M * heads * L * P} ({M}x{heads}x{L}x{P})", f"{predict_ms:.0f}",
+                      f"{build_ms:.0f}", f"{ratio:.2f} {'ok' if ok_ratio else 'MISSED'}",
+                      f"{size_mb:.2f} {'ok' if ok_size else 'MISSED'}"])
+    table = markdown_table(["preset", "M", "attention points", "predict ms", "build ms",
+                            f"build / predict (< {RATIO_TARGET})", f"size MB (< {SIZE_TARGET_MB:g})"], cells)
+    print(context)
+    print("\n".join(table))
+    if args.write_docs:
+        write_section(DOCS_HEADING, [table], context, args.docs)
     return 1 if failed else 0
 
 

@@ -21,10 +21,16 @@ import subprocess
 import sys
 from dataclasses import asdict, dataclass
 
-from timing import median_ms  # bench/timing.py (this folder is first on sys.path)
+# bench/report.py and bench/timing.py (this folder is first on sys.path)
+from report import add_docs_arguments, aligned, markdown_table, write_section
+from timing import median_ms
 
 MODELS = ("resnet18", "resnet18-fast", "resnet34", "resnet34-fast", "resnet50", "resnet50-fast", "demo")
 PAPER = {"resnet18": "31 M, 6.7 ms (RTX 4090 FP32)"}
+DOCS_HEADING = "Model latency and size: `bench/model.py`"  # its section of docs/benchmarks.md
+PRINT_WIDTHS = ("<14", ">8", ">8", ">9", ">9", ">8", ">8", ">9", ">10")  # every column but the paper's
+DOCS_HEADER = ("model", "input", "params (M)", "backbone params (M)", "backbone ms", "model ms", "predict ms",
+               "encoder+decoder overhead", "extra RSS MB", "paper")
 
 
 @dataclass
@@ -41,6 +47,13 @@ class Measurement:
     @property
     def overhead(self) -> float:
         return self.model_ms / self.backbone_ms - 1
+
+    def cells(self) -> list[str]:
+        """The table's row for this model, one string per `DOCS_HEADER` column."""
+        predict = f"{self.predict_ms:.1f}" if self.predict_ms is not None else "-"
+        return [self.name, self.input_size, f"{self.params_total / 1e6:.2f}", f"{self.params_backbone / 1e6:.2f}",
+                f"{self.backbone_ms:.1f}", f"{self.model_ms:.1f}", predict, f"{self.overhead:+.0%}",
+                f"{self.extra_rss_mb:.0f}", PAPER.get(self.name, "")]
 
 
 def rss_mb() -> float:
@@ -98,6 +111,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--only", default=",".join(MODELS))
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: measure one model, print JSON
+    add_docs_arguments(parser)
     args = parser.parse_args()
     if args.one:
         print(json.dumps(asdict(measure(args.one, args.runs, args.threads))))
@@ -109,23 +123,27 @@ def main() -> None:
                                "--threads", str(args.threads)], capture_output=True, text=True, check=True)
         rows.append(Measurement(**json.loads(done.stdout.strip().splitlines()[-1])))
 
-    print(f"batch 1, {args.threads} threads, median of {args.runs} runs, fp32 eager, fused for inference, CPU")
+    context = f"batch 1, {args.threads} threads, median of {args.runs} runs, fp32 eager, fused for inference, CPU"
+    print(context)
     header = (f"{'model':<14} {'input':>8} {'params':>8} {'backbone':>9} {'backbone':>9} {'model':>8} "
               f"{'predict':>8} {'overhead':>9} {'extra RSS':>10}  paper")
     print(header)
     print(f"{'':<14} {'':>8} {'(M)':>8} {'params(M)':>9} {'(ms)':>9} {'(ms)':>8} {'(ms)':>8} {'(ratio)':>9} "
           f"{'(MB)':>10}")
     for m in rows:
-        predict = f"{m.predict_ms:8.1f}" if m.predict_ms is not None else f"{'-':>8}"
-        print(f"{m.name:<14} {m.input_size:>8} {m.params_total / 1e6:8.2f} {m.params_backbone / 1e6:9.2f} "
-              f"{m.backbone_ms:9.1f} {m.model_ms:8.1f} {predict} {m.overhead:+9.0%} {m.extra_rss_mb:10.0f}  "
-              f"{PAPER.get(m.name, '')}")
+        *measured, paper = m.cells()
+        print(f"{aligned(measured, PRINT_WIDTHS)}  {paper}")
     print("targets: overhead <= +30 % of the backbone's latency; demo predict <= 300 MB extra RSS")
     fast = [m for m in rows if m.name.endswith("-fast")]
     if fast:
         worst = max(fast, key=lambda m: m.overhead)
         print(f"worst '-fast' overhead: {worst.name} {worst.overhead:+.0%} "
               f"({'meets' if worst.overhead <= 0.30 else 'misses'} the +30 % target)")
+    if args.write_docs:
+        import torch  # noqa: F401  (the measurements ran in subprocesses: the docs' line names this torch's version)
+
+        write_section(DOCS_HEADING, [markdown_table(DOCS_HEADER, [m.cells() for m in rows], align="llrrrrrrrl")],
+                      context, args.docs)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # the
 
 from live_server import LiveServer  # noqa: E402
 from loadgen import Connection, paced, run, run_clients, timed  # noqa: E402
+from report import add_docs_arguments, aligned, markdown_table, write_section  # noqa: E402
 from timing import StolenTime, percent  # noqa: E402
 
 from annotations.schemas import MIN_THRESHOLD  # noqa: E402
@@ -53,6 +54,9 @@ from rowdetr.inference import Predictor, encode_image  # noqa: E402
 JOB_THRESHOLD = 0.5  # the pre-label job's default threshold
 JOB_BATCH = 8  # the server's default --prelabel-batch
 FIT_P99_TARGET_MS = 5.0  # /api/fit p99 at the most clients
+DOCS_HEADING = "The labeling server: `bench/server.py`"  # its section of docs/benchmarks.md
+LATENCY_HEADER = ("request", "clients", "n", "p50 ms", "p95 ms", "p99 ms", "stolen")
+LATENCY_WIDTHS = ("<26", ">7", ">5", ">8", ">8", ">8", ">8")
 
 
 @dataclass
@@ -64,6 +68,11 @@ class Latency:
 
     def pct(self, q: float) -> float:
         return float(np.percentile(self.samples, q))
+
+    def cells(self) -> list[str]:
+        """The latency table's row, one string per `LATENCY_HEADER` column."""
+        return [self.what, str(self.clients), str(len(self.samples)), f"{self.pct(50):.2f}", f"{self.pct(95):.2f}",
+                f"{self.pct(99):.2f}", percent(self.stolen)]
 
 
 def synthetic_jpeg(seed: int) -> bytes:
@@ -235,6 +244,7 @@ def main() -> None:
                         help="/api/fit requests per second per client (a drag, throttled to every 3rd frame)")
     parser.add_argument("--open-hz", type=float, default=2.0,
                         help="cached predicts and saves per second per client (much busier than a labeler)")
+    add_docs_arguments(parser)
     args = parser.parse_args()
     client_counts = [int(c) for c in args.clients.split(",")]
 
@@ -263,12 +273,12 @@ def main() -> None:
         finally:
             live.stop()
 
-    print(f"\nserver: {model_version}, SQLite, 127.0.0.1, {args.threads} torch threads; {os.cpu_count()} cores")
+    server = f"{model_version}, SQLite, 127.0.0.1, {args.threads} torch threads"
+    print(f"\nserver: {server}; {os.cpu_count()} cores")
     print("(stolen: the share of this VM's CPU time its hypervisor gave to other guests meanwhile)")
-    print(f"{'request':<26} {'clients':>7} {'n':>5} {'p50 ms':>8} {'p95 ms':>8} {'p99 ms':>8} {'stolen':>8}")
+    print(aligned(LATENCY_HEADER, LATENCY_WIDTHS))
     for r in results:
-        print(f"{r.what:<26} {r.clients:>7} {len(r.samples):>5} {r.pct(50):8.2f} {r.pct(95):8.2f} {r.pct(99):8.2f} "
-              f"{percent(r.stolen):>8}")
+        print(aligned(r.cells(), LATENCY_WIDTHS))
     fit_16 = next(r for r in results if r.what.startswith("/api/fit") and r.clients == max(client_counts))
     health_16 = next(r for r in results if r.what.startswith("/api/health") and r.clients == max(client_counts))
     uncached, single_ms = statistics.median(server_ms), statistics.median(bare_ms)
@@ -293,6 +303,13 @@ def main() -> None:
     if fit_16.pct(99) >= FIT_P99_TARGET_MS and health_16.pct(99) >= FIT_P99_TARGET_MS:
         print(f"  (/api/health, which does nothing, had p99 {health_16.pct(99):.2f} ms in the same round: this "
               f"machine's loopback floor then; {percent(health_16.stolen)} of its CPU time was stolen)")
+    if args.write_docs:
+        latency = markdown_table(LATENCY_HEADER, [r.cells() for r in results], align="lrrrrrr")
+        targets = markdown_table(("target", "measured", "met"),
+                                 [(name, value, "yes" if ok else "NO") for name, value, ok in checks], align="lrl")
+        write_section(DOCS_HEADING, [latency, targets],
+                      f"{server}, clients of bench/loadgen.py on the same machine (stolen: the hypervisor's share "
+                      f"of its CPU time meanwhile)", args.docs)
 
 
 if __name__ == "__main__":

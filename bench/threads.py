@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # the
 
 from live_server import LiveServer  # noqa: E402
 from loadgen import Connection, run, timed  # noqa: E402
+from report import add_docs_arguments, aligned, markdown_table, write_section  # noqa: E402
 from timing import StolenTime, percent  # noqa: E402
 
 from rowdetr.data.synthetic import generate  # noqa: E402
@@ -49,6 +50,9 @@ NEIGHBOUR_CODE = {
               "while True:\n    a @ a\n"),
 }
 SETTLE_S = 0.3  # after resuming or pausing a neighbour, before timing: let the scheduler see the change
+DOCS_HEADING = "Torch threads beside busy processes: `bench/threads.py`"  # its section of docs/benchmarks.md
+TABLE_HEADER = ("server", "neighbour", "n", "p50 ms", "p90 ms", "round p50s", "x alone", "x 1 thread")
+TABLE_WIDTHS = ("<16", "<9", ">4", ">8", ">8", ">15", ">8", ">10")
 
 
 @dataclass
@@ -114,6 +118,7 @@ def main() -> None:
     parser.add_argument("--neighbours", default="spin,torch", help="busy neighbours to measure beside: spin, torch")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--images", type=int, default=6, help="uncached predicts per server, state and round")
+    add_docs_arguments(parser)
     args = parser.parse_args()
     names = args.configs.split(",")
     neighbour_kinds = [n for n in args.neighbours.split(",") if n]
@@ -163,11 +168,10 @@ def main() -> None:
                 config.live.stop()
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    print(f"\nuncached predict on a real server (demo model, SQLite, 127.0.0.1), {cores} cores; "
-          f"{args.rounds} alternating rounds of {args.images} predicts per server and neighbour state")
-    print("neighbours: none; spin = a Python loop on one core; torch = matmuls on torch's default threads")
-    print(f"{'server':<16} {'neighbour':<9} {'n':>4} {'p50 ms':>8} {'p90 ms':>8} {'round p50s':>15} "
-          f"{'x alone':>8} {'x 1 thread':>10}")
+    run_line = (f"uncached predict on a real server (demo model, SQLite, 127.0.0.1), {cores} cores; "
+                f"{args.rounds} alternating rounds of {args.images} predicts per server and neighbour state")
+    neighbours_line = "neighbours: none; spin = a Python loop on one core; torch = matmuls on torch's default threads"
+    cells = []
     one_thread = next((c for c in configs if c.threads_in_use == 1), None)
     for config in configs:
         label = (f"default ({config.threads_in_use} thr)" if config.name == "default"
@@ -179,12 +183,21 @@ def main() -> None:
             p90 = statistics.quantiles(ms, n=10)[-1]
             spread = f"{min(round_medians[config.name, state]):.0f}-{max(round_medians[config.name, state]):.0f}"
             versus = (f"{p50 / statistics.median(samples[one_thread.name, state]):.2f}" if one_thread else "-")
-            print(f"{label:<16} {state:<9} {len(ms):>4} {p50:8.1f} {p90:8.1f} {spread:>15} {p50 / alone:8.2f} "
-                  f"{versus:>10}")
-    print(f"load average (1 min, every process on the machine): {load_before:.2f} before, "
-          f"{os.getloadavg()[0]:.2f} after")
+            cells.append([label, state, str(len(ms)), f"{p50:.1f}", f"{p90:.1f}", spread, f"{p50 / alone:.2f}", versus])
+    load_line = (f"load average (1 min, every process on the machine): {load_before:.2f} before, "
+                 f"{os.getloadavg()[0]:.2f} after")
     steal = ", ".join(f"{state} {percent(statistics.mean(v))} (max {percent(max(v))})" for state, v in stolen.items())
-    print(f"stolen by the hypervisor, mean over rounds: {steal}")
+    steal_line = f"stolen by the hypervisor, mean over rounds: {steal}"
+    print(f"\n{run_line}")
+    print(neighbours_line)
+    print(aligned(TABLE_HEADER, TABLE_WIDTHS))
+    for row in cells:
+        print(aligned(row, TABLE_WIDTHS))
+    print(load_line)
+    print(steal_line)
+    if args.write_docs:
+        write_section(DOCS_HEADING, [markdown_table(TABLE_HEADER, cells, align="llrrrrrr")],
+                      "; ".join((run_line, neighbours_line, load_line, steal_line)), args.docs)
 
 
 if __name__ == "__main__":

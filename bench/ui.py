@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from browser import VERTEX_CENTER_JS, launch_chromium  # noqa: E402
 from live_server import ADMIN_TOKEN, LiveServer  # noqa: E402
 from playwright.sync_api import sync_playwright  # noqa: E402
+from report import add_docs_arguments, markdown_table, write_section  # noqa: E402  (bench/report.py)
 
 from rowdetr.data.synthetic import generate  # noqa: E402
 from rowdetr.inference import encode_image  # noqa: E402
@@ -41,6 +42,7 @@ VIEWPORT = {"width": 1280, "height": 800}
 TARGET_MEDIAN_MS = 8.0  # the drag's target (issue 5)
 TARGET_P95_MS = 16.0
 FRAME_MS = 1000 / 60  # pan and zoom: "no visible lag" read as every frame within one 60 Hz frame (p95)
+DOCS_HEADING = "The browser editor: `bench/ui.py`"  # its section of docs/benchmarks.md
 
 #: Installed in the page: one measurement per frame that handles pointer or wheel input.
 MEASURE_JS = """() => {
@@ -170,14 +172,13 @@ def main() -> int:
     parser.add_argument("--vertices", type=int, default=40)
     parser.add_argument("--frames", type=int, default=150, help="frames of the vertex drag (pan: half, zoom: a third)")
     parser.add_argument("--check", action="store_true", help="exit 1 when the drag misses a target")
+    add_docs_arguments(parser)
     args = parser.parse_args()
     results, context = run(args.rows, args.vertices, args.frames)
-    print(f"Editor frame time, headless Chromium {context['chromium']} (--disable-gpu), viewport "
-          f"{VIEWPORT['width']}x{VIEWPORT['height']}, image {IMAGE_SIZE[0]}x{IMAGE_SIZE[1]}, "
-          f"{context['handles']} vertex handles; editor open to all rows drawn: {context['open_ms']:.0f} ms")
-    print()
-    print("| action | frames | median ms | p95 ms | max ms | target | met |")
-    print("|---|---:|---:|---:|---:|---|---|")
+    caption = (f"Editor frame time, headless Chromium {context['chromium']} (--disable-gpu), viewport "
+               f"{VIEWPORT['width']}x{VIEWPORT['height']}, image {IMAGE_SIZE[0]}x{IMAGE_SIZE[1]}, "
+               f"{context['handles']} vertex handles; editor open to all rows drawn: {context['open_ms']:.0f} ms")
+    cells = []
     met = True
     for result in results:
         if result is results[0]:  # the drag
@@ -186,8 +187,15 @@ def main() -> int:
         else:
             ok = result["p95"] < FRAME_MS
             target = f"p95 < {FRAME_MS:.1f} (60 Hz)"
-        print(f"| {result['name']} | {result['frames']} | {result['median']:.2f} | {result['p95']:.2f} | "
-              f"{result['max']:.2f} | {target} | {'yes' if ok else 'NO'} |")
+        cells.append([result["name"], str(result["frames"]), f"{result['median']:.2f}", f"{result['p95']:.2f}",
+                      f"{result['max']:.2f}", target, "yes" if ok else "NO"])
+    table = markdown_table(["action", "frames", "median ms", "p95 ms", "max ms", "target", "met"], cells,
+                           align="lrrrrll")
+    print(caption)
+    print()
+    print("\n".join(table))
+    if args.write_docs:
+        write_section(DOCS_HEADING, [table], caption, args.docs)
     return 0 if met or not args.check else 1
 
 
