@@ -25,7 +25,8 @@ def checkpoint(tmp_path_factory):
 def test_round_trip_keeps_weights_config_and_version(checkpoint):
     path, version, model = checkpoint
     loaded = load_checkpoint(path)
-    assert loaded.model_version == version and version.startswith("tiny-")
+    assert loaded.model_version == version
+    assert version.startswith("tiny-")
     assert loaded.config == tiny_config()
     for name, value in model.state_dict().items():
         assert torch.equal(loaded.model.state_dict()[name], value)
@@ -68,11 +69,13 @@ def test_predictor_accepts_arrays_bytes_and_paths_of_any_size(checkpoint, tmp_pa
     (tmp_path / "odd.png").write_bytes(png.tobytes())
     results = [predictor.predict(x, threshold=0.0) for x in (image, png.tobytes(), tmp_path / "odd.png")]
     for result in results:
-        assert (result.width, result.height, result.model_version) == (333, 201, version)
+        assert (result.width, result.height) == (333, 201)
+        assert result.model_version == version
         assert len(result.rows) >= 1
         for row in result.rows:
             assert row.coeffs.shape == (2, 3)
-            assert np.all(row.polyline >= 0) and np.all(row.polyline <= [332, 200])
+            assert np.all(row.polyline >= 0)
+            assert np.all(row.polyline <= [332, 200])
     np.testing.assert_allclose(results[0].rows[0].coeffs, results[1].rows[0].coeffs, atol=1e-6)
     scores = [row.score for row in results[0].rows]
     assert scores == sorted(scores, reverse=True)  # best first, as the editor lists them

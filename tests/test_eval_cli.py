@@ -81,7 +81,8 @@ def test_invalid_json_names_file_and_line(folders, capsys):
     gt, pred = folders
     (pred / "a.json").write_text('{"img_id": "a",\n "width": 640,\n "height": 384,\n "labels": [,]}')
     err = run_error(["eval", "--gt", str(gt), "--pred", str(pred)], capsys)
-    assert f"{pred / 'a.json'}:4" in err and "invalid JSON" in err
+    assert f"{pred / 'a.json'}:4" in err
+    assert "invalid JSON" in err
 
 
 @pytest.mark.parametrize(
@@ -97,23 +98,27 @@ def test_malformed_files_are_named(folders, capsys, document, reason):
     gt, pred = folders
     (pred / "a.json").write_text(json.dumps(document))
     err = run_error(["eval", "--gt", str(gt), "--pred", str(pred)], capsys)
-    assert str(pred / "a.json") in err and reason in err
+    assert str(pred / "a.json") in err
+    assert reason in err
 
 
 def test_inconsistent_folders_are_errors_naming_the_file(folders, tmp_path, capsys):
     gt, pred = folders
     write_set(pred, {"c": [row(100)]})
     err = run_error(["eval", "--gt", str(gt), "--pred", str(pred)], capsys)
-    assert str(pred / "c.json") in err and "no ground truth" in err
+    assert str(pred / "c.json") in err
+    assert "no ground truth" in err
     (pred / "c.json").unlink()
 
     write_set(pred, {"a": [row(100)]}, size=(1280, 720))
     err = run_error(["eval", "--gt", str(gt), "--pred", str(pred)], capsys)
-    assert str(pred / "a.json") in err and "1280x720 differs" in err
+    assert str(pred / "a.json") in err
+    assert "1280x720 differs" in err
 
     (pred / "a.json").unlink()
     err = run_error(["eval", "--gt", str(gt), "--pred", str(pred)], capsys)
-    assert str(gt / "a.json") in err and "no prediction file" in err
+    assert str(gt / "a.json") in err
+    assert "no prediction file" in err
     assert main(["eval", "--gt", str(gt), "--pred", str(pred), "--allow-missing"]) == 0
 
 
@@ -122,4 +127,6 @@ def test_a_ground_truth_row_that_cannot_be_fitted_is_named(folders, capsys):
     doc = {"img_id": "b", "width": 640, "height": 384, "labels": [{"x": [5, 5, 5], "y": [9, 9, 9]}]}
     (gt / "b.json").write_text(json.dumps(doc))
     err = run_error(["eval", "--gt", str(gt), "--pred", str(pred)], capsys)
-    assert str(gt / "b.json") in err and "labels[0]" in err and "distinct points" in err
+    assert str(gt / "b.json") in err
+    assert "labels[0]" in err
+    assert "distinct points" in err

@@ -70,7 +70,8 @@ def test_fewer_distinct_points_than_degree_plus_one_fit_the_highest_degree_they_
     padded = fit_points(points, W, H, degree=4)
     exact = fit_row(np.array(points), W, H, degree=2)
     assert padded.coeffs.shape == (2, 5)
-    assert np.array_equal(padded.coeffs[:, 2:], exact.coeffs) and np.all(padded.coeffs[:, :2] == 0.0)
+    assert np.array_equal(padded.coeffs[:, 2:], exact.coeffs)
+    assert np.all(padded.coeffs[:, :2] == 0.0)
     assert np.array_equal(padded.lambdas, exact.lambdas)
     # A double click counts once: 3 points, 2 distinct, still a straight row.
     assert np.all(fit_points([[5.0, 5.0], [5.0, 5.0], [50.0, 60.0]], W, H).coeffs[:, 0] == 0.0)
@@ -85,7 +86,8 @@ def test_fit_points_equals_fit_row_when_there_are_enough_points(points, degree):
     ours, reference = fit_points(points, W, H, degree), fit_row(np.array(points, dtype=float), W, H, degree)
     assert np.array_equal(ours.coeffs, reference.coeffs)
     assert np.array_equal(ours.lambdas, reference.lambdas)
-    assert np.array_equal(ours.order, reference.order) and ours.rms_px == reference.rms_px
+    assert np.array_equal(ours.order, reference.order)
+    assert ours.rms_px == reference.rms_px
 
 
 @pytest.mark.parametrize(
@@ -105,7 +107,8 @@ def test_fit_points_equals_fit_row_when_there_are_enough_points(points, degree):
 def test_fit_points_refuses_bad_points(points, message):
     with pytest.raises(RowError) as caught:
         fit_points(points, W, H)
-    assert message in str(caught.value) and caught.value.index is None
+    assert message in str(caught.value)
+    assert caught.value.index is None
 
 
 def test_fit_points_refuses_a_bad_degree_or_size():
@@ -119,9 +122,12 @@ def test_fit_response_is_the_fit_in_pixels():
     fit = fit_points(CURLED, W, H)
     response = fit_response(fit)
     assert isinstance(response, FitResponse)
-    assert response.u == fit.coeffs[0].tolist() and response.v == fit.coeffs[1].tolist()
-    assert response.lambdas == fit.lambdas.tolist() and response.rms_px == fit.rms_px
-    assert response.polyline == fit.resample_px().tolist() and len(response.polyline) > 10
+    assert response.u == fit.coeffs[0].tolist()
+    assert response.v == fit.coeffs[1].tolist()
+    assert response.lambdas == fit.lambdas.tolist()
+    assert response.rms_px == fit.rms_px
+    assert response.polyline == fit.resample_px().tolist()
+    assert len(response.polyline) > 10
 
 
 def test_make_rows_fits_keeps_and_makes_ids():
@@ -131,12 +137,18 @@ def test_make_rows_fits_keeps_and_makes_ids():
         RowInput(points=[[100.5, 10.25], [110.125, 400.0]]),
     ]
     rows = make_rows(inputs, W, H)
-    assert rows[0].id == "keep-me" and rows[0].source is RowSource.model and rows[0].score == 0.25
-    assert all(re.fullmatch(r"[0-9a-f]{12}", row.id) for row in rows[1:]) and rows[1].id != rows[2].id
-    assert rows[1].label == "curl" and rows[1].source is RowSource.human and rows[1].score is None
+    assert rows[0].id == "keep-me"
+    assert rows[0].source is RowSource.model
+    assert rows[0].score == 0.25
+    assert [row.id for row in rows[1:] if not re.fullmatch(r"[0-9a-f]{12}", row.id)] == []
+    assert rows[1].id != rows[2].id
+    assert rows[1].label == "curl"
+    assert rows[1].source is RowSource.human
+    assert rows[1].score is None
     assert [row.points for row in rows] == [row.points for row in inputs]  # stored exactly as given
     fit = fit_points(CURLED, W, H)
-    assert rows[1].u == fit.coeffs[0].tolist() and rows[1].v == fit.coeffs[1].tolist()
+    assert rows[1].u == fit.coeffs[0].tolist()
+    assert rows[1].v == fit.coeffs[1].tolist()
     assert len(rows[0].u) == len(rows[0].v) == 3
 
 
@@ -144,7 +156,8 @@ def test_make_rows_names_the_bad_row():
     good = RowInput(points=[[1, 470], [3, 20]])
     with pytest.raises(RowError) as caught:
         make_rows([good, RowInput(points=[[5, 5], [5, 5]])], W, H)
-    assert str(caught.value) == "rows[1]: needs at least 2 distinct points, got 1" and caught.value.index == 1
+    assert str(caught.value) == "rows[1]: needs at least 2 distinct points, got 1"
+    assert caught.value.index == 1
     with pytest.raises(RowError, match=r"^rows\[0\]: point 1 \[700.0, 5.0\] lies outside"):
         make_rows([RowInput(points=[[5, 5], [700, 5]]), good], W, H)
     with pytest.raises(RowError, match=r"^rows\[2\]: duplicate id 'a' \(also rows\[0\]\)"):
@@ -161,7 +174,8 @@ def test_make_rows_names_the_bad_row():
 def test_export_then_import_gives_the_same_rows(fmt):
     images = sample_images()
     content, media_type, filename = export_annotations(fmt, images)
-    assert media_type in ("application/zip", "application/xml") and filename
+    assert media_type in ("application/zip", "application/xml")
+    assert filename
     assert import_annotations(fmt, content) == images  # points, labels, ids, source, score, u, v: all exact
     assert export_annotations(fmt, images)[0] == content  # deterministic bytes
 
@@ -172,9 +186,12 @@ def test_rowdetr_export_is_read_by_the_reference_reader(tmp_path):
     assert list(members) == ["labels/field 01.json", "labels/champ_ü.json", "labels/field 01_2.json"]
     for (name, content), image in zip(members.items(), images, strict=True):
         labels = parse_labels(json.loads(content), name)
-        assert (labels.width, labels.height, len(labels.rows)) == (image.width, image.height, len(image.rows))
+        assert (labels.width, labels.height) == (image.width, image.height), name
+        assert len(labels.rows) == len(image.rows), name
         for label, row in zip(labels.rows, image.rows, strict=True):
-            assert label.points.tolist() == row.points and label.name == row.label and label.score == row.score
+            assert label.points.tolist() == row.points, name
+            assert label.name == row.label, name
+            assert label.score == row.score, name
             assert label.coeffs.tolist() == [row.u, row.v]
         (tmp_path / name.split("/")[1]).write_bytes(content)
     assert len(read_label_dir(tmp_path)) == 3  # img_ids are unique
@@ -185,27 +202,34 @@ def test_labelme_export_follows_labelme_rules():
     members = zip_members(export_annotations("labelme", images)[0])
     assert list(members) == ["field 01.json", "champ_ü.json", "field 01_2.json"]
     document = json.loads(members["field 01.json"])
-    assert document["imagePath"] == "field 01.jpg" and document["imageData"] is None
+    assert document["imagePath"] == "field 01.jpg"
+    assert document["imageData"] is None
     assert (document["imageWidth"], document["imageHeight"]) == (W, H)
     for shape, row in zip(document["shapes"], images[0].rows, strict=True):
         # What labelme/_label_file.py checks when it loads a shape.
-        assert shape["shape_type"] == "linestrip" and shape["label"] == row.label
-        assert all(isinstance(p, list) and len(p) == 2 for p in shape["points"])
-        assert isinstance(shape["flags"], dict) and all(isinstance(v, bool) for v in shape["flags"].values())
-        assert shape["group_id"] is None and isinstance(shape["description"], str)
+        assert shape["shape_type"] == "linestrip"
+        assert shape["label"] == row.label
+        assert [p for p in shape["points"] if not (isinstance(p, list) and len(p) == 2)] == []
+        assert isinstance(shape["flags"], dict)
+        assert {k: v for k, v in shape["flags"].items() if not isinstance(v, bool)} == {}
+        assert shape["group_id"] is None
+        assert isinstance(shape["description"], str)
         assert shape["score"] == row.score
 
 
 def test_cvat_export_is_cvat_for_images_1_1():
     images = sample_images()
     root = ElementTree.fromstring(export_annotations("cvat", images)[0])
-    assert root.tag == "annotations" and root.findtext("version") == "1.1"
+    assert root.tag == "annotations"
+    assert root.findtext("version") == "1.1"
     assert {label.findtext("type") for label in root.iter("label")} == {"polyline"}
     image = root.findall("image")[0]
-    assert image.attrib["name"] == "field 01.jpg" and (image.attrib["width"], image.attrib["height"]) == ("640", "480")
+    assert image.attrib["name"] == "field 01.jpg"
+    assert (image.attrib["width"], image.attrib["height"]) == ("640", "480")
     polyline = image.findall("polyline")[0]
     assert polyline.attrib["points"] == "0.30000000000000004,480.0;1e-07,240.5;640.0,0.0"
-    assert polyline.attrib["source"] == "auto" and polyline.attrib["occluded"] == "0"
+    assert polyline.attrib["source"] == "auto"
+    assert polyline.attrib["occluded"] == "0"
     assert {a.attrib["name"]: a.text for a in polyline.findall("attribute")}["score"] == "0.30000000000000004"
     assert image.findall("polyline")[2].find("attribute[@name='score']") is None  # no score: no attribute
 
@@ -287,12 +311,14 @@ CVAT_FILE = """<?xml version="1.0" encoding="utf-8"?>
 
 def test_import_a_labelme_file_written_by_labelme():
     [image] = import_annotations("labelme", zip_of({"ann/field_0001.json": LABELME_FILE, "ann/": ""}))
-    assert (image.filename, image.width, image.height, image.status) == ("field_0001.jpg", 640, 480, None)
+    assert image.filename == "field_0001.jpg"
+    assert (image.width, image.height) == (640, 480)
+    assert image.status is None
     assert [row.points for row in image.rows] == [[[101.5, 479.0], [180.25, 300.0], [240.0, 120.75], [262, 3]],
                                                   [[400.0, 470.0], [420.0, 100.0]]]
     assert [row.label for row in image.rows] == ["crop_row", "crop_row"]
-    assert all(row.source is RowSource.human and row.score is None for row in image.rows)
-    assert all(re.fullmatch(r"[0-9a-f]{12}", row.id) for row in image.rows)
+    assert [row for row in image.rows if not (row.source is RowSource.human and row.score is None)] == []
+    assert [row.id for row in image.rows if not re.fullmatch(r"[0-9a-f]{12}", row.id)] == []
     assert image.rows[0].u == fit_points(image.rows[0].points, W, H).coeffs[0].tolist()
 
 
@@ -302,8 +328,10 @@ def test_import_a_cvat_file_written_by_cvat():
         ("plot_a/IMG_0001.JPG", 1280, 720, 2), ("plot_a/IMG_0002.JPG", 1280, 720, 0)]
     first, second = images[0].rows
     assert first.points == [[601.45, 719.0], [630.2, 410.87], [655.0, 80.1]]
-    assert second.points == [[900.0, 700.0], [1000.5, 100.25]] and second.u[0] == 0.0
-    assert all(row.source is RowSource.human and row.score is None and len(row.id) == 12 for row in images[0].rows)
+    assert second.points == [[900.0, 700.0], [1000.5, 100.25]]
+    assert second.u[0] == 0.0
+    assert [row for row in images[0].rows
+            if not (row.source is RowSource.human and row.score is None and len(row.id) == 12)] == []
     # CVAT exports a zip holding annotations.xml (and the images, when asked): the same rows come out.
     zipped = import_annotations("cvat", zip_of({"annotations.xml": CVAT_FILE, "images/IMG_0001.JPG": b"\xff\xd8"}))
     assert [[row.points for row in i.rows] for i in zipped] == [[first.points, second.points], []]
@@ -317,10 +345,13 @@ def test_import_a_reference_label_file():
         RowLabel(points=np.array([[300.0, 470.0], [310.0, 12.0]]), name="row"),
     ])
     [image] = import_annotations("rowdetr", zip_of({"labels/0001.json": json.dumps(labels.to_json())}))
-    assert (image.filename, image.width, image.height, image.status) == ("0001", W, H, None)
-    assert image.rows[0].points == [[10.0, 470.0], [60.5, 250.25], [90.0, 15.0]] and image.rows[0].score == 0.875
+    assert image.filename == "0001"
+    assert (image.width, image.height) == (W, H)
+    assert image.status is None
+    assert image.rows[0].points == [[10.0, 470.0], [60.5, 250.25], [90.0, 15.0]]
+    assert image.rows[0].score == 0.875
     assert image.rows[0].u == fit_points(image.rows[0].points, W, H).coeffs[0].tolist()  # refitted, not the file's
-    assert all(row.source is RowSource.human and len(row.id) == 12 for row in image.rows)
+    assert [row for row in image.rows if not (row.source is RowSource.human and len(row.id) == 12)] == []
 
 
 def test_fit_points_takes_numpy_numbers():
@@ -425,7 +456,8 @@ def test_bad_rowdetr_file_in_a_real_export_names_its_member():
     members["labels/champ_ü.json"] = members["labels/champ_ü.json"].replace(b'"width": 640', b'"width": 640,,')
     with pytest.raises(FormatError) as caught:
         import_annotations("rowdetr", zip_of(members))
-    assert caught.value.file == "labels/champ_ü.json" and caught.value.line == 3  # "width" is on line 3
+    assert caught.value.file == "labels/champ_ü.json"
+    assert caught.value.line == 3  # "width" is on line 3
 
 
 def test_archive_limits(monkeypatch):

@@ -115,7 +115,8 @@ def test_scaling_the_image_scales_the_result(coeffs, count, sx, sy, noise_seed):
 def test_lambda_zero_is_the_camera_end_and_lambdas_follow_chord_length():
     points = np.array([[320, 50], [330, 200], [340, 380]], dtype=float)  # drawn far end first
     fit = fit_row(points, W, H, degree=2)
-    assert fit.lambdas[2] == 0.0 and fit.lambdas[0] == 1.0
+    assert fit.lambdas[2] == 0.0
+    assert fit.lambdas[0] == 1.0
     normalized = points[::-1] / [W, H]
     steps = np.linalg.norm(np.diff(normalized, axis=0), axis=1)
     assert fit.lambdas[1] == pytest.approx(1 - steps[1] / steps.sum())
@@ -212,7 +213,8 @@ def test_polyline_crossings_count_a_shared_vertex_once_and_find_both_arms():
     hook = np.array([[0, 0], [10, 10], [20, 0]], dtype=float)  # a V
     xs = polyline_x_at_y(hook, np.array([5.0, 10.0, 11.0]))
     np.testing.assert_allclose(np.sort(xs[0][np.isfinite(xs[0])]), [5, 15])
-    assert np.sum(np.isfinite(xs[1])) == 1 and xs[1][0] == 10
+    assert np.sum(np.isfinite(xs[1])) == 1
+    assert xs[1][0] == 10
     assert np.sum(np.isfinite(xs[2])) == 0
 
 
@@ -226,7 +228,8 @@ def test_lower_degree_fits_what_few_points_allow_and_pads_the_coefficients():
     assert straight.coeffs.shape == (2, 4)
     np.testing.assert_array_equal(straight.coeffs[:, :2], 0.0)  # a line: no squared or cubed term
     np.testing.assert_allclose(straight.coeffs[:, 2:], [[200 / W, 100 / W], [-360 / H, 380 / H]], atol=1e-12)
-    assert straight.lambdas.tolist() == [0.0, 1.0, 0.0] and straight.rms_px < 1e-9
+    assert straight.lambdas.tolist() == [0.0, 1.0, 0.0]
+    assert straight.rms_px < 1e-9
     with pytest.raises(RowGeometryError, match="needs at least 2 distinct points, got 1"):
         fit_row(np.array([[5.0, 5.0], [5.0, 5.0]]), W, H, lower_degree=True)
 

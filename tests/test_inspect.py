@@ -88,13 +88,15 @@ def test_recording_has_every_entity_with_counts_colors_and_weighted_radii(frame,
     assert {e for e in entities if not e.startswith("/__")} == expected  # /__properties: the recording's name
 
     proposals = entities["/encoder/proposals"]
-    assert len(proposals["strips"][0]) == M and proposals["class_ids"][0] == list(range(M))
+    assert len(proposals["strips"][0]) == M
+    assert proposals["class_ids"][0] == list(range(M))
     ranks = [label.split()[0] for label in proposals["labels"][0]]
     assert sorted(ranks) == sorted(f"#{r}" for r in range(M))  # labeled with rank (and score)
     for i in range(frame.num_layers):
         assert len(entities[f"/decoder/layer_{i}/rows"]["strips"][0]) == M
     final = entities["/decoder/final/rows"]
-    assert final["class_ids"][0] == [r.query for r in frame.prediction.rows] and len(frame.prediction.rows) >= 1
+    assert final["class_ids"][0] == [r.query for r in frame.prediction.rows]
+    assert len(frame.prediction.rows) >= 1
     assert len(entities["/ground_truth"]["strips"][0]) == len(frame.ground_truth)
     assert entities["/image"]["media_type"][0] == ["image/jpeg"]
     assert entities["/image"][FRAME_TIMELINE] == [0]
@@ -141,7 +143,8 @@ def test_a_query_subset_keeps_only_those_queries(frame, tmp_path):
 def test_bad_query_lists_are_refused(text):
     with pytest.raises(QuerySelectionError):
         parse_queries(text, 30)
-    assert parse_queries("", 30) is None and parse_queries(None, 30) is None
+    assert parse_queries("", 30) is None
+    assert parse_queries(None, 30) is None
 
 
 def test_one_image_with_100_queries_stays_under_3_mb(tmp_path):
@@ -191,27 +194,33 @@ def test_viser_binds_loopback_and_its_controls_change_the_scene(inspector, frame
     final = frame.inter.layer_scores[-1]
     assert view.stage.value == stage_names(frame.num_layers)[-1]
     assert view.counts["queries"] == int((final >= 0.5).sum()) >= 1
-    assert view._image_shown == "field" and {"/curves", "/sampler/points", "/sampler/offsets"} <= set(view.nodes)
+    assert view._image_shown == "field"
+    assert {"/curves", "/sampler/points", "/sampler/offsets"} - set(view.nodes) == set()
 
     view.threshold.value = 0.0  # every query
-    assert view.counts["queries"] == M and view.counts["attention_points"] == M * heads * L * P
+    assert view.counts["queries"] == M
+    assert view.counts["attention_points"] == M * heads * L * P
     assert view.nodes["/curves"].points.shape == (M * (CURVE_SAMPLES - 1), 2, 3)
     view.threshold.value = 1.0  # none
-    assert view.counts["queries"] == 0 and "/curves" not in view.nodes
+    assert view.counts["queries"] == 0
+    assert "/curves" not in view.nodes
     assert not [n for n in view.nodes if n.startswith("/attention")]
 
     view.threshold.value = 0.0
     view.stage.value = ENCODER_STAGE  # proposals: no sampler, no attention
-    assert view.counts["curves"] == M and view.counts["attention_points"] == 0
+    assert view.counts["curves"] == M
+    assert view.counts["attention_points"] == 0
     view.stage.value = stage_names(frame.num_layers)[1]  # decoder layer 0: its own attention points
     layer0 = [n for n in view.nodes if n.startswith("/attention/level_0/")]
     sizes0 = {n: view.nodes[n].point_size for n in layer0}
-    assert layer0 and view.counts["attention_points"] == M * heads * L * P
+    assert layer0
+    assert view.counts["attention_points"] == M * heads * L * P
 
     one = next(o for o in view.query.options if o.startswith("q"))
     view.query.value = one  # one query, whatever its score
     assert view.selected_query() == int(one[1:].split()[0])
-    assert view.counts["queries"] == 1 and view.counts["attention_points"] == heads * L * P
+    assert view.counts["queries"] == 1
+    assert view.counts["attention_points"] == heads * L * P
     view.query.value = "all"
 
     view.levels[0].value = False
@@ -226,7 +235,8 @@ def test_viser_binds_loopback_and_its_controls_change_the_scene(inspector, frame
     assert [s for _, s in buckets] == sorted(s for _, s in buckets)
 
     view.image.value = "small"
-    assert view._image_shown == "small" and view.query.value == "all"
+    assert view._image_shown == "small"
+    assert view.query.value == "all"
 
 
 def test_viser_gives_each_browser_tab_its_own_state(inspector, frame, tmp_path):
@@ -241,8 +251,10 @@ def test_viser_gives_each_browser_tab_its_own_state(inspector, frame, tmp_path):
             deadline = time.monotonic() + 30
             while len(inspector.views) < 2 and time.monotonic() < deadline:
                 time.sleep(0.1)
+            assert len(inspector.views) == 2, f"{len(inspector.views)} of 2 pages connected within 30 s"
             first, second = inspector.views.values()
-            assert first is not second and first.nodes["/curves"] is not second.nodes["/curves"]
+            assert first is not second
+            assert first.nodes["/curves"] is not second.nodes["/curves"]
             first.threshold.value = 0.0
             assert first.counts["queries"] == frame.num_queries
             assert second.counts["queries"] == int((frame.inter.layer_scores[-1] >= 0.5).sum())
@@ -356,7 +368,8 @@ def test_inspect_viser_command_serves_on_loopback(tmp_path):
                 break
             except httpx.TransportError:
                 time.sleep(0.2)
-        assert answer is not None and answer.status_code == 200, process.stdout.read() if process.poll() else ""
+        assert answer is not None, process.stdout.read() if process.poll() else ""
+        assert answer.status_code == 200
     finally:
         process.terminate()
         process.wait(10)

@@ -49,8 +49,13 @@ def test_predicted_rows_become_valid_model_rows():
     assert len(rows) == 1
     row = rows[0]
     assert Row.model_validate(row.model_dump()) == row  # what the store writes would pass validation
-    assert (row.source, row.score, row.u, row.v) == (RowSource.model, 0.9123, coeffs[0].tolist(), coeffs[1].tolist())
-    assert row.points[0] == [100.0, 380.0] and row.points[-1] == [140.0, 0.0] and len(row.points) == EDIT_VERTICES
+    assert row.source == RowSource.model
+    assert row.score == 0.9123
+    assert row.u == coeffs[0].tolist()
+    assert row.v == coeffs[1].tolist()
+    assert row.points[0] == [100.0, 380.0]
+    assert row.points[-1] == [140.0, 0.0]
+    assert len(row.points) == EDIT_VERTICES
 
 
 # ------------------------------------------------------------------------------------------------
@@ -70,7 +75,8 @@ def field_images(count: int) -> list[bytes]:
 
 def run_to_end(runner: PrelabelRunner, store: Store, job_id: int) -> Job:
     runner.submit(store.get_job(job_id))
-    for _ in range(3000):
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
         job = store.get_job(job_id)
         if not job.status.active:
             return job
@@ -85,9 +91,9 @@ def test_every_image_gets_its_own_prediction_and_a_broken_file_fails_alone(store
     store.image_file(ids[3]).write_bytes(b"not a jpeg any more")  # the disk went bad under one image
     for iid in ids[:2]:  # a labeler opened the first two: the job's first batch is answered from the cache
         asyncio.run(model.predict_image(iid))
-    for _ in range(500):
-        if len(store.get_predictions(ids[:2], model.model_version)) == 2:
-            break
+    deadline = time.monotonic() + 10.0
+    while len(store.get_predictions(ids[:2], model.model_version)) < 2:
+        assert time.monotonic() < deadline, "the predictions the labeler asked for were never cached"
         time.sleep(0.01)
     assert len(store.get_predictions(ids[:2], model.model_version)) == 2
     runner = PrelabelRunner(store, model, batch_size=2)
@@ -96,7 +102,9 @@ def test_every_image_gets_its_own_prediction_and_a_broken_file_fails_alone(store
         job = run_to_end(runner, store, store.create_job(pid, PrelabelRequest(), "admin", model.model_version).id)
     finally:
         runner.stop()
-    assert (job.status, job.done, job.errors) == (JobStatus.done, 7, 1)
+    assert job.status == JobStatus.done
+    assert job.done == 7
+    assert job.errors == 1
     assert job.error_messages[0].startswith(f"image {ids[3]}:")
     for iid, data in zip(ids, images, strict=True):
         annotation = store.get_annotation(iid)
@@ -104,7 +112,8 @@ def test_every_image_gets_its_own_prediction_and_a_broken_file_fails_alone(store
             assert annotation.version == 0
             continue
         expected = model_rows(model.predictor.predict(data, threshold=0.5), threshold=0.5)
-        assert annotation.status == Status.prelabeled and expected  # the demo model finds rows in each image
+        assert annotation.status == Status.prelabeled, iid
+        assert expected, f"the demo model finds no row in image {iid}"
         assert len(annotation.rows) == len(expected)
         for stored, alone in zip(annotation.rows, expected, strict=True):  # batched vs alone: float noise only
             np.testing.assert_allclose([stored.u, stored.v], [alone.u, alone.v], atol=1e-5)
@@ -128,5 +137,6 @@ def test_a_job_cancelled_between_batches_writes_nothing_more(store, model, monke
         ended = run_to_end(runner, store, job.id)
     finally:
         runner.stop()
-    assert (ended.status, ended.done) == (JobStatus.cancelled, 2)
+    assert ended.status == JobStatus.cancelled
+    assert ended.done == 2
     assert [store.get_annotation(iid).version for iid in ids] == [1, 1, 0, 0, 0, 0]

@@ -14,6 +14,7 @@ import json
 import math
 import re
 import shutil
+import struct
 import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -60,12 +61,19 @@ def js_number(value: float) -> float | str:
     return value
 
 
-def run_js(fits: Sequence[FitCase] = (), vertices: Sequence[tuple[list[list[float]], int]] = ()) -> dict:
-    """geometry.js's answers to the cases, from one Node process."""
+def float_bits(value: float) -> str:
+    """A double as the 16 hex digits of its bits, which carry any double (NaN, -0.0) exactly to Node."""
+    return struct.pack(">d", value).hex()
+
+
+def run_js(fits: Sequence[FitCase] = (), vertices: Sequence[tuple[list[list[float]], int]] = (),
+           floats: Sequence[float] = ()) -> dict:
+    """geometry.js's answers to the cases, from one Node process (`floats` as its pyFloat writes them)."""
     payload = {
         "fits": [{"points": [[js_number(c) for c in p] for p in case.points], "width": case.width,
                   "height": case.height, "degree": case.degree, "lambdas": GRID.tolist()} for case in fits],
         "vertices": [{"polyline": polyline, "count": count} for polyline, count in vertices],
+        "floats": [float_bits(x) for x in floats],
     }
     done = subprocess.run([node(), str(HARNESS)], input=json.dumps(payload, allow_nan=False), capture_output=True,
                           text=True, timeout=120, check=False)
@@ -258,18 +266,62 @@ def test_refusals_say_the_same():
 
 
 def test_non_finite_points_are_refused_by_both():
-    """NaN and infinity never come from a click, but a row holding one is refused by both, naming the point.
-
-    Only the point is compared: the browser writes the coordinates as JavaScript does (NaN, Infinity).
-    """
+    """NaN and infinity never come from a click, but a row holding one is refused by both, naming the point
+    and writing its coordinates as Python does (nan, inf), whatever the other coordinate is."""
     row = [[300.0, 380.0], [310.0, 200.0]]
-    for bad in (math.nan, math.inf, -math.inf):
-        case = FitCase(f"{bad} in a row", [*row, [bad, 10.0]])
-        with pytest.raises(RowError) as refused:
-            fit_points(case.points, W, H)
-        (js,) = run_js(fits=[case])["fits"]
-        assert refused.value.reason.startswith("point 2 is not finite: ")
-        assert js.get("error", "").startswith("point 2 is not finite: "), js
+    bad_points = [[math.nan, 10.0], [10.0, math.nan], [math.inf, 10.0], [-math.inf, 10.0], [10.0, -math.inf],
+                  [math.nan, math.inf], [-math.inf, 1e-07], [1e16, math.nan], [-0.0, math.inf], [math.nan, 1.5e300]]
+    cases = [FitCase(f"{point} in a row", [*row, point]) for point in bad_points]
+    cases.append(FitCase("NaN before a point outside", [[math.nan, 10.0], [700.0, 10.0], *row]))
+    assert_same_fits(cases)
+    (refused,) = run_js(fits=cases[:1])["fits"]
+    assert refused.get("error") == "point 2 is not finite: [nan, 10.0]"  # the message itself, not only agreement
+
+
+def test_refusals_write_numbers_as_python_does():
+    """A point outside the image is named with its coordinates as the server writes them: tiny and huge
+    numbers in exponent form (1e-07, 1e+16), negative zero as -0.0, the shortest digits that read back."""
+    row = [[300.0, 380.0], [310.0, 200.0], [330.0, 20.0]]
+    outside = [[1e-07, 500.0], [-1e-07, 10.0], [-1.234e-05, 10.0], [0.0001, 400.0], [-9.999999999999999e-05, 10.0],
+               [1e16, 10.0], [1e17, 10.0], [123456789012345680.0, 10.0], [9999999999999998.0, 10.0],
+               [1.0000000000000002e16, 10.0], [1e21, 10.0], [1e22, 10.0], [1.5e300, 10.0], [-1.5e300, 10.0],
+               [1.7976931308623157e308, 10.0], [-0.0, 500.0], [700.0, -0.0], [-5e-324, 10.0], [10.0, -1e-300],
+               [640.0000000000001, 10.0], [-0.1, 0.30000000000000004], [2.0**60, 2.0**-30]]
+    cases = [FitCase(f"{point} outside", [*row, point]) for point in outside]
+    # Inside the image, the same kinds of numbers are fitted by both (-0.0 is a point on the border).
+    cases += [FitCase("negative zero on the border", [[-0.0, 380.0], [10.0, 200.0], [-0.0, -0.0]]),
+              FitCase("tiny coordinates", [[1e-07, 380.0], [5e-324, 200.0], [1e-05, 20.0]]),
+              FitCase("outside a huge image", [[1e16, 1e17], [2e17, 5e16]], width=10**17, height=10**17)]
+    assert_same_fits(cases)
+    # The messages themselves, not only agreement:
+    assert [answer.get("error") for answer in run_js(fits=cases[:2])["fits"]] == [
+        "point 3 [1e-07, 500.0] lies outside the 640x384 image",
+        "point 3 [-1e-07, 10.0] lies outside the 640x384 image"]
+
+
+def python_repr_cases() -> list[float]:
+    """Doubles of every kind: random bit patterns (NaNs, subnormals, huge and tiny numbers), powers of ten
+    from 1e-30 to 1e30 with their neighbours (where the exponent form starts and stops), clicks' coordinates."""
+    rng = np.random.default_rng(29)
+    bits = rng.integers(0, 2**64, size=3000, dtype=np.uint64)
+    values = [struct.unpack(">d", int(b).to_bytes(8, "big"))[0] for b in bits]
+    for k in range(-30, 31):
+        power = float(f"1e{k}")
+        for x in (power, math.nextafter(power, 0.0), math.nextafter(power, math.inf), 1.5 * power, 9.5 * power):
+            values += [x, -x]
+    values += rng.uniform(0, 5000, 500).round(2).tolist() + rng.uniform(-1, 1, 500).tolist()
+    values += [0.0, -0.0, math.nan, -math.nan, math.inf, -math.inf, 5e-324, 2.2250738585072014e-308,
+               1.7976931308623157e308, 2.0**53, 2.0**53 + 2, 0.1, 0.30000000000000004, 123456789012345680.0]
+    return values
+
+
+def test_browser_writes_floats_as_python_repr():
+    """geometry.js's pyFloat is Python's repr(float) for every double, so no refusal can read differently."""
+    values = python_repr_cases()
+    written = run_js(floats=values)["floats"]
+    assert len(written) == len(values)
+    differing = [(repr(x), js) for x, js in zip(values, written, strict=True) if js != repr(x)]
+    assert differing == [], f"{len(differing)} of {len(values)} differ (Python, JS); first: {differing[:10]}"
 
 
 # ------------------------------------------------------------------------------------------------

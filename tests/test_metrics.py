@@ -45,23 +45,32 @@ HOOK_GT = [vertical(250), EvalRow(points=HOOK)]
 
 
 def test_tusimple_perfect_and_within_threshold():
-    for image in (PERFECT, SHIFTED_10):
+    for name, image in (("perfect", PERFECT), ("shifted 10 px", SHIFTED_10)):
         result = tusimple([image])
-        assert (result.accuracy, result.fpr, result.fnr, result.f1) == (1.0, 0.0, 0.0, 1.0)
+        assert result.accuracy == 1.0, name
+        assert result.fpr == 0.0, name
+        assert result.fnr == 0.0, name
+        assert result.f1 == 1.0, name
 
 
 def test_tusimple_shift_beyond_20_px_misses_every_row():
     result = tusimple([SHIFTED_25])
-    assert (result.accuracy, result.fpr, result.fnr, result.f1) == (0.0, 1.0, 1.0, 0.0)
+    assert result.accuracy == 0.0
+    assert result.fpr == 1.0
+    assert result.fnr == 1.0
+    assert result.f1 == 0.0
 
 
 def test_tusimple_missing_and_extra_rows():
     missing = tusimple([MISSING_RIGHT_EGO])
     assert missing.accuracy == pytest.approx(0.75)
-    assert (missing.fpr, missing.fnr) == (0.0, 0.25)
+    assert missing.fpr == 0.0
+    assert missing.fnr == 0.25
     assert missing.f1 == pytest.approx(2 * 0.75 / 1.75)
     extra = tusimple([EXTRA_FAR])
-    assert (extra.accuracy, extra.fpr, extra.fnr) == (1.0, pytest.approx(0.2), 0.0)
+    assert extra.accuracy == 1.0
+    assert extra.fpr == pytest.approx(0.2)
+    assert extra.fnr == 0.0
     assert extra.f1 == pytest.approx(2 * 0.8 / 1.8)
 
 
@@ -85,9 +94,13 @@ def test_tusimple_keeps_lane_py_rules_for_many_rows_and_too_many_predictions():
     six = [vertical(x) for x in (50, 150, 250, 350, 450, 550)]
     five_found = tusimple_image(scene(six[:5], gt=six))
     # lane.py: drop the worst accuracy, forgive one FN, normalize by min(4, n_gt).
-    assert (five_found.accuracy, five_found.fp, five_found.fn) == (1.25, 0.0, 0.0)
+    assert five_found.accuracy == 1.25
+    assert five_found.fp == 0.0
+    assert five_found.fn == 0.0
     flooded = tusimple_image(scene([vertical(x) for x in range(20, 620, 80)], gt=[vertical(100)]))
-    assert (flooded.accuracy, flooded.fp, flooded.fn) == (0.0, 0.0, 1.0)
+    assert flooded.accuracy == 0.0
+    assert flooded.fp == 0.0
+    assert flooded.fn == 1.0
 
 
 def test_tusimple_follows_a_row_that_curls():
@@ -104,24 +117,36 @@ def test_tusimple_rowdetr_cases():
     assert tusimple_rowdetr([PERFECT]).f1 == 1.0
     assert tusimple_rowdetr([SHIFTED_10]).f1 == 1.0
     far = tusimple_rowdetr_counts(SHIFTED_25)
-    assert (far.tp, far.fp, far.fn) == (0, 4, 4)  # pairs sharing no vertex are no match
+    # Pairs sharing no vertex are no match.
+    assert far.tp == 0
+    assert far.fp == 4
+    assert far.fn == 4
     missing = tusimple_rowdetr([MISSING_RIGHT_EGO])
-    assert (missing.tp, missing.fp, missing.fn) == (3, 0, 1)
-    assert (missing.precision, missing.recall) == (1.0, 0.75)
+    assert missing.tp == 3
+    assert missing.fp == 0
+    assert missing.fn == 1
+    assert missing.precision == 1.0
+    assert missing.recall == 0.75
     extra = tusimple_rowdetr([EXTRA_FAR])
-    assert (extra.tp, extra.fp, extra.fn) == (4, 1, 0)
+    assert extra.tp == 4
+    assert extra.fp == 1
+    assert extra.fn == 0
     assert extra.f1 == pytest.approx(2 * 0.8 / 1.8)
 
 
 def test_tusimple_rowdetr_partial_match_is_a_false_positive_not_a_false_negative():
     half = tusimple_rowdetr_counts(scene([vertical(100, top=230)], gt=[vertical(100)]))
-    assert (half.tp, half.fp, half.fn) == (0, 1, 0)  # 6 of 11 vertices: matched, but not a TP
+    # 6 of 11 vertices: matched, but not a TP.
+    assert half.tp == 0
+    assert half.fp == 1
+    assert half.fn == 0
 
 
 def test_tusimple_rowdetr_curl():
     arm = tusimple_rowdetr_counts(scene([vertical(250), EvalRow(points=HOOK[:3])], gt=HOOK_GT))
     whole = tusimple_rowdetr_counts(scene([vertical(250), EvalRow(points=HOOK)], gt=HOOK_GT))
-    assert (whole.tp, arm.tp) == (2, 1)
+    assert whole.tp == 2
+    assert arm.tp == 1
 
 
 # --- LPD ----------------------------------------------------------------------------------------
@@ -144,7 +169,8 @@ def test_lpd_perfect_shifted_missing_extra():
 def test_lpd_averages_over_images_with_ground_truth():
     empty = EvalImage("empty", W, H, gt=[], pred=[vertical(100)])
     result = lpd([PERFECT, SHIFTED_10, empty])
-    assert result.images == 2 and result.lpd_px == pytest.approx(5.0)
+    assert result.images == 2
+    assert result.lpd_px == pytest.approx(5.0)
 
 
 def test_lpd_on_a_curled_row():
@@ -188,7 +214,8 @@ def small(gt_xs: list[float], pred: list[EvalRow]) -> EvalImage:
 def test_lpd_rowdetr_exact_match_is_zero():
     result = lpd_rowdetr([small([30, 70], [straight(30), straight(70)])])
     assert result.lpd == pytest.approx(0.0, abs=1e-9)
-    assert (result.rows, result.missed_points) == (2, 0)
+    assert result.rows == 2
+    assert result.missed_points == 0
 
 
 def test_lpd_rowdetr_is_pixel_error_over_pixel_height():

@@ -62,21 +62,25 @@ def test_forward_backward_all_shapes(tiny_model):
     images = torch.randn(B, 3, cfg.input_height, cfg.input_width)
     targets = random_targets([3, 0, 1])
     out = tiny_model(images, targets)
-    assert out.curves.shape == (B, M, 2, k1) and out.logits.shape == (B, M)
+    assert out.curves.shape == (B, M, 2, k1)
+    assert out.logits.shape == (B, M)
     assert len(out.layer_curves) == len(out.layer_logits) == L
-    assert all(c.shape == (B, M, 2, k1) for c in out.layer_curves)
-    assert all(c.shape == (B, M) for c in out.layer_logits)
+    assert [(i, tuple(c.shape)) for i, c in enumerate(out.layer_curves) if c.shape != (B, M, 2, k1)] == []
+    assert [(i, tuple(c.shape)) for i, c in enumerate(out.layer_logits) if c.shape != (B, M)] == []
     assert torch.equal(out.layer_curves[-1], out.curves)
-    assert out.encoder_curves.shape == (B, M, 2, k1) and out.encoder_logits.shape == (B, M)
+    assert out.encoder_curves.shape == (B, M, 2, k1)
+    assert out.encoder_logits.shape == (B, M)
     assert out.encoder_token_index.shape == out.encoder_level.shape == (B, M)
     assert out.image_size == (cfg.input_width, cfg.input_height)
     meta = out.dn_meta
-    assert meta is not None and meta.num_positive_slots == 3
+    assert meta is not None
+    assert meta.num_positive_slots == 3
     n_dn = meta.num_dn_queries
     assert n_dn == cfg.dn_groups * meta.group_size
-    assert all(c.shape == (B, n_dn, 2, k1) for c in out.dn_layer_curves)
-    assert all(c.shape == (B, n_dn) for c in out.dn_layer_logits)
-    assert out.sampler_points is None and out.attention_locations is None  # not asked for
+    assert [(i, tuple(c.shape)) for i, c in enumerate(out.dn_layer_curves) if c.shape != (B, n_dn, 2, k1)] == []
+    assert [(i, tuple(c.shape)) for i, c in enumerate(out.dn_layer_logits) if c.shape != (B, n_dn)] == []
+    assert out.sampler_points is None  # not asked for
+    assert out.attention_locations is None
 
     loss = (sum(c.square().mean() for c in out.layer_curves + out.dn_layer_curves)
             + sum(lg.mean() for lg in out.layer_logits + out.dn_layer_logits)
@@ -94,8 +98,10 @@ def test_forward_backward_all_shapes(tiny_model):
         "dn embedding": tiny_model.denoising.embed.weight,
     }
     for name, p in must_learn.items():
-        assert p.grad is not None and p.grad.abs().sum() > 0, name
-    assert all(torch.isfinite(p.grad).all() for p in tiny_model.parameters() if p.grad is not None)
+        assert p.grad is not None, f"{name}: no gradient"
+        assert p.grad.abs().sum() > 0, f"{name}: zero gradient"
+    assert [name for name, p in tiny_model.named_parameters()
+            if p.grad is not None and not torch.isfinite(p.grad).all()] == []
 
 
 def test_any_multiple_of_32_works_and_others_raise(tiny_model):
@@ -230,7 +236,8 @@ def test_deformable_attention_zero_offsets_sample_at_reference_points():
     assert flat_shapes == shapes
     ref = 0.15 + 0.7 * torch.rand(B, Q, R, 2)  # inside every map's interior (>= half a cell from edges)
     out, locations, weights = attn(torch.randn(B, Q, d), ref, value, shapes)
-    assert locations.shape == (B, Q, H, 3, R * K, 2) and weights.shape == (B, Q, H, 3, R * K)
+    assert locations.shape == (B, Q, H, 3, R * K, 2)
+    assert weights.shape == (B, Q, H, 3, R * K)
     expected_loc = ref.repeat_interleave(K, dim=2)[:, :, None, None].expand_as(locations)
     assert torch.equal(locations, expected_loc)
     # uniform weights at init (zero-initialized weight layer): output = f(mean reference point)
@@ -247,7 +254,8 @@ def test_dn_mask_blocks_leakage_to_matching_queries():
         plain = model(images)  # train mode, no targets: no DN queries
         dn_a = model(images, random_targets([2, 1], seed=1))
         dn_b = model(images, random_targets([4, 0], seed=2))
-    assert plain.dn_meta is None and dn_a.dn_meta is not None
+    assert plain.dn_meta is None
+    assert dn_a.dn_meta is not None
     assert dn_a.dn_meta.num_dn_queries != dn_b.dn_meta.num_dn_queries
     for other in (dn_a, dn_b):
         for x, y in zip(plain.layer_curves + plain.layer_logits, other.layer_curves + other.layer_logits,
@@ -291,9 +299,14 @@ def test_dn_groups_do_not_see_each_other():
 def test_dn_mask_structure():
     mask = dn_attention_mask(num_groups=2, group_size=3, num_queries=4)
     assert mask.shape == (10, 10)
-    assert mask[6:, :6].all() and not mask[6:, 6:].any()  # matching: no DN, all matching
-    assert not mask[0:3, 0:3].any() and mask[0:3, 3:6].all() and not mask[0:3, 6:].any()
-    assert mask[3:6, 0:3].all() and not mask[3:6, 3:6].any()
+    # matching: no DN, all matching
+    assert mask[6:, :6].all()
+    assert not mask[6:, 6:].any()
+    assert not mask[0:3, 0:3].any()
+    assert mask[0:3, 3:6].all()
+    assert not mask[0:3, 6:].any()
+    assert mask[3:6, 0:3].all()
+    assert not mask[3:6, 3:6].any()
 
 
 @pytest.mark.parametrize("degree", [2, 3])
@@ -305,8 +318,11 @@ def test_denoising_meta_and_noise(degree):
     dn = gen(targets, cfg.num_queries)
     meta = dn.meta
     n_dn = meta.num_dn_queries
-    assert (meta.num_groups, meta.num_positive_slots, meta.num_negative_slots) == (3, 3, 3)
-    assert dn.curves.shape == (3, n_dn, 2, degree + 1) and dn.features.shape == (3, n_dn, cfg.d_model)
+    assert meta.num_groups == 3
+    assert meta.num_positive_slots == 3
+    assert meta.num_negative_slots == 3
+    assert dn.curves.shape == (3, n_dn, 2, degree + 1)
+    assert dn.features.shape == (3, n_dn, cfg.d_model)
     assert dn.attn_mask.shape == (n_dn + cfg.num_queries,) * 2
     for b, t in enumerate(targets):
         pos, tgt, neg = meta.positive_index[b], meta.target_index[b], meta.negative_index[b]
@@ -336,7 +352,8 @@ def test_denoising_meta_and_noise(degree):
 def test_zero_target_batch_trains_without_dn(tiny_model):
     tiny_model.train()
     out = tiny_model(torch.randn(2, 3, 96, 160), [torch.zeros(0, 2, 3), torch.zeros(0, 2, 3)])
-    assert out.dn_meta is None and out.dn_layer_curves is None
+    assert out.dn_meta is None
+    assert out.dn_layer_curves is None
     out.curves.sum().backward()
 
 
@@ -372,9 +389,12 @@ def test_resnet_state_dict_names_match_torchvision():
     assert count_parameters(net) == 11_689_512 - 513_000  # torchvision resnet18 minus its fc
     assert net.out_channels == [128, 256, 512]
     r50 = ResNet("resnet50")
-    assert "layer1.0.conv3.weight" in r50.state_dict() and r50.out_channels == [512, 1024, 2048]
+    assert "layer1.0.conv3.weight" in r50.state_dict()
+    assert r50.out_channels == [512, 1024, 2048]
     c3, c4, c5 = ResNet("resnet34")(torch.randn(1, 3, 64, 96))
-    assert c3.shape == (1, 128, 8, 12) and c4.shape == (1, 256, 4, 6) and c5.shape == (1, 512, 2, 3)
+    assert c3.shape == (1, 128, 8, 12)
+    assert c4.shape == (1, 256, 4, 6)
+    assert c5.shape == (1, 512, 2, 3)
 
 
 def test_load_backbone_weights_round_trip(tmp_path):
@@ -391,7 +411,8 @@ def test_load_backbone_weights_round_trip(tmp_path):
     for frozen in (False, True):
         dst = ResNet("resnet18", frozen_bn=frozen)
         report = load_backbone_weights(dst, path)
-        assert report.missing == [] and report.unexpected == []
+        assert report.missing == []
+        assert report.unexpected == []
         assert "fc.weight" in report.ignored
         for k, v in dst.state_dict().items():
             assert torch.equal(v, src.state_dict()[k]), k
@@ -465,8 +486,8 @@ def test_fusing_for_inference_keeps_every_output():
                 module.weight.data.uniform_(0.5, 1.5)
                 module.bias.data.uniform_(-0.2, 0.2)
         fused = fuse_for_inference(copy.deepcopy(model))
-        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
-        assert any(isinstance(m, FusedRepVgg) for m in fused.modules())
+        assert [name for name, m in fused.named_modules() if isinstance(m, torch.nn.BatchNorm2d)] == []
+        assert any(isinstance(m, FusedRepVgg) for m in fused.modules()), "no FusedRepVgg block in the fused model"
         x = torch.randn(2, 3, config.input_height, config.input_width)
         with torch.no_grad():
             a, b = model(x, return_intermediates=True), fused(x, return_intermediates=True)

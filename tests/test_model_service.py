@@ -36,9 +36,12 @@ def test_new_predictions_are_answered_then_cached(store, monkeypatch):
     model = ModelService(default_checkpoint(), store, torch_threads=1)
     try:
         first = asyncio.run(model.predict_image(ids[0]))
-        assert not first.cached and first.rows
+        assert not first.cached
+        assert first.rows
         again = asyncio.run(model.predict_image(ids[0]))  # pending: from memory, not a second forward pass
-        assert again.cached and again.rows == first.rows and again.elapsed_ms == first.elapsed_ms
+        assert again.cached
+        assert again.rows == first.rows
+        assert again.elapsed_ms == first.elapsed_ms
         assert store.get_prediction(ids[0], model.model_version) is None  # not written yet
         for iid in ids[1:3]:
             asyncio.run(model.predict_image(iid))
@@ -48,7 +51,8 @@ def test_new_predictions_are_answered_then_cached(store, monkeypatch):
     finally:
         model.close()
     stored = store.get_prediction(ids[3], model.model_version)  # close() writes what is pending
-    assert stored.rows == fourth.rows and stored.cached
+    assert stored.rows == fourth.rows
+    assert stored.cached
 
 
 def test_an_idle_model_writes_its_pending_predictions(store, monkeypatch):
@@ -57,9 +61,9 @@ def test_an_idle_model_writes_its_pending_predictions(store, monkeypatch):
     model = ModelService(default_checkpoint(), store, torch_threads=1)
     try:
         answer = asyncio.run(model.predict_image(iid))
-        for _ in range(200):
-            if store.get_prediction(iid, model.model_version) is not None:
-                break
+        deadline = time.monotonic() + 10.0
+        while store.get_prediction(iid, model.model_version) is None:
+            assert time.monotonic() < deadline, "the idle model never wrote its pending prediction"
             time.sleep(0.01)
         assert store.get_prediction(iid, model.model_version).rows == answer.rows
     finally:
@@ -95,7 +99,8 @@ def test_a_persons_request_goes_before_a_jobs_queued_batches(store):
         for name, future in zip(["job 2", "job 3"], queued, strict=True):
             future.add_done_callback(lambda _, name=name: finished.append(name))
         model.run(lambda: finished.append("person"))  # an interactive call, e.g. an inspection's forward pass
-        assert finished[0] == "person" and len(busy.result()) == 2
+        assert finished[0] == "person", finished
+        assert len(busy.result()) == 2
         for future in queued:
             future.result()
         assert finished == ["person", "job 2", "job 3"]

@@ -31,7 +31,8 @@ def test_predict_writes_labels_and_overlays_in_original_pixels(tiny_checkpoint, 
     assert len(labels) == 3
     first = read_labels(labels[0])
     assert (first.width, first.height) == (320, 192)
-    assert first.rows and all(r.score is not None and r.coeffs.shape == (2, 3) for r in first.rows)
+    assert first.rows
+    assert [r for r in first.rows if r.score is None or r.coeffs.shape != (2, 3)] == []
     overlay = cv2.imread(str(out / "overlays" / f"{labels[0].stem}.jpg"))
     assert overlay.shape == (192, 320, 3)
 

@@ -63,7 +63,8 @@ def test_api_docs_work_offline(server):
     with server.client(token=None) as anonymous:
         page = anonymous.get("/docs").text
         scripts = re.findall(r'(?:src|href)="([^"]+\.(?:js|css))"', page)
-        assert scripts and all(src.startswith("/") for src in scripts), scripts  # nothing from a CDN
+        assert scripts
+        assert [src for src in scripts if not src.startswith("/")] == []  # nothing from a CDN
         for src in scripts:
             assert anonymous.get(src).status_code == 200, src
         assert "/api/images/{iid}/annotation" in anonymous.get("/openapi.json").json()["paths"]
@@ -80,11 +81,14 @@ def test_upload_predict_edit_save_export_import(admin, project, server):
 
     first = admin.post(f"/api/images/{iid}/predict", json={"threshold": 0.5}).json()
     assert first["model_version"] == admin.get("/api/health").json()["model_version"]
-    assert 3 <= len(first["rows"]) <= 12 and not first["cached"]
+    assert 3 <= len(first["rows"]) <= 12
+    assert not first["cached"]
     again = admin.post(f"/api/images/{iid}/predict", json={"threshold": 0.5}).json()
-    assert again["cached"] and again["rows"] == first["rows"]
+    assert again["cached"]
+    assert again["rows"] == first["rows"]
     strict = admin.post(f"/api/images/{iid}/predict", json={"threshold": 0.99}).json()
-    assert all(r["score"] >= 0.99 for r in strict["rows"]) and len(strict["rows"]) <= len(first["rows"])
+    assert [r["score"] for r in strict["rows"] if not r["score"] >= 0.99] == []
+    assert len(strict["rows"]) <= len(first["rows"])
 
     # accept the predictions, move one vertex of the first row, draw a new row
     rows = [{"points": r["polyline"][::4] + [r["polyline"][-1]], "source": "model", "score": r["score"]}
@@ -96,13 +100,15 @@ def test_upload_predict_edit_save_export_import(admin, project, server):
     assert saved.status_code == 200, saved.text
     annotation = admin.get(f"/api/images/{iid}/annotation").json()
     assert saved.json() == annotation  # the save answers with what is stored, to the microsecond
-    assert annotation["version"] == 1 and annotation["status"] == "in_progress"
+    assert annotation["version"] == 1
+    assert annotation["status"] == "in_progress"
     assert annotation["updated_by"] == "admin"
     assert [r["source"] for r in annotation["rows"]][-2:] == ["model", "human"]
     assert annotation["rows"][0]["source"] == "edited"
     drawn = annotation["rows"][-1]
     fit = admin.post("/api/fit", json={"points": drawn["points"], "width": 640, "height": 384}).json()
-    assert drawn["u"] == fit["u"] and drawn["v"] == fit["v"]
+    assert drawn["u"] == fit["u"]
+    assert drawn["v"] == fit["v"]
 
     for fmt in ("rowdetr", "labelme", "cvat"):
         exported = admin.get(f"/api/projects/{pid}/export", params={"format": fmt})
@@ -136,7 +142,8 @@ def test_huge_ids_are_not_found_or_refused_not_a_server_error(admin):
         assert admin.get(path).status_code == 422, path
     assert admin.get(f"/api/images/{2**63 - 1}").status_code == 404
     bad = admin.put("/api/images/1/annotation", json={"base_version": huge, "rows": []})
-    assert bad.status_code == 422 and "base_version" in bad.json()["detail"]
+    assert bad.status_code == 422, bad.text
+    assert "base_version" in bad.json()["detail"]
 
 
 def test_history_keeps_every_revision_and_restores(admin, image):
@@ -151,7 +158,8 @@ def test_history_keeps_every_revision_and_restores(admin, image):
     old = admin.get(f"/api/images/{iid}/history/1").json()
     assert old["rows"] == v1["rows"]
     restored = admin.post(f"/api/images/{iid}/history/1/restore", json={"base_version": 2}).json()
-    assert restored["version"] == 3 and restored["rows"] == v1["rows"]
+    assert restored["version"] == 3
+    assert restored["rows"] == v1["rows"]
 
 
 def test_concurrent_saves_one_conflict_no_lost_row(server, image):
@@ -175,11 +183,13 @@ def test_concurrent_saves_one_conflict_no_lost_row(server, image):
     assert codes == [200, 409]
     winner_x = next(x for x, r in answers if r.status_code == 200)
     loser = next(r for _, r in answers if r.status_code == 409).json()
-    assert loser["current_version"] == 1 and "version conflict" in loser["detail"]
+    assert loser["current_version"] == 1
+    assert "version conflict" in loser["detail"]
     assert loser["current"]["rows"][0]["points"][0][0] == winner_x
     with server.client() as client:
         current = client.get(f"/api/images/{iid}/annotation").json()
-    assert current["version"] == 1 and current["rows"][0]["points"][0][0] == winner_x
+    assert current["version"] == 1
+    assert current["rows"][0]["points"][0][0] == winner_x
 
 
 def test_next_image_skips_what_another_labeler_holds(server, admin, project):
@@ -190,15 +200,18 @@ def test_next_image_skips_what_another_labeler_holds(server, admin, project):
         first = alice.get(f"/api/projects/{pid}/next").json()
         assert alice.get(f"/api/projects/{pid}/next").json()["id"] == first["id"]  # still alice's
         second = bob.get(f"/api/projects/{pid}/next").json()
-        assert second["id"] != first["id"] and second["held_by"].startswith("bob")
+        assert second["id"] != first["id"]
+        assert second["held_by"].startswith("bob")
         nothing = carol.get(f"/api/projects/{pid}/next")
-        assert nothing.status_code == 404 and "another labeler" in nothing.json()["detail"]
+        assert nothing.status_code == 404, nothing.text
+        assert "another labeler" in nothing.json()["detail"]
         assert alice.post(f"/api/images/{first['id']}/release").status_code == 204
         assert carol.get(f"/api/projects/{pid}/next").json()["id"] == first["id"]
         # an editor kept open renews its hold; someone else's hold is a 409 naming the holder
         assert carol.post(f"/api/images/{first['id']}/hold").json()["held_by"].startswith("carol")
         taken = alice.post(f"/api/images/{first['id']}/hold")
-        assert taken.status_code == 409 and "carol" in taken.json()["detail"]
+        assert taken.status_code == 409, taken.text
+        assert "carol" in taken.json()["detail"]
 
 
 def test_next_image_can_skip_to_the_following_one(server, admin, project):
@@ -234,7 +247,8 @@ def test_labeler_cannot_delete_projects_or_review(server, admin, project, image)
     with server.client(token) as labeler:
         assert labeler.get("/api/projects").status_code == 200
         denied = labeler.delete(f"/api/projects/{project['id']}")
-        assert denied.status_code == 403 and "admin" in denied.json()["detail"]
+        assert denied.status_code == 403, denied.text
+        assert "admin" in denied.json()["detail"]
         rows = [{"points": [[100.0, 380.0], [120.0, 10.0]]}]
         review = labeler.put(f"/api/images/{image['id']}/annotation",
                              json={"base_version": 0, "rows": rows, "status": "reviewed"})
@@ -247,7 +261,8 @@ def test_labeler_cannot_delete_projects_or_review(server, admin, project, image)
     with server.client(reviewer) as client:
         ok = client.put(f"/api/images/{image['id']}/annotation",
                         json={"base_version": 1, "rows": rows, "status": "reviewed", "comment": "fine"})
-        assert ok.status_code == 200 and ok.json()["comment"] == "fine"
+        assert ok.status_code == 200, ok.text
+        assert ok.json()["comment"] == "fine"
     assert admin.delete(f"/api/projects/{project['id']}").status_code == 204
     assert admin.get(f"/api/projects/{project['id']}").status_code == 404
 
@@ -294,7 +309,8 @@ def test_truncated_jpeg_and_oversized_upload_are_refused(admin, image):
     before = _state(admin, pid)
     jpeg = encode_image(generate("easy", 3, (320, 192)).image, ".jpg")
     truncated = upload(admin, pid, {"cut.jpg": jpeg[: len(jpeg) // 2]})
-    assert truncated.status_code == 422 and "truncated" in truncated.json()["detail"].lower()
+    assert truncated.status_code == 422, truncated.text
+    assert "truncated" in truncated.json()["detail"].lower()
     rng = np.random.default_rng(0)
     noise = rng.integers(0, 255, (4200, 4200, 3), dtype=np.uint8)  # ~53 MB as PNG: over the 50 MB limit
     ok, big = cv2.imencode(".png", noise, [cv2.IMWRITE_PNG_COMPRESSION, 0])
@@ -343,7 +359,8 @@ def test_wrong_types_unknown_fields_and_too_many_rows(admin, image):
         assert response.status_code == 422, (body, response.text)
         assert expected in response.json()["detail"], (expected, response.json()["detail"])
     fit = admin.post("/api/fit", json={"points": [[1, 1]], "width": 10, "height": 10})
-    assert fit.status_code == 422 and "distinct" in fit.json()["detail"]
+    assert fit.status_code == 422, fit.text
+    assert "distinct" in fit.json()["detail"]
     assert admin.post("/api/fit", json={"points": [[1, 1], [5, 5]], "width": -1, "height": 10}).status_code == 422
     assert admin.get("/api/images/999999").status_code == 404
     assert admin.post("/api/images/999999/predict", json={}).status_code == 404
@@ -357,7 +374,8 @@ def test_wrong_types_unknown_fields_and_too_many_rows(admin, image):
         archive.writestr("nope.json", '{"img_id": "nope", "width": 640, "height": 384, "labels": []}')
     wrong = admin.post(f"/api/projects/{image['project_id']}/import", params={"format": "rowdetr"},
                        files={"file": ("x.zip", unknown.getvalue())})
-    assert wrong.status_code == 422 and "does not have" in wrong.json()["detail"]
+    assert wrong.status_code == 422, wrong.text
+    assert "does not have" in wrong.json()["detail"]
     assert _state(admin, image["project_id"], iid) == before
 
 
@@ -383,20 +401,24 @@ def test_prelabel_keeps_human_rows(admin, project):
     job = admin.post(f"/api/projects/{pid}/prelabel", json={"threshold": 0.5}).json()
     assert job["total"] == 2  # only_unlabeled: the labeled image is not a candidate
     done = wait_for_job(admin, job["id"])
-    assert done["status"] == "done" and done["done"] == 2 and done["errors"] == 0
+    assert done["status"] == "done", done
+    assert done["done"] == 2
+    assert done["errors"] == 0
     assert [j["id"] for j in admin.get(f"/api/projects/{pid}/jobs").json()] == [job["id"]]
     touched = admin.get(f"/api/images/{images[0]['id']}/annotation").json()
-    assert touched["version"] == 1 and [r["source"] for r in touched["rows"]] == ["human"]
+    assert touched["version"] == 1
+    assert [r["source"] for r in touched["rows"]] == ["human"]
     for image in images[1:]:
         pre = admin.get(f"/api/images/{image['id']}/annotation").json()
-        assert pre["status"] == "prelabeled" and pre["rows"]
-        assert all(r["source"] == "model" and r["score"] >= 0.5 for r in pre["rows"])
+        assert pre["status"] == "prelabeled"
+        assert pre["rows"]
+        assert [r for r in pre["rows"] if not (r["source"] == "model" and r["score"] >= 0.5)] == []
     # overwrite_human: model rows are added, the person's row stays exactly as it was
     job = admin.post(f"/api/projects/{pid}/prelabel", json={"only_unlabeled": False, "overwrite_human": True}).json()
     wait_for_job(admin, job["id"])
     merged = admin.get(f"/api/images/{images[0]['id']}/annotation").json()
     assert touched["rows"][0] in merged["rows"]
-    assert any(r["source"] == "model" for r in merged["rows"])
+    assert "model" in [r["source"] for r in merged["rows"]]
 
 
 def test_prelabel_job_survives_a_crash(tmp_path):
@@ -408,7 +430,8 @@ def test_prelabel_job_survives_a_crash(tmp_path):
             assert upload(client, pid, files).status_code == 201
             job = client.post(f"/api/projects/{pid}/prelabel", json={}).json()
             busy = client.post(f"/api/projects/{pid}/prelabel", json={})
-            assert busy.status_code == 409 and busy.json()["job"]["id"] == job["id"]
+            assert busy.status_code == 409, busy.text
+            assert busy.json()["job"]["id"] == job["id"]
             deadline = time.monotonic() + 120
             while (progress := client.get(f"/api/jobs/{job['id']}").json())["done"] < 5:
                 assert time.monotonic() < deadline, progress
@@ -418,9 +441,11 @@ def test_prelabel_job_survives_a_crash(tmp_path):
         live.start()
         with live.client() as client:
             finished = wait_for_job(client, job["id"])
-            assert finished["status"] == "done" and finished["done"] == 60
+            assert finished["status"] == "done", finished
+            assert finished["done"] == 60
             items = client.get(f"/api/projects/{pid}/images", params={"limit": 100}).json()["items"]
-            assert len(items) == 60 and all(i["status"] == "prelabeled" for i in items)
+            assert len(items) == 60
+            assert [i for i in items if i["status"] != "prelabeled"] == []
             for item in items:
                 assert [h["version"] for h in client.get(f"/api/images/{item['id']}/history").json()] == [1]
     finally:
@@ -440,12 +465,14 @@ def test_server_on_either_database_via_db_url(tmp_path, db_url):
             stale = client.put(f"/api/images/{images[0]['id']}/annotation", json={"base_version": 0, "rows": []})
             assert stale.status_code == 409
             job = wait_for_job(client, client.post(f"/api/projects/{pid}/prelabel", json={}).json()["id"])
-            assert (job["status"], job["done"]) == ("done", 1)
+            assert job["status"] == "done", job
+            assert job["done"] == 1
         live.stop()
         live.start()  # the data is in the database, not in the process
         with live.client() as client:
             counts = client.get(f"/api/projects/{pid}").json()["counts"]
-            assert counts["in_progress"] == 1 and counts["prelabeled"] == 1
+            assert counts["in_progress"] == 1, counts
+            assert counts["prelabeled"] == 1, counts
     finally:
         live.stop()
 
@@ -460,7 +487,8 @@ def test_first_start_prints_admin_login_and_seeds_demo(tmp_path):
         with httpx.Client(base_url=live.url, timeout=30, headers={"origin": live.url}) as browser:
             assert browser.get("/api/projects").status_code == 401
             assert browser.post("/api/login", json={"token": token}).status_code == 200
-            assert "rowdetr_session" in browser.cookies and token not in browser.cookies["rowdetr_session"]
+            assert "rowdetr_session" in browser.cookies
+            assert token not in browser.cookies["rowdetr_session"]
             projects = browser.get("/api/projects").json()
             assert [(p["name"], p["image_count"]) for p in projects] == [("demo", 12)]
             assert browser.post("/api/logout").status_code == 204
@@ -485,14 +513,17 @@ def test_users_add_prints_a_working_token(tmp_path):
     token = re.search(r"token: (\S+)", done.stdout).group(1)
     assert f"log in: http://127.0.0.1:8000/#token={token}" in done.stdout  # the link the login form takes
     again = subprocess.run(command, capture_output=True, text=True, timeout=60)
-    assert again.returncode == 2 and "already exists" in again.stderr
+    assert again.returncode == 2, again.stderr
+    assert "already exists" in again.stderr
     bad = subprocess.run(command[:5] + ["bob", "--role", "boss", "--data", str(data)], capture_output=True, text=True)
-    assert bad.returncode == 2 and "--role boss" in bad.stderr
+    assert bad.returncode == 2, bad.stderr
+    assert "--role boss" in bad.stderr
     live = LiveServer(data).start()
     try:
         with live.client(token) as maria:
             me = maria.get("/api/me").json()
-            assert (me["name"], me["role"]) == ("maria", "reviewer")
+            assert me["name"] == "maria"
+            assert me["role"] == "reviewer"
             assert maria.post("/api/projects", json={"name": "maria's"}).status_code == 201
             assert maria.delete("/api/projects/1").status_code == 403
     finally:

@@ -89,9 +89,14 @@ def test_png_and_jpeg_are_stored_with_their_size(store):
     pid = store.create_project(ProjectCreate(name="field")).id
     png, jpeg = image_bytes(64, 48, ext=".png"), image_bytes(80, 60, ext=".jpg")
     a, b = store.add_image(pid, "a.png", png), store.add_image(pid, "b.jpg", jpeg)
-    assert (a.width, a.height, a.size_bytes, a.sha256) == (64, 48, len(png), hashlib.sha256(png).hexdigest())
+    assert (a.width, a.height) == (64, 48)
+    assert a.size_bytes == len(png)
+    assert a.sha256 == hashlib.sha256(png).hexdigest()
     assert (b.width, b.height) == (80, 60)
-    assert (a.status, a.version, a.filename, a.held_by) == (Status.unlabeled, 0, "a.png", None)
+    assert a.status == Status.unlabeled
+    assert a.version == 0
+    assert a.filename == "a.png"
+    assert a.held_by is None
     assert store.image_file(a.id).read_bytes() == png
     assert store.image_file(b.id).suffix == ".jpg"
     assert store.get_image(b.id) == b
@@ -105,7 +110,8 @@ def test_same_bytes_twice_are_one_image(store):
     assert store.add_image(first, "again.png", data) == a
     assert store.list_images(first).total == 1
     other = store.add_image(second, "a.png", data)  # another project: its own image, the same file
-    assert other.id != a.id and store.image_file(other.id) == store.image_file(a.id)
+    assert other.id != a.id
+    assert store.image_file(other.id) == store.image_file(a.id)
     assert len(stored_files(store)) == 1
 
 
@@ -153,12 +159,15 @@ def test_bad_upload_is_rejected_with_a_reason(case, monkeypatch):
 def test_other_formats_are_accepted(ext, params):
     ok, encoded = cv2.imencode(ext, np.zeros((48, 65, 3), np.uint8), params)  # WebP 80: lossy, else lossless
     info = inspect_image(encoded.tobytes())
-    assert (info.width, info.height, info.extension, info.size_bytes) == (65, 48, ext, encoded.size)
+    assert (info.width, info.height) == (65, 48)
+    assert info.extension == ext
+    assert info.size_bytes == encoded.size
 
 
 def test_image_limits_are_the_callers():
     info = inspect_image(image_bytes(64, 48))
-    assert (info.width, info.height, info.extension) == (64, 48, ".png")
+    assert (info.width, info.height) == (64, 48)
+    assert info.extension == ".png"
     with pytest.raises(ImageRejected, match="64x48 = 0.00307 M pixels, the limit is 0.003 M"):
         inspect_image(image_bytes(64, 48), max_pixels=3000)
 
@@ -186,7 +195,9 @@ def test_stale_base_version_is_a_conflict_and_stores_nothing(store):
         "comment": None, "seconds_spent": None, "model_version": None}
     alice = [row("a1"), row("a2", EDITED, x=30)]
     saved = store.save_annotation(iid, 0, alice, Status.in_progress, "alice", comment="first pass", seconds_spent=12.5)
-    assert (saved.version, saved.rows, saved.updated_by) == (1, alice, "alice")
+    assert saved.version == 1
+    assert saved.rows == alice
+    assert saved.updated_by == "alice"
     with pytest.raises(VersionConflict) as caught:
         store.save_annotation(iid, 0, [row("b1")], Status.submitted, "bob")
     assert caught.value.current == saved == store.get_annotation(iid)
@@ -203,7 +214,9 @@ def test_two_saves_on_one_base_exactly_one_wins(store):
     results = together(4, lambda i: store.save_annotation(iid, 1, [row(users[i])], Status.submitted, users[i]))
     winners = [r for r in results if not isinstance(r, Exception)]
     assert len(winners) == 1, results
-    assert all(isinstance(r, VersionConflict) and r.current == winners[0] for r in results if r is not winners[0])
+    # Every loser is told of the conflict, with the winner's annotation as the current one.
+    assert [r for r in results if r is not winners[0]
+            and not (isinstance(r, VersionConflict) and r.current == winners[0])] == []
     assert [(r.version, r.updated_by) for r in store.history(iid)] == [(2, winners[0].updated_by), (1, "alice")]
     assert store.get_annotation(iid).rows == winners[0].rows
 
@@ -216,7 +229,8 @@ def test_every_revision_is_kept(store):
     history = store.history(iid)
     assert [(r.version, r.row_count, r.comment, r.seconds_spent) for r in history] == [
         (3, 0, "pass 2", 2.0), (2, 2, "pass 1", 1.0), (1, 1, "pass 0", 0.0)]
-    assert history[0].updated_at >= history[-1].updated_at and history[0].updated_at.utcoffset().total_seconds() == 0
+    assert history[0].updated_at >= history[-1].updated_at
+    assert history[0].updated_at.utcoffset().total_seconds() == 0
     assert store.get_revision(iid, 2).rows == versions[1]
     assert store.get_revision(iid, 1).rows == versions[0]
     assert store.get_annotation(iid).version == 3
@@ -231,14 +245,18 @@ def test_project_counts_and_image_pages(store):
     store.save_annotation(ids[2], 0, [row("a")], Status.submitted, "alice")
     store.save_annotation(ids[3], 0, [row("a")], Status.submitted, "bob")
     project = store.get_project(pid)
-    assert (project.name, project.description, project.image_count) == ("field", "maize, June", 5)
+    assert project.name == "field"
+    assert project.description == "maize, June"
+    assert project.image_count == 5
     assert project.counts == {Status.unlabeled: 2, Status.prelabeled: 0, Status.in_progress: 1, Status.submitted: 2,
                               Status.reviewed: 0, Status.rejected: 0}
     assert store.list_projects() == [project]
     page = store.list_images(pid, limit=2, offset=1)
-    assert (page.total, [i.id for i in page.items]) == (5, ids[1:3])
+    assert page.total == 5
+    assert [i.id for i in page.items] == ids[1:3]
     submitted = store.list_images(pid, status=Status.submitted)
-    assert (submitted.total, [i.id for i in submitted.items]) == (2, ids[2:4])
+    assert submitted.total == 2
+    assert [i.id for i in submitted.items] == ids[2:4]
     with pytest.raises(Duplicate, match="project 'field' already exists"):
         store.create_project(ProjectCreate(name="field"))
     with pytest.raises(NotFound, match="project 99 does not exist"):
@@ -255,7 +273,8 @@ def test_next_image_never_hands_one_image_to_two_users(store):
     got = together(8, lambda i: store.next_image(pid, f"user{i}", [Status.unlabeled]))
     assert not [g for g in got if isinstance(g, Exception)], got
     handed = sorted(g.id for g in got if g is not None)
-    assert handed == ids and got.count(None) == 2
+    assert handed == ids
+    assert got.count(None) == 2
     assert {store.get_image(g.id).held_by for g in got if g is not None} == {f"user{i}" for i in range(8)} - {
         f"user{i}" for i, g in enumerate(got) if g is None}
 
@@ -287,7 +306,9 @@ def test_a_held_image_is_skipped_until_the_hold_ends(store):
 
 def test_tokens_are_stored_only_as_hashes(store):
     new = store.add_user("alice", Role.labeler)
-    assert (new.user.name, new.user.role) == ("alice", Role.labeler) and len(new.token) >= 32
+    assert new.user.name == "alice"
+    assert new.user.role == Role.labeler
+    assert len(new.token) >= 32
     with store.engine.connect() as connection:
         stored = [tuple(r) for r in connection.exec_driver_sql("SELECT * FROM users")]
     assert new.token not in str(stored)
@@ -304,7 +325,8 @@ def test_admin_token_is_created_then_updated(store):
     assert store.user_for_token("first-secret") == admin
     again = store.set_user_token("admin", Role.admin, "second-secret")
     assert again.id == admin.id
-    assert store.user_for_token("first-secret") is None and store.user_for_token("second-secret") == admin
+    assert store.user_for_token("first-secret") is None
+    assert store.user_for_token("second-secret") == admin
     store.add_user("bob", Role.reviewer)
     assert [(u.name, u.role) for u in store.list_users()] == [("admin", Role.admin), ("bob", Role.reviewer)]
     assert store.count_users() == 2
@@ -320,9 +342,12 @@ def test_predictions_are_cached_per_model_version(store):
     predicted = PredictedRow(u=[0.1, 0.5], v=[-0.8, 0.9], score=0.8, polyline=[[32.0, 43.0], [38.0, 5.0]])
     store.put_prediction(iid, PredictResponse(model_version="m1", rows=[predicted], elapsed_ms=12.0))
     cached = store.get_prediction(iid, "m1")
-    assert (cached.rows, cached.elapsed_ms, cached.cached) == ([predicted], 12.0, True)
+    assert cached.rows == [predicted]
+    assert cached.elapsed_ms == 12.0
+    assert cached.cached is True
     store.put_prediction(iid, PredictResponse(model_version="m1", rows=[], elapsed_ms=9.0))  # replaces
-    assert store.get_prediction(iid, "m1").rows == [] and store.get_prediction(iid, "m2") is None
+    assert store.get_prediction(iid, "m1").rows == []
+    assert store.get_prediction(iid, "m2") is None
     with pytest.raises(NotFound):
         store.put_prediction(99, PredictResponse(model_version="m1", rows=[], elapsed_ms=1.0))
 
@@ -346,7 +371,9 @@ def test_predict_looks_up_cache_and_file_together(store):
     predicted = PredictedRow(u=[0.1, 0.5], v=[-0.8, 0.9], score=0.8, polyline=[[32.0, 43.0], [38.0, 5.0]])
     store.put_prediction(first, PredictResponse(model_version="m1", rows=[predicted], elapsed_ms=12.0))
     cached, path = store.prediction_or_file(first, "m1")
-    assert cached.rows == [predicted] and cached.cached and path.read_bytes() == store.image_file(first).read_bytes()
+    assert cached.rows == [predicted]
+    assert cached.cached
+    assert path.read_bytes() == store.image_file(first).read_bytes()
     assert store.prediction_or_file(first, "m2")[0] is None  # another model's answer is not this one's
     assert store.prediction_or_file(second, "m1")[0] is None
     assert store.image_files([second, first]) == {first: store.image_file(first), second: store.image_file(second)}
@@ -362,7 +389,8 @@ def test_quick_reads_see_every_commit_and_hold_no_transaction(store, db_url, tmp
     pid = store.create_project(ProjectCreate(name="field")).id
     iid = add_images(store, pid, 1)[0]
     job = store.create_job(pid, PrelabelRequest(), "admin", "m1")
-    assert store.get_job(job.id).status == JobStatus.queued and store.prediction_or_file(iid, "m1")[0] is None
+    assert store.get_job(job.id).status == JobStatus.queued
+    assert store.prediction_or_file(iid, "m1")[0] is None
     other = Store(db_url, tmp_path / "images")  # a second server process on the same database
     try:
         other.cancel_job(job.id)
@@ -375,7 +403,8 @@ def test_quick_reads_see_every_commit_and_hold_no_transaction(store, db_url, tmp
                 states = connection.exec_driver_sql(
                     "SELECT state FROM pg_stat_activity WHERE datname = current_database() AND pid <> pg_backend_pid()"
                 ).scalars().all()
-            assert states and "idle in transaction" not in states
+            assert states, "no other connection to the database was found"
+            assert "idle in transaction" not in states
         else:  # a read transaction left open would stop the WAL from being checkpointed past it
             with other.engine.connect() as connection:
                 busy, _, _ = connection.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)").one()
@@ -422,7 +451,11 @@ def test_create_job_twice_is_busy(store):
     pid = store.create_project(ProjectCreate(name="field")).id
     add_images(store, pid, 3)
     job = store.create_job(pid, PrelabelRequest(), "admin", "m1")
-    assert (job.status, job.total, job.done, job.kind, job.created_by) == (JobStatus.queued, 3, 0, "prelabel", "admin")
+    assert job.status == JobStatus.queued
+    assert job.total == 3
+    assert job.done == 0
+    assert job.kind == "prelabel"
+    assert job.created_by == "admin"
     with pytest.raises(JobBusy) as caught:
         store.create_job(pid, PrelabelRequest(only_unlabeled=False), "admin", "m1")
     assert caught.value.job == job
@@ -437,7 +470,8 @@ def test_create_job_from_threads_one_wins(store):
     results = together(6, lambda i: store.create_job(pid, PrelabelRequest(), f"user{i}", "m1"))
     jobs = [r for r in results if not isinstance(r, Exception)]
     assert len(jobs) == 1, results
-    assert all(isinstance(r, JobBusy) and r.job.id == jobs[0].id for r in results if r is not jobs[0])
+    # Every loser is told a job is running, naming the winner's job.
+    assert [r for r in results if r is not jobs[0] and not (isinstance(r, JobBusy) and r.job.id == jobs[0].id)] == []
     assert [j.id for j in store.active_jobs()] == [jobs[0].id]
 
 
@@ -469,7 +503,9 @@ def test_prelabel_keeps_every_human_row(store, worked_project, only_unlabeled, o
     assert job.total == len(visited)
     assert run_job(store, job.id) == [ids[name] for name in visited]
     finished = store.get_job(job.id)
-    assert (finished.status, finished.done, finished.errors) == (JobStatus.done, len(visited), 0)
+    assert finished.status == JobStatus.done
+    assert finished.done == len(visited)
+    assert finished.errors == 0
     for name, iid in ids.items():
         after = store.get_annotation(iid)
         if name not in visited:
@@ -477,7 +513,9 @@ def test_prelabel_keeps_every_human_row(store, worked_project, only_unlabeled, o
             continue
         people = [r for r in before[name].rows if r.source != MODEL]
         assert after.rows == people + model_rows_for(iid)  # human and edited rows exactly as they were
-        assert (after.updated_by, after.model_version, after.version) == ("model:m1", "m1", before[name].version + 1)
+        assert after.updated_by == "model:m1", name
+        assert after.model_version == "m1", name
+        assert after.version == before[name].version + 1, name
         assert store.history(iid)[0].job_id == job.id
         expected = Status.prelabeled if name in ("unlabeled", "prelabeled") else before[name].status
         assert after.status == expected
@@ -490,7 +528,8 @@ def test_image_saved_by_a_person_during_a_job_is_left_alone(store, worked_projec
     mine = [row("mine")]
     store.save_annotation(first.id, 0, mine, Status.in_progress, "alice")  # after the job picked it
     assert not store.apply_prelabel(job.id, first.id, model_rows_for(first.id), "m1")
-    assert store.get_annotation(first.id).rows == mine and len(store.history(first.id)) == 1
+    assert store.get_annotation(first.id).rows == mine
+    assert len(store.history(first.id)) == 1
     assert [i.id for i in store.prelabel_candidates(job.id, 10)] == [second.id]  # the cursor moved on
     assert store.get_job(job.id).done == 1
 
@@ -506,13 +545,17 @@ def test_resumed_job_writes_each_image_once(store, db_url, tmp_path):
     restarted = Store(db_url, tmp_path / "images")
     try:
         [resumed] = restarted.active_jobs()
-        assert (resumed.id, resumed.status, resumed.done, resumed.total) == (job.id, JobStatus.running, 2, 5)
+        assert resumed.id == job.id
+        assert resumed.status == JobStatus.running
+        assert resumed.done == 2
+        assert resumed.total == 5
         assert [i.id for i in restarted.prelabel_candidates(job.id, 10)] == ids[2:]
         assert not restarted.apply_prelabel(job.id, ids[1], model_rows_for(ids[1], "again"), "m1")  # replayed
         assert run_job(restarted, job.id, run="second") == ids[2:]
         assert [len(restarted.history(iid)) for iid in ids] == [1] * 5
         assert restarted.get_annotation(ids[0]).rows == model_rows_for(ids[0])
-        assert (restarted.get_job(job.id).done, restarted.active_jobs()) == (5, [])
+        assert restarted.get_job(job.id).done == 5
+        assert restarted.active_jobs() == []
     finally:
         restarted.close()
 
@@ -527,13 +570,16 @@ def test_one_batch_writes_what_qualifies_and_moves_the_cursor_past_all(store):
     batch = [(iid, model_rows_for(iid)) for iid in ids]
     assert store.apply_prelabels(job.id, batch, "m1") == [True, True, True, True]
     merged = store.get_annotation(ids[1])
-    assert merged.rows[0] == human[0] and [r.id for r in merged.rows[1:]] == [f"m{ids[1]}a", f"m{ids[1]}b"]
+    assert merged.rows[0] == human[0]
+    assert [r.id for r in merged.rows[1:]] == [f"m{ids[1]}a", f"m{ids[1]}b"]
     assert merged.status == Status.in_progress  # kept: a person's status is not the job's to change
     refreshed = store.get_annotation(ids[3])
-    assert [r.id for r in refreshed.rows] == [f"m{ids[3]}a", f"m{ids[3]}b"] and refreshed.version == 2
+    assert [r.id for r in refreshed.rows] == [f"m{ids[3]}a", f"m{ids[3]}b"]
+    assert refreshed.version == 2
     assert [store.get_annotation(i).status for i in (ids[0], ids[2])] == [Status.prelabeled] * 2
     after = store.get_job(job.id)
-    assert after.done == 4 and store.prelabel_candidates(job.id, 10) == []
+    assert after.done == 4
+    assert store.prelabel_candidates(job.id, 10) == []
     assert store.apply_prelabels(job.id, batch, "m1") == [False] * 4  # a replayed batch writes nothing
     assert store.get_annotation(ids[0]).version == 1
 
@@ -561,15 +607,19 @@ def test_failed_images_are_counted_and_the_last_messages_kept(store):
     job = store.create_job(pid, PrelabelRequest(), "admin", "m1")
     store.fail_prelabel(job.id, ids[0], "cannot decode")
     failed = store.fail_prelabel(job.id, ids[1], "out of memory")
-    assert (failed.done, failed.errors, failed.error_messages) == (
-        2, 2, [f"image {ids[0]}: cannot decode", f"image {ids[1]}: out of memory"])
+    assert failed.done == 2
+    assert failed.errors == 2
+    assert failed.error_messages == [f"image {ids[0]}: cannot decode", f"image {ids[1]}: out of memory"]
     assert store.prelabel_candidates(job.id, 10) == []
     for i in range(1, 26):  # a job that meets many bad images keeps the last 20 messages
         failed = store.fail_prelabel(job.id, ids[1] + i, f"reason {i}")
-    assert (failed.done, failed.errors, len(failed.error_messages)) == (27, 27, 20)
+    assert failed.done == 27
+    assert failed.errors == 27
+    assert len(failed.error_messages) == 20
     assert failed.error_messages[-1] == f"image {ids[1] + 25}: reason 25"
     final = store.set_job_status(job.id, JobStatus.failed, message="model crashed")
-    assert (final.status, final.error_messages[-1]) == (JobStatus.failed, "model crashed")
+    assert final.status == JobStatus.failed
+    assert final.error_messages[-1] == "model crashed"
 
 
 # ------------------------------------------------------------------------------------------------

@@ -68,7 +68,8 @@ def test_train_writes_checkpoints_history_and_plot_and_resumes(small_set, tmp_pa
         assert (out / name).is_file()
     assert (out / "training.png").read_bytes()[:4] == b"\x89PNG"
     history = json.loads((out / "history.json").read_text())
-    assert len(history) == 1 and "tusimple_f1" in history[0]["val"]
+    assert len(history) == 1
+    assert "tusimple_f1" in history[0]["val"]
 
     resumed = train_args(small_set, out, "--resume", str(out / "last.pt"))
     resumed[resumed.index("--epochs") + 1] = "2"
@@ -112,12 +113,14 @@ def test_bad_training_data_stops_with_the_file_named_or_is_skipped(small_set, tm
     bad = break_sample(small_set, how)
     assert main(train_args(small_set, tmp_path / "stopped")) == 2
     err = capsys.readouterr().err
-    assert str(bad) in err and message in err
+    assert str(bad) in err
+    assert message in err
     assert not (tmp_path / "stopped" / "last.pt").exists()
 
     assert main(train_args(small_set, tmp_path / "skipped", "--skip-bad")) == 0
     out = capsys.readouterr().out
-    assert "training images: 5 (skipped 1 bad)" in out and str(bad) in out
+    assert "training images: 5 (skipped 1 bad)" in out
+    assert str(bad) in out
 
 
 def test_a_folder_without_images_and_labels_is_refused(tmp_path, capsys):
@@ -132,5 +135,6 @@ def test_unknown_training_setting_in_a_config_file_is_named(small_set, tmp_path,
     args = ["train", "--config", str(config), "--data", str(small_set), "--out", str(tmp_path / "o")]
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert "train.toml" in err and "learning_rate" in err
+    assert "train.toml" in err
+    assert "learning_rate" in err
     shutil.rmtree(tmp_path / "o", ignore_errors=True)

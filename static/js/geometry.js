@@ -35,7 +35,9 @@ export class FitError extends Error {}
  */
 export function fitPoints(points, width, height, degree = DEGREE) {
   points.forEach(([x, y], i) => {
-    if (!Number.isFinite(x) || !Number.isFinite(y)) throw new FitError(`point ${i} is not finite: [${x}, ${y}]`);
+    if (!Number.isFinite(x) || !Number.isFinite(y)) {
+      throw new FitError(`point ${i} is not finite: [${pyFloat(x)}, ${pyFloat(y)}]`);
+    }
     if (!(x >= 0 && x <= width && y >= 0 && y <= height)) {
       throw new FitError(`point ${i} [${pyFloat(x)}, ${pyFloat(y)}] lies outside the ${width}x${height} image`);
     }
@@ -76,8 +78,31 @@ export function fitPoints(points, width, height, degree = DEGREE) {
   return { ...fit, lambdas, rmsPx: Math.sqrt(squares / lambdas.length) };
 }
 
-/** A number as Python prints a float (700 -> "700.0"), so messages read as the server's. */
-const pyFloat = (x) => (Number.isInteger(x) ? x.toFixed(1) : String(x));
+/**
+ * A number as Python's repr(float) writes it (700 -> "700.0", 1e-7 -> "1e-07", NaN -> "nan"), so a
+ * refusal reads exactly as the server's. Both languages pick the same shortest round-trip digits;
+ * they differ only in where the exponent form starts and how the exponent and specials are spelled.
+ * @param {number} x
+ * @returns {string}
+ */
+export function pyFloat(x) {
+  if (Number.isNaN(x)) return 'nan';
+  if (!Number.isFinite(x)) return x > 0 ? 'inf' : '-inf';
+  if (x === 0) return Object.is(x, -0) ? '-0.0' : '0.0';
+  const sign = x < 0 ? '-' : '';
+  const [mantissa, exponentText] = Math.abs(x).toExponential().split('e'); // shortest digits, d.ddde±n
+  const digits = mantissa.replace('.', '');
+  const exponent = Number(exponentText);
+  if (exponent < -4 || exponent >= 16) {
+    const fraction = digits.length > 1 ? `.${digits.slice(1)}` : '';
+    const power = String(Math.abs(exponent)).padStart(2, '0');
+    return `${sign}${digits[0]}${fraction}e${exponent < 0 ? '-' : '+'}${power}`;
+  }
+  if (exponent < 0) return `${sign}0.${'0'.repeat(-exponent - 1)}${digits}`;
+  const whole = exponent + 1; // digits before the decimal point
+  if (digits.length <= whole) return `${sign}${digits}${'0'.repeat(whole - digits.length)}.0`;
+  return `${sign}${digits.slice(0, whole)}.${digits.slice(whole)}`;
+}
 
 /** Horner evaluation, coefficients highest power first. */
 export function polyval(coeffs, lam) {
