@@ -280,6 +280,38 @@ class FitResponse(StrictModel):
     rms_px: float
 
 
+class SnapRowInput(StrictModel):
+    points: list[Point] = Field(min_length=2, max_length=MAX_POINTS_PER_ROW)
+
+    _finite = field_validator("points")(RowInput.finite.__func__)
+
+
+class SnapRequest(StrictModel):
+    """POST /api/images/{iid}/snap: the image's rows as the editor has them, and which of them to move.
+
+    Every row is sent, since each row's room to move is bounded by where the others are.
+    """
+
+    rows: list[SnapRowInput] = Field(min_length=1, max_length=MAX_ROWS_PER_IMAGE)
+    snap: list[int] | None = Field(default=None, max_length=MAX_ROWS_PER_IMAGE,
+                                   description="indices into rows to move (default: all)")
+
+
+class SnappedRow(StrictModel):
+    index: int  # into the request's rows
+    points: list[Point]  # editable vertices along the moved row
+    u: list[float]
+    v: list[float]
+    polyline: list[Point]
+    evidence: float  # mean plant evidence along the row, 0 (bare soil) to 1
+    moved: bool  # False: too few plants near the row to say where it lies
+    shift_px: float
+
+
+class SnapResponse(StrictModel):
+    rows: list[SnappedRow]
+
+
 class PredictRequest(StrictModel):
     threshold: float = Field(default=0.5, ge=MIN_THRESHOLD, le=1.0)
 

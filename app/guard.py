@@ -89,6 +89,7 @@ def body_limits(settings: Settings) -> list[BodyLimit]:
     """Every route that takes more than a few fields, with the most its body may weigh."""
     return [
         BodyLimit("POST", re.compile(r"/api/fit"), 256 * KB, "a fit"),
+        BodyLimit("POST", re.compile(r"/api/images/\d+/snap"), 2 * MB, "a snap"),
         BodyLimit("PUT", re.compile(r"/api/images/\d+/annotation"), 8 * MB, "an annotation"),
         BodyLimit("POST", re.compile(r"/api/projects/\d+/images"), settings.max_upload_total_bytes, "an upload"),
         BodyLimit("POST", re.compile(r"/api/projects/\d+/import"), settings.max_import_bytes + MULTIPART_OVERHEAD,

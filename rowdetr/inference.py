@@ -30,6 +30,8 @@ from rowdetr.geometry import RowCurve, clip_polyline
 from rowdetr.losses import pairwise_poly_opt_loss
 from rowdetr.model import RowDetr, RowDetrConfig, RowDetrOutput, normalize_images
 from rowdetr.model.fusion import fuse_for_inference
+from rowdetr.refine import RefineSettings, refine_curves
+from rowdetr.vegetation import PlantEvidence, plant_evidence
 
 ImageInput = np.ndarray | str | Path | bytes
 DEFAULT_THRESHOLD = 0.5
@@ -37,6 +39,8 @@ DUPLICATE_DISTANCE = 1e-4
 POLYLINE_STEP_PX = 10.0
 JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # C4 DHT, C8 JPG, CC DAC are not frames
 JPEG_STANDALONE_MARKERS = frozenset([0x01, *range(0xD0, 0xD8)])  # TEM and RSTn carry no length
+REFINE_MIN_SIDE = 1024  # refinement reads a photo at full size up to this short side, reduced beyond it
+REFINE_VERSION = "refine1"  # appended to the model version of refined predictions (caches tell them apart)
 REDUCED_FLAGS = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
 
@@ -51,6 +55,7 @@ class ModelImage:
     pixels: np.ndarray  # (input height, input width, 3) RGB uint8
     width: int  # of the original image as displayed (EXIF orientation applied)
     height: int
+    evidence: PlantEvidence | None = None  # plant evidence near full size, when rows are to be refined
 
 
 @dataclass(frozen=True)
@@ -59,6 +64,7 @@ class PredictedRow:
     score: float
     polyline: np.ndarray  # (n, 2) original-image pixels, camera end first, clipped to the image
     query: int  # which of the M queries produced it (links to the intermediates)
+    evidence: float | None = None  # mean plant evidence along the row in [0, 1], when it was refined
 
     def curve(self, width: int, height: int) -> RowCurve:
         return RowCurve(coeffs=self.coeffs, width=width, height=height)
@@ -178,8 +184,12 @@ def decode_reduced(image: str | Path | bytes, min_side: int) -> tuple[np.ndarray
     return pixels, pixels.shape[1], pixels.shape[0]
 
 
-def prepare_image(image: ImageInput | ModelImage, input_size: tuple[int, int]) -> ModelImage:
-    """Any input as the model takes it at `input_size` (width, height), decoded no larger than it needs."""
+def prepare_image(image: ImageInput | ModelImage, input_size: tuple[int, int], refine: bool = False) -> ModelImage:
+    """Any input as the model takes it at `input_size` (width, height), decoded no larger than it needs.
+
+    With `refine`, the photo is decoded at full size (reduced only beyond `REFINE_MIN_SIDE`) and its
+    plant evidence kept, for `rowdetr.refine` to move the rows onto the plants in the photo's pixels.
+    """
     if isinstance(image, ModelImage):
         return image
     width, height = input_size
@@ -187,10 +197,18 @@ def prepare_image(image: ImageInput | ModelImage, input_size: tuple[int, int]) -
         pixels = _as_rgb(image)
         original_width, original_height = pixels.shape[1], pixels.shape[0]
     else:
-        pixels, original_width, original_height = decode_reduced(image, max(width, height))
+        min_side = max(width, height, REFINE_MIN_SIDE) if refine else max(width, height)
+        pixels, original_width, original_height = decode_reduced(image, min_side)
+    evidence = plant_evidence(pixels) if refine else None
     if pixels.shape[:2] != (height, width):
         pixels = cv2.resize(pixels, (width, height), interpolation=cv2.INTER_AREA)
-    return ModelImage(pixels=pixels, width=original_width, height=original_height)
+    return ModelImage(pixels=pixels, width=original_width, height=original_height, evidence=evidence)
+
+
+def photo_evidence(image: str | Path | bytes) -> tuple[PlantEvidence, int, int]:
+    """A photo's plant evidence at the resolution refinement reads it, and the photo's (width, height)."""
+    pixels, width, height = decode_reduced(image, REFINE_MIN_SIDE)
+    return plant_evidence(pixels), width, height
 
 
 def _read(image: str | Path | bytes) -> bytes:
@@ -271,7 +289,8 @@ def to_original_frame(curves: np.ndarray, input_size: tuple[int, int], original_
 
 
 def rows_from_curves(
-    curves: np.ndarray, scores: np.ndarray, queries: list[int], width: int, height: int
+    curves: np.ndarray, scores: np.ndarray, queries: list[int], width: int, height: int,
+    evidence: dict[int, float] | None = None,
 ) -> list[PredictedRow]:
     rows = []
     for q in queries:
@@ -279,25 +298,51 @@ def rows_from_curves(
         polyline = clip_polyline(curve.resample_px(POLYLINE_STEP_PX), width, height)
         if polyline is None or len(polyline) < 2:
             continue  # the whole curve lies outside the image
-        rows.append(PredictedRow(coeffs=curve.coeffs, score=float(scores[q]), polyline=polyline, query=q))
+        rows.append(PredictedRow(coeffs=curve.coeffs, score=float(scores[q]), polyline=polyline, query=q,
+                                 evidence=None if evidence is None else evidence.get(q)))
     return rows
+
+
+def refine_selected(curves: np.ndarray, scores: np.ndarray, queries: list[int], image: ModelImage,
+                    settings: RefineSettings | None = None) -> tuple[np.ndarray, dict[int, float]]:
+    """The curves (M, 2, k+1) with the confident selected rows moved onto the plants, and their evidence.
+
+    Only rows scoring at least `DEFAULT_THRESHOLD` are refined, and only they bound each other: a
+    faint candidate beside a real row would otherwise pin it where the network put it.
+    """
+    if image.evidence is None:
+        return curves, {}
+    confident = [q for q in queries if scores[q] >= DEFAULT_THRESHOLD]
+    refined = refine_curves(image.evidence, [curves[q] for q in confident], (image.width, image.height), settings)
+    moved = curves.astype(np.float64, copy=True)
+    for q, result in zip(confident, refined, strict=True):
+        moved[q] = result.coeffs
+    return moved, {q: result.evidence for q, result in zip(confident, refined, strict=True)}
 
 
 class Predictor:
     """A loaded model that turns images into rows. Thread-compatible: one forward at a time."""
 
-    def __init__(self, model: RowDetr, config: RowDetrConfig, model_version: str, device: str = "cpu"):
+    def __init__(self, model: RowDetr, config: RowDetrConfig, model_version: str, device: str = "cpu",
+                 refine: bool = False):
         self.model = model.to(device).eval()
         self.config = config
-        self.model_version = model_version
+        self.network_version = model_version
+        self.refine = refine  # move confident rows onto the plants of the photo (`rowdetr.refine`)
         self.device = torch.device(device)
 
     @classmethod
-    def from_checkpoint(cls, path: Path | str, device: str = "cpu", fuse: bool = True) -> Predictor:
+    def from_checkpoint(cls, path: Path | str, device: str = "cpu", fuse: bool = True, refine: bool = False
+                        ) -> Predictor:
         """Load a checkpoint; `fuse` folds BatchNorm and RepVGG branches (same rows, less work)."""
         loaded: LoadedCheckpoint = load_checkpoint(path, device)
         model = fuse_for_inference(loaded.model) if fuse else loaded.model
-        return cls(model, loaded.config, loaded.model_version, device)
+        return cls(model, loaded.config, loaded.model_version, device, refine=refine)
+
+    @property
+    def model_version(self) -> str:
+        """The checkpoint's version, marked when rows are refined: the two give different rows."""
+        return f"{self.network_version}+{REFINE_VERSION}" if self.refine else self.network_version
 
     @property
     def input_size(self) -> tuple[int, int]:
@@ -305,7 +350,7 @@ class Predictor:
 
     def prepare(self, image: ImageInput | ModelImage) -> ModelImage:
         """An image decoded and resized for this model; safe on any thread, so the model's need not do it."""
-        return prepare_image(image, self.input_size)
+        return prepare_image(image, self.input_size, refine=self.refine)
 
     def _to_tensor(self, images: list[ModelImage]) -> torch.Tensor:
         batch = torch.from_numpy(np.stack([img.pixels for img in images])).permute(0, 3, 1, 2)  # (B, 3, H, W) uint8
@@ -335,13 +380,15 @@ class Predictor:
             for b, image in enumerate(decoded):
                 width, height = image.width, image.height
                 queries = select_rows(curves[b], scores[b], threshold)
+                original = to_original_frame(curves_np[b], self.input_size, (width, height))
+                refined, evidence = refine_selected(original, scores_np[b], queries, image) if self.refine else (
+                    original, None)
                 results.append(
                     Prediction(
                         width=width,
                         height=height,
                         model_version=self.model_version,
-                        rows=rows_from_curves(to_original_frame(curves_np[b], self.input_size, (width, height)),
-                                              scores_np[b], queries, width, height),
+                        rows=rows_from_curves(refined, scores_np[b], queries, width, height, evidence),
                         elapsed_ms=elapsed,
                         intermediates=_intermediates(output, b) if intermediates else None,
                     )

@@ -19,6 +19,8 @@ from annotations.schemas import (
     Role,
     Row,
     RowSource,
+    SnapRequest,
+    SnapResponse,
     Status,
 )
 from annotations.store import NotFound, Store
@@ -26,6 +28,7 @@ from annotations.store import NotFound, Store
 from ..deps import Id, ImageAccess, ImageLabeler, LabelerDep, ModelDep, SettingsDep, StoreDep, Version, image_labeler
 from ..model_service import above
 from ..responses import json_response
+from ..snap import snap_rows
 
 # Every route here is about one image: only members of its project reach them (admins reach all).
 router = APIRouter(prefix="/api/images", tags=["images"], dependencies=[Depends(image_labeler)])
@@ -104,6 +107,13 @@ async def predict(iid: Id, model: ModelDep, body: PredictRequest | None = None) 
 # An image's annotation is read when a labeler opens the image and written at every save; the store
 # builds it from validated rows, so it is sent as it is (FastAPI's second validation of the answer would
 # run in another thread-pool hop).
+@router.post("/{iid}/snap", response_model=SnapResponse)
+def snap(iid: Id, body: SnapRequest, store: StoreDep, access: ImageLabeler) -> SnapResponse:
+    """Move rows onto the plants of this photo (the editor's snap tool); nothing is stored."""
+    image = access.image
+    return snap_rows(body, store.image_file(iid), image.sha256, image.width, image.height)
+
+
 @router.get("/{iid}/annotation", response_model=Annotation)
 def get_annotation(iid: Id, store: StoreDep) -> Response:
     return json_response(store.get_annotation(iid))
