@@ -26,7 +26,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter
 from scipy.spatial.distance import cdist
@@ -113,8 +112,7 @@ def _bands(evidence: PlantEvidence, points: np.ndarray, normals: np.ndarray, bou
     units = np.linspace(-_BAND_REACH, _BAND_REACH, settings.band_steps)
     grid = points[:, :, None, :] + (units[None, None, :] * bounds[..., None])[..., None] * normals[:, :, None, :]
     flat = grid.reshape(-1, settings.band_steps, 2).astype(np.float32)
-    band = cv2.remap(evidence.strength, flat[..., 0], flat[..., 1], interpolation=cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_CONSTANT, borderValue=0.0).reshape(grid.shape[:3])
+    band = evidence.sample(flat[..., 0], flat[..., 1]).reshape(grid.shape[:3])
     step = units[1] - units[0]
     smoothed = gaussian_filter(band, sigma=(0.0, settings.along_sigma, settings.across_sigma / step), mode="nearest")
     return units, smoothed

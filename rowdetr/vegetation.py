@@ -10,11 +10,16 @@ histogram best: Otsu's own criterion η, the between-class share of the variance
 The evidence is then gated by greenness relative to the image's own soil (a low percentile of ExG,
 since soil covers most of a field photo), so a bare field, whose best split only divides soil from
 soil, yields no evidence at all instead of a strong map of clods.
+
+The rule (index, soil and plant levels) is learnt from a small copy of the photo; the evidence is
+then computed only where it is read (`PlantEvidence.sample`, a few thousand points along the rows
+for refinement), or for the whole photo on first use of `strength`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -34,21 +39,64 @@ HISTOGRAM_BINS = 256
 
 
 @dataclass(frozen=True)
-class PlantEvidence:
-    """Per-pixel plant evidence of one image, at the resolution it was computed on."""
+class EvidenceRule:
+    """How one photo's pixels map to plant evidence: its index and where its soil and plants lie on it."""
 
-    strength: np.ndarray  # (h, w) float32 in [0, 1]: 0 soil, 1 surely a plant
-    index: str  # the vegetation index chosen for this image
-    separability: float  # Otsu's η of that index on this image, in [0, 1]
-    plant_fraction: float  # share of pixels with strength ≥ 0.5
+    index: str  # the vegetation index chosen for this photo
+    separability: float  # Otsu's η of that index on this photo, in [0, 1]
+    soil_level: float  # mean index of the pixels below Otsu's threshold ...
+    plant_level: float  # ... and above it
+    soil_green: float  # the photo's soil greenness (ExG percentile)
+
+    def strength(self, rgb: np.ndarray) -> np.ndarray:
+        """Evidence in [0, 1] (float32) of RGB pixels (..., 3): relative index level times the greenness gate."""
+        values, greenness = _chromatic_indices(rgb, INDEX_WEIGHTS[self.index], INDEX_WEIGHTS["exg"])
+        relative = (values - self.soil_level) * (1.0 / max(self.plant_level - self.soil_level, 1e-6))
+        gate = (greenness - (self.soil_green + GREEN_MARGIN)) * (1.0 / GREEN_RAMP)
+        return np.clip(relative, 0.0, 1.0) * np.clip(gate, 0.0, 1.0)
+
+
+class PlantEvidence:
+    """A photo's plant evidence, read where it is needed; `strength` is the whole map."""
+
+    def __init__(self, pixels: np.ndarray, rule: EvidenceRule):
+        self.pixels = pixels  # (h, w, 3) RGB uint8, the resolution evidence is read at
+        self.rule = rule
 
     @property
     def height(self) -> int:
-        return int(self.strength.shape[0])
+        return int(self.pixels.shape[0])
 
     @property
     def width(self) -> int:
-        return int(self.strength.shape[1])
+        return int(self.pixels.shape[1])
+
+    @property
+    def index(self) -> str:
+        return self.rule.index
+
+    @property
+    def separability(self) -> float:
+        return self.rule.separability
+
+    @cached_property
+    def strength(self) -> np.ndarray:
+        """(h, w) float32 in [0, 1]: 0 soil, 1 surely a plant."""
+        return self.rule.strength(self.pixels)
+
+    @property
+    def plant_fraction(self) -> float:
+        """Share of pixels with strength ≥ 0.5."""
+        return float(np.mean(self.strength >= 0.5))
+
+    def sample(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Evidence at pixel positions (float32 arrays of one shape, 2-D); 0 outside the photo."""
+        if "strength" in self.__dict__:  # the map is there already: read it
+            return cv2.remap(self.strength, x, y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                             borderValue=0.0)
+        rgb = cv2.remap(self.pixels, x, y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                        borderValue=(0, 0, 0))
+        return self.rule.strength(rgb)  # black (outside) is dark: soil
 
 
 def _chromatic_indices(rgb: np.ndarray, *weights: tuple[float, float, float]) -> list[np.ndarray]:
@@ -67,11 +115,8 @@ def _chromatic_indices(rgb: np.ndarray, *weights: tuple[float, float, float]) ->
 
 
 def otsu_separability(values: np.ndarray) -> tuple[float, float]:
-    """(threshold, η) of Otsu's split of `values`: η is the between-class share of the variance.
-
-    Taken on every other pixel of each other line: a histogram's shape needs no more.
-    """
-    flat = values[::2, ::2].ravel() if values.ndim == 2 else values.ravel()
+    """(threshold, η) of Otsu's split of `values`: η is the between-class share of the variance."""
+    flat = values.ravel()
     low, high = float(flat.min()), float(flat.max())
     if high - low < 1e-6:
         return low, 0.0
@@ -89,36 +134,31 @@ def otsu_separability(values: np.ndarray) -> tuple[float, float]:
     return float(edges[best + 1]), float(between[best] / variance) if variance > 0 else 0.0
 
 
-def choose_index(rgb: np.ndarray) -> tuple[str, float]:
-    """The index that separates this image's plants from its soil best, and its η."""
+def evidence_rule(rgb: np.ndarray, index: str | None = None) -> EvidenceRule:
+    """The rule of an RGB uint8 (H, W, 3) photo, learnt on a copy `SELECTION_SIDE` px long.
+
+    `index` forces one of INDEX_WEIGHTS; otherwise the one whose Otsu split separates best.
+    """
+    if index is not None and index not in INDEX_WEIGHTS:
+        raise ValueError(f"unknown vegetation index {index!r}; known: {', '.join(INDEX_WEIGHTS)}")
     scale = SELECTION_SIDE / max(rgb.shape[:2])
     small = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else rgb
-    indices = _chromatic_indices(small, *INDEX_WEIGHTS.values())
-    rated = {name: otsu_separability(values)[1] for name, values in zip(INDEX_WEIGHTS, indices, strict=True)}
-    best = max(rated, key=rated.__getitem__)
-    return best, rated[best]
+    names = list(INDEX_WEIGHTS) if index is None else [index]
+    *candidates, greenness = _chromatic_indices(small, *(INDEX_WEIGHTS[n] for n in names), INDEX_WEIGHTS["exg"])
+    splits = [otsu_separability(values) for values in candidates]
+    best = max(range(len(names)), key=lambda i: splits[i][1])
+    values, (threshold, separability) = candidates[best], splits[best]
+    below, above = values[values < threshold], values[values >= threshold]
+    return EvidenceRule(index=names[best], separability=float(separability),
+                        soil_level=float(below.mean()) if below.size else threshold,
+                        plant_level=float(above.mean()) if above.size else threshold,
+                        soil_green=float(np.percentile(greenness, SOIL_PERCENTILE)))
 
 
 def plant_evidence(rgb: np.ndarray, index: str | None = None) -> PlantEvidence:
-    """The plant evidence of an RGB uint8 (H, W, 3) image; `index` forces one of INDEX_WEIGHTS."""
-    if index is not None and index not in INDEX_WEIGHTS:
-        raise ValueError(f"unknown vegetation index {index!r}; known: {', '.join(INDEX_WEIGHTS)}")
-    name, separability = choose_index(rgb) if index is None else (index, float("nan"))
-    values, greenness = _chromatic_indices(rgb, INDEX_WEIGHTS[name], INDEX_WEIGHTS["exg"])
-    threshold, eta = otsu_separability(values)
-    if index is not None:
-        separability = eta
-    sample = values[::2, ::2]
-    below = sample[sample < threshold]
-    above = sample[sample >= threshold]
-    soil_level = float(below.mean()) if below.size else threshold
-    plant_level = float(above.mean()) if above.size else threshold
-    relative = (values - soil_level) * (1.0 / max(plant_level - soil_level, 1e-6))
-    soil_green = float(np.percentile(greenness[::4, ::4], SOIL_PERCENTILE))
-    gate = (greenness - (soil_green + GREEN_MARGIN)) * (1.0 / GREEN_RAMP)
-    strength = np.clip(relative, 0.0, 1.0) * np.clip(gate, 0.0, 1.0)
-    return PlantEvidence(strength=strength, index=name, separability=float(separability),
-                         plant_fraction=float(np.mean(strength >= 0.5)))
+    """The plant evidence of an RGB uint8 (H, W, 3) photo; `index` forces one of INDEX_WEIGHTS."""
+    return PlantEvidence(np.ascontiguousarray(rgb), evidence_rule(rgb, index))
 
 
-__all__ = ["INDEX_WEIGHTS", "PlantEvidence", "choose_index", "otsu_separability", "plant_evidence"]
+__all__ = ["INDEX_WEIGHTS", "EvidenceRule", "PlantEvidence", "evidence_rule", "otsu_separability",
+           "plant_evidence"]
