@@ -56,6 +56,7 @@ class RefineSettings:
     min_scale_px: float = 1.0  # floor of the robust scale of the displacements
     min_span: float = 0.5  # support over less than this share of the row is fitted as a straight shift
     passes: int = 2
+    degree: int | None = None  # of the refined rows' U(λ), V(λ); None keeps each prior's degree
 
 
 @dataclass(frozen=True)
@@ -137,18 +138,22 @@ def _peaks(units: np.ndarray, band: np.ndarray, low: np.ndarray, high: np.ndarra
 
 def _robust_fit(arc: np.ndarray, target: np.ndarray, weights: np.ndarray, scale_px: np.ndarray,
                 settings: RefineSettings) -> np.ndarray:
-    """Every row's displacement (R, n) as a quadratic of arc length, by Tukey-biweight IRLS.
+    """Every row's displacement (R, n) as a polynomial of arc length (degree ≥ 2), by Tukey-biweight IRLS.
 
-    `target` is in pixels; rows whose support spans little of their length get a straight shift.
+    `target` is in pixels; rows whose support spans little of their length get a straight shift
+    (less than `min_span`) or a constant one (less than half of it).
     """
-    design = np.vander(arc, 3)  # (n, 3)
+    terms = max(settings.degree or 2, 2) + 1
+    design = np.vander(arc, terms)  # (n, terms), highest power first
     supported = weights > 0
     span = np.where(supported.any(axis=1),
                     np.max(np.where(supported, arc, 0.0), axis=1) - np.min(np.where(supported, arc, 1.0), axis=1), 0.0)
-    penalty = np.zeros((len(target), 3, 3))
-    penalty[:, 0, 0] = np.where(span < settings.min_span, _STRAIGHT_PENALTY, 0.0) + 1e-9
-    penalty[:, 1, 1] = np.where(span < settings.min_span / 2, _STRAIGHT_PENALTY, 0.0) + 1e-9
-    penalty[:, 2, 2] = 1e-9
+    penalty = np.zeros((len(target), terms, terms))
+    for power in range(terms - 1, 0, -1):
+        short = settings.min_span if power > 1 else settings.min_span / 2
+        column = terms - 1 - power
+        penalty[:, column, column] = np.where(span < short, _STRAIGHT_PENALTY, 0.0)
+    penalty += 1e-9 * np.eye(terms)
     robust = np.ones_like(target)
     fitted = np.zeros_like(target)
     for _ in range(_IRLS_ITERATIONS):
@@ -210,19 +215,19 @@ def refine_curves(evidence: PlantEvidence, curves: list[np.ndarray], size: tuple
         points = points + displacement[..., None] * normals
         applied += displacement
         moved |= active
-    return [_refit(prior, sample_points, size, evidence, was_moved, score, shift)
+    return [_refit(prior, sample_points, size, evidence, was_moved, score, shift, settings.degree)
             for prior, sample_points, was_moved, score, shift
             in zip(priors, points, moved, evidence_along, np.median(np.abs(applied), axis=1), strict=True)]
 
 
 def _refit(prior: np.ndarray, points: np.ndarray, size: tuple[int, int], evidence: PlantEvidence, moved: bool,
-           score: float, shift: float) -> RefinedCurve:
+           score: float, shift: float, degree: int | None) -> RefinedCurve:
     """The moved samples fitted again as U(λ), V(λ) in the original image's pixels."""
     if not moved:
         return RefinedCurve(coeffs=prior, evidence=float(score), moved=False, shift_px=0.0)
     scale = _scale(size, evidence)
     try:
-        fit = fit_row((points + 0.5) / scale - 0.5, size[0], size[1], degree=prior.shape[1] - 1)
+        fit = fit_row((points + 0.5) / scale - 0.5, size[0], size[1], degree=degree or prior.shape[1] - 1)
     except RowGeometryError:  # moved far outside the image: keep the prior
         return RefinedCurve(coeffs=prior, evidence=float(score), moved=False, shift_px=0.0)
     return RefinedCurve(coeffs=fit.coeffs, evidence=float(score), moved=True, shift_px=float(shift / scale[0]))

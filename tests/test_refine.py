@@ -154,3 +154,21 @@ def test_plants_on_part_of_a_row_shift_the_whole_row_without_bending_it() -> Non
 
     assert refined.moved
     assert max_error_px(refined.coeffs, row, width, height) < 1.0
+
+
+def test_a_degree_3_refinement_follows_an_s_curve_a_quadratic_cannot() -> None:
+    width, height = 640, 384
+    image = soil(width, height)
+    ys = np.linspace(height - 1, 0, 80)
+    s_row = np.stack([320 + 8 * np.sin(2 * np.pi * (height - 1 - ys) / (height - 1)), ys], axis=1)
+    plant_row(image, s_row, radius=6, step=12)
+    prior = shifted(curve_of(s_row, width, height), 4.0, width)  # the best quadratic, a little off
+    evidence = plant_evidence(image)
+
+    quadratic = refine_curves(evidence, [prior], (width, height))[0]
+    cubic = refine_curves(evidence, [prior], (width, height), RefineSettings(degree=3))[0]
+
+    best_cubic = max_error_px(fit_row(s_row, width, height, degree=3).coeffs, s_row, width, height)
+    assert cubic.coeffs.shape == (2, 4)
+    assert max_error_px(cubic.coeffs, s_row, width, height) < best_cubic + 1.0
+    assert max_error_px(quadratic.coeffs, s_row, width, height) > best_cubic + 3.0, "a quadratic cannot follow an S"
