@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/synth_gallery.py [--out docs/images/synthetic_gallery.jpg] [--size 640x384]
 
-One sample per preset plus a second `mixed` one. Each gallery line shows the image as generated (left)
+One sample per preset plus a second `mixed` and a second `field` one (`heldout` is shown, never
+trained on). Each gallery line shows the image as generated (left)
 and the same image with its labelled rows drawn, the camera end marked by a dot (right), so one can
 check by eye that the labels sit on the planted rows. The JPEG is kept under 400 KB.
 
@@ -22,7 +23,16 @@ import numpy as np
 from rowdetr.data.synthetic import PRESETS, generate
 from rowdetr.visualize import draw_rows
 
-SAMPLES = [("easy", 18), ("curved", 18), ("weedy", 3), ("mixed", 21), ("mixed", 8)]
+SAMPLES = [
+    ("easy", 18),
+    ("curved", 18),
+    ("weedy", 3),
+    ("mixed", 21),
+    ("mixed", 8),
+    ("field", 61),  # narrow rows, tramlines, rows starting ahead, the vehicle's shadow
+    ("field", 94),  # an S-curve in the far field
+    ("heldout", 5),
+]
 MAX_BYTES = 400_000
 
 

@@ -55,7 +55,8 @@ def test_camera_projects_the_optical_axis_to_the_principal_point_and_puts_the_ho
     cam = PinholeCamera(width=640, height=384, focal_px=400.0, height_m=1.0, pitch_deg=30.0)
     ahead = cam.center + 5.0 * cam.R[2]  # 5 m along the optical axis
     uv, depth = cam.project(ahead)
-    assert np.allclose(uv, [cam.cx, cam.cy]) and depth == pytest.approx(5.0)
+    assert np.allclose(uv, [cam.cx, cam.cy])
+    assert depth == pytest.approx(5.0)
     # Level ground, no roll: the horizon is the image row f·tan(pitch) above the centre.
     horizon_y = cam.cy - 400.0 * math.tan(math.radians(30.0))
     assert cam.below_horizon_px(np.array([100.0, horizon_y])) == pytest.approx(0.0, abs=1e-9)
@@ -90,16 +91,22 @@ def test_ground_truth_lies_in_the_image_ordered_from_the_camera(preset):
     for _, camera, scene, rows in _scenes(preset):
         counts.append(len(rows))
         for row in rows:
-            assert row.dtype == np.float64 and row.ndim == 2 and row.shape[1] == 2
-            assert len(row) >= 8 and np.isfinite(row).all()
-            assert (row[:, 0] >= 0).all() and (row[:, 0] <= width - 1).all()
-            assert (row[:, 1] >= 0).all() and (row[:, 1] <= height - 1).all()
+            assert row.dtype == np.float64
+            assert row.ndim == 2
+            assert row.shape[1] == 2
+            assert len(row) >= 8
+            assert np.isfinite(row).all()
+            assert (row[:, 0] >= 0).all()
+            assert (row[:, 0] <= width - 1).all()
+            assert (row[:, 1] >= 0).all()
+            assert (row[:, 1] <= height - 1).all()
             # λ = 0 is the camera end: y falls along the row, the first point is the lowest.
             assert (np.diff(row[:, 1]) < 0).all()
             assert row[:, 1].max() - row[:, 1].min() >= scene.min_row_extent_px
             # Below the horizon by the margin.
             assert camera.below_horizon_px(row).min() >= scene.horizon_margin_px - 1e-6
-    assert min(counts) >= 2 and np.mean(counts) >= 5
+    assert min(counts) >= 2, counts
+    assert np.mean(counts) >= 5, counts
 
 
 @pytest.mark.parametrize("preset", ["curved", "mixed"])
@@ -167,18 +174,22 @@ def _max_deviation_from_chord(row: np.ndarray) -> float:
 
 
 def test_each_preset_makes_its_kind_of_field():
-    for _, _, scene, rows in _scenes("easy", range(20)):
-        assert scene.straight and not scene.gaps
-        assert scene.weed_density_per_m2 == 0 and scene.residue_density_per_m2 == 0
-        assert all(_max_deviation_from_chord(r) < 0.05 for r in rows)
+    for seed, _, scene, rows in _scenes("easy", range(20)):
+        assert scene.straight, seed
+        assert not scene.gaps, seed
+        assert scene.weed_density_per_m2 == 0, seed
+        assert scene.residue_density_per_m2 == 0, seed
+        assert [i for i, r in enumerate(rows) if _max_deviation_from_chord(r) >= 0.05] == [], seed
     curved = 0
     for _, _, scene, rows in _scenes("curved", range(20)):
         assert scene.shape in ("arc", "sine")
         curved += max(_max_deviation_from_chord(r) for r in rows) > 3.0
     assert curved >= 16  # a few views are too short or steep for a curve to show
-    for _, _, scene, _ in _scenes("weedy", range(10)):
-        assert scene.weed_density_per_m2 >= 3 and scene.residue_density_per_m2 > 0
-        assert scene.gaps and scene.shadow_count >= 1
+    for seed, _, scene, _ in _scenes("weedy", range(10)):
+        assert scene.weed_density_per_m2 >= 3, seed
+        assert scene.residue_density_per_m2 > 0, seed
+        assert scene.gaps, seed
+        assert scene.shadow_count >= 1, seed
     shapes = {scene.shape for _, _, scene, _ in _scenes("mixed", range(40))}
     assert shapes == {"straight", "arc", "sine"}
 
@@ -189,9 +200,8 @@ def test_each_preset_makes_its_kind_of_field():
 def test_same_seed_same_sample_other_seed_other_sample():
     a, b, c = generate("mixed", 5), generate("mixed", 5), generate("mixed", 6)
     assert a.image.tobytes() == b.image.tobytes()
-    assert len(a.rows) == len(b.rows) and all(
-        np.array_equal(p, q) for p, q in zip(a.rows, b.rows, strict=True)
-    )
+    assert len(a.rows) == len(b.rows)
+    assert [i for i, (p, q) in enumerate(zip(a.rows, b.rows, strict=True)) if not np.array_equal(p, q)] == []
     assert a.image.tobytes() != c.image.tobytes()
     assert len(a.rows) != len(c.rows) or any(
         not np.array_equal(p, q) for p, q in zip(a.rows, c.rows, strict=True)
@@ -202,10 +212,13 @@ def test_same_seed_same_sample_other_seed_other_sample():
 def test_any_image_size_works(size):
     sample = generate("mixed", 3, size)
     width, height = size
-    assert sample.image.shape == (height, width, 3) and sample.image.dtype == np.uint8
+    assert sample.image.shape == (height, width, 3)
+    assert sample.image.dtype == np.uint8
     assert sample.rows
     for row in sample.rows:
-        assert (row >= 0).all() and (row[:, 0] <= width - 1).all() and (row[:, 1] <= height - 1).all()
+        assert (row >= 0).all()
+        assert (row[:, 0] <= width - 1).all()
+        assert (row[:, 1] <= height - 1).all()
 
 
 def test_images_look_like_a_field_rather_than_noise():
@@ -227,7 +240,8 @@ def test_write_dataset_round_trips_through_the_label_reader(tmp_path):
         image = cv2.imread(str(path))
         assert image.shape == (192, 320, 3)
         labels = read_labels(tmp_path / "labels" / f"curved_{i:06d}.json")
-        assert (labels.img_id, labels.width, labels.height) == (f"curved_{i:06d}", 320, 192)
+        assert labels.img_id == f"curved_{i:06d}"
+        assert (labels.width, labels.height) == (320, 192)
         expected = generate("curved", 100 + i, (320, 192)).rows
         assert len(labels.rows) == len(expected)
         for got, want in zip(labels.rows, expected, strict=True):
@@ -238,7 +252,9 @@ def test_draw_rows_marks_each_row_and_its_camera_end_on_a_copy():
     image = np.zeros((100, 120, 3), np.uint8)
     rows = [np.array([[10.0, 90.0], [30.0, 10.0]]), np.array([[100.0, 95.0], [80.0, 5.0]])]
     out = draw_rows(image, rows, color=(255, 0, 0), thickness=1)
-    assert image.max() == 0 and out.shape == image.shape
-    assert out[90, 10, 0] == 255 and out[50, 20, 0] > 0  # the dot and the line
+    assert image.max() == 0
+    assert out.shape == image.shape
+    assert out[90, 10, 0] == 255  # the dot
+    assert out[50, 20, 0] > 0  # the line
     assert out[95, 100, 0] == 255
     assert (out[..., 1:] == 0).all()

@@ -3,7 +3,8 @@
 A pinhole camera (height, pitch, roll, yaw, lateral offset) looks over a flat or gently tilted field
 whose rows are parallel curves (straight, circular arcs, gentle sinusoids). The label of a row is its
 planting line projected into the image, so it is exact, not drawn by hand. See `generate`,
-`write_dataset` and the presets in `PRESETS`.
+`write_dataset` and the presets in `PRESETS`: `field` trains for real crop fields, `heldout` is for
+evaluation only (its settings lie outside every training range).
 """
 
 from rowdetr.data.synthetic.dataset import image_seed, write_dataset

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from rowdetr.data.camera import PinholeCamera
+from rowdetr.data.synthetic import bends
 from rowdetr.data.synthetic.scene import SceneParams
 from rowdetr.data.synthetic.textures import GroundMap, row_chunks
 
@@ -35,7 +36,9 @@ class PlantTable:
 
 def row_coordinates(scene: SceneParams, X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(d, t) of ground points: lateral offset from the reference curve and parameter along it, with
-    c(t) + d·n(t) = (X, Y). Exact for straight rows and arcs; for sinusoids a few Newton steps."""
+    c(t) + d·n(t) = (X, Y). Exact for straight rows, arcs and bends; for sinusoids a few Newton steps."""
+    if scene.shape == "bend":
+        return bends.coordinates(scene.bend_knots, X, Y)
     if scene.shape == "arc" and scene.curvature_per_m != 0.0:
         k = np.float32(scene.curvature_per_m)
         r = np.float32(1.0 / scene.curvature_per_m)
@@ -102,6 +105,7 @@ def paint(
     crop_rgb: tuple[float, float, float],
     ragged: np.ndarray,
     region_rows: tuple[int, int],
+    cover_out: np.ndarray | None = None,
 ) -> None:
     """Blend the painted canopy into the colour planes (3 × (H, W) float32), in place, on image rows
     region_rows.
@@ -109,6 +113,7 @@ def paint(
     coarse: the ground map at half resolution (its footprints twice as large), for the smooth
     per-pixel quantities that need not be computed at every pixel.
     ragged: (H, W) float32 noise in about [-1, 1] that frays plant outlines into leaves.
+    cover_out: an (H, W) float32 array that receives the canopy cover of those rows, if given.
     """
     r0, r1 = region_rows
     if r1 <= r0:
@@ -121,8 +126,20 @@ def paint(
     fill = float((table.reach > 0).mean()) if table.reach.size else 0.0
     # Position and reach packed as one complex number: one gather instead of two.
     packed = (table.t + 1j * table.reach).astype(np.complex64).ravel()
+    # Where a row's plants begin (unsown rows: never): the band and tint that stand in for plants
+    # farther away must begin there too, or they would draw plants that are not there.
+    begin = None
+    if scene.unsown_rows or scene.row_starts_m:
+        begin = np.full(table.t.shape[0], -1e9, np.float32)
+        if scene.row_starts_m:
+            begin[:] = scene.row_starts_m
+        begin[list(scene.unsown_rows)] = 1e9
     for rows in row_chunks(r0, r1, W):
-        _paint_rows(planes, gmap, rows, fp_x[rows], fp_y[rows], scene, table, packed, fill, crop_rgb, ragged)
+        cov = _paint_rows(
+            planes, gmap, rows, fp_x[rows], fp_y[rows], scene, table, packed, fill, crop_rgb, ragged, begin
+        )
+        if cover_out is not None:
+            cover_out[rows] = cov
 
 
 def _paint_rows(
@@ -137,8 +154,9 @@ def _paint_rows(
     fill: float,
     crop_rgb: tuple[float, float, float],
     ragged: np.ndarray,
-) -> None:
-    """`paint` on a few image rows (all arrays here are small, see `row_chunks`)."""
+    begin: np.ndarray | None,
+) -> np.ndarray:
+    """`paint` on a few image rows (all arrays here are small, see `row_chunks`); returns their cover."""
     X, Y = gmap.X[rows], gmap.Y[rows]
     inv_fp = np.float32(1.0) / np.clip(gmap.footprint_m[rows], np.float32(1e-4), np.float32(1e3))
     offsets = np.asarray(scene.row_offsets_m, dtype=np.float32)
@@ -168,12 +186,20 @@ def _paint_rows(
     band_w = np.float32(0.75) * mean_reach
     band = np.clip((band_w - np.abs(delta)) / np.maximum(fp_x, np.float32(1e-4)) + np.float32(0.5), 0.0, 1.0)
     band *= np.float32(min(1.0, fill * 1.3 * mean_reach / table.spacing))
+    begun = None
+    if begin is not None:
+        along = np.maximum(fp_y, np.float32(1e-4))
+        begun = np.clip((t - np.take(begin, k)) / along + np.float32(0.5), 0.0, 1.0)
+        band *= begun
     to_band = np.clip((fp_y * np.float32(1.0 / table.spacing) - np.float32(0.2)) * np.float32(2.5), 0.0, 1.0)
     cov = plant_cov + to_band * (band - plant_cov)
     tint = np.float32(min(0.85, fill * 1.5 * scene.plant_radius_m / scene.row_spacing_m))
+    if begun is not None:
+        tint = tint * begun
     to_tint = np.clip((fp_x / s - np.float32(0.2)) * np.float32(2.5), 0.0, 1.0)
     cov += to_tint * (tint - cov)
     lum = shade * (np.float32(0.9) + np.float32(0.2) * ragged[rows])
     for c in range(3):
         region = planes[c][rows]
         region += cov * (lum * np.float32(crop_rgb[c]) - region)
+    return cov

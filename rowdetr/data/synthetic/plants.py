@@ -17,7 +17,7 @@ import numpy as np
 
 from rowdetr.data.camera import PinholeCamera
 from rowdetr.data.synthetic.canopy import PlantTable
-from rowdetr.data.synthetic.scene import LookParams, RowField, SceneParams
+from rowdetr.data.synthetic.scene import LookParams, RowField, SceneParams, nearest_ground_t
 from rowdetr.data.synthetic.textures import GroundTexture, lookup
 
 SHIFT = 4  # sub-pixel bits for cv2 drawing
@@ -52,10 +52,12 @@ class Polygons:
             np.concatenate([p.depth for p in parts]),
         )
 
-    def draw(self, image: np.ndarray) -> None:
-        """Far to near, so nearer leaves cover farther ones."""
+    def draw(self, image: np.ndarray, values: np.ndarray | None = None) -> None:
+        """Far to near, so nearer leaves cover farther ones. values (n,): one grey level per polygon
+        instead of the colours, for a one-channel image (a mask)."""
         order = np.argsort(-self.depth, kind="stable")
-        colors = np.clip(self.colors[order], 0, 255).round().tolist()
+        source = self.colors if values is None else np.asarray(values, dtype=np.float64)[:, None]
+        colors = np.clip(source[order], 0, 255).round().tolist()
         for pts, color in zip(self.points[order], colors, strict=True):
             cv2.fillConvexPoly(image, pts, color, cv2.LINE_AA, SHIFT)
 
@@ -179,6 +181,18 @@ def in_gap(scene: SceneParams, rows: np.ndarray, t: np.ndarray) -> np.ndarray:
     return (i >= 0) & (key <= ends[np.maximum(i, 0)])
 
 
+def _begin_rows(starts: np.ndarray, t: np.ndarray, present: np.ndarray) -> None:
+    """Rows begin at their start (in place on the plant positions t and the presence mask): nothing
+    before it, and the first plant moved onto it and always present, so that a row's first plant
+    stands exactly where its ground truth begins."""
+    grown = t >= starts[:, None]
+    present &= grown
+    rows = np.flatnonzero(grown.any(axis=1) & ~grown[:, 0])  # rows cut short, not begun out of view
+    first = np.argmax(grown[rows], axis=1)
+    t[rows, first] = starts[rows]
+    present[rows, first] = True
+
+
 def crop_plants(
     camera: PinholeCamera, scene: SceneParams, look: LookParams, rng: np.random.Generator
 ) -> tuple[Polygons, PlantTable, float]:
@@ -191,7 +205,7 @@ def crop_plants(
     field = RowField(scene)
     n_rows = len(field.offsets)
     spacing = scene.plant_spacing_m
-    t0 = -0.3 * camera.height_m
+    t0 = min(-0.3 * camera.height_m, nearest_ground_t(camera) - 0.1 * camera.height_m)
     # Beyond about where a pixel spans a plant spacing, painted plants have merged into a band and
     # their positions no longer matter: straight ahead, the footprint along the rows is about
     # (D/f)·sqrt(D/h) at distance D; looking aside it is shorter, hence the margin.
@@ -203,6 +217,10 @@ def crop_plants(
     t = t0 + spacing * (np.arange(n_plants)[None, :] + rng.uniform(-0.3, 0.3, size=shape))
     rows = np.broadcast_to(np.arange(n_rows)[:, None], shape)
     present = ~in_gap(scene, rows, t) & (rng.random(shape) >= scene.missing_plant_prob)
+    if scene.row_starts_m:
+        _begin_rows(np.asarray(scene.row_starts_m, dtype=np.float64), t, present)
+    if scene.unsown_rows:
+        present[list(scene.unsown_rows)] = False
     size = np.exp(np.clip(rng.normal(0.0, scene.plant_size_jitter, size=shape), -0.7, 0.5))
     shade = rng.uniform(0.8, 1.15, size=shape)
     reach = scene.plant_radius_m * size

@@ -2,12 +2,13 @@
 
 Order of work (each step reads the scene, never the ground truth):
   1. per-pixel ground map (which ground point each pixel sees, its footprint and distance),
-  2. soil from perspective-correct tiled textures (clods, grain, moisture patches), residue streaks,
-     a green tint where weeds are too small to draw,
+  2. soil from perspective-correct tiled textures (clods, grain, moisture patches), crack or clod
+     relief, wheel ruts, residue streaks, a green tint where weeds are too small to draw,
   3. mid- and far-range crop plants painted per pixel (`canopy`), sky and treeline above the horizon,
   4. near weeds and crop plants as leaf polygons, far to near,
-  5. haze with distance, soft shadows, exposure / white balance / vignetting,
-  6. motion or defocus blur, sensor noise, JPEG round trip.
+  5. haze with distance, soft shadows and the vehicle's, exposure / white balance / colour cast /
+     vignetting, saturation,
+  6. motion or defocus blur, sensor noise, the camera's tone curve, JPEG round trip.
 Colour is kept as three float32 planes until the polygons are drawn: per-plane numpy arithmetic is
 several times faster than broadcasting over an interleaved (H, W, 3) array.
 """
@@ -20,8 +21,9 @@ import cv2
 import numpy as np
 
 from rowdetr.data.camera import PinholeCamera
-from rowdetr.data.synthetic import canopy
+from rowdetr.data.synthetic import canopy, marks
 from rowdetr.data.synthetic.plants import SHIFT, Polygons, crop_plants, weed_polygons
+from rowdetr.data.synthetic.relief import relief_tile
 from rowdetr.data.synthetic.scene import LookParams, SceneParams
 from rowdetr.data.synthetic.textures import (
     GroundMap,
@@ -102,6 +104,46 @@ def _soil(
             tint = patch[rows] * weeds * _smoothstep(gmap.distance_m[rows], 4.0, 10.0)
             _blend(planes, tint, look.weed_rgb, rows)
     return planes, f, patches, offset
+
+
+def _soil_detail(
+    planes: Planes,
+    scene: SceneParams,
+    look: LookParams,
+    gmap: GroundMap,
+    small: GroundMap,
+    offset: tuple[float, float],
+    rng: np.random.Generator,
+) -> None:
+    """Crack or clod relief, pixel-scale grain and wheel ruts, multiplied into the soil in place.
+
+    Relief and grain are sampled at full resolution (cracks are a pixel or two wide); ruts, smooth
+    across, at half. Ruts are compacted: darker, with less relief and grain.
+    """
+    H, W = gmap.X.shape
+    textures = []
+    if look.relief > 0:
+        tile = relief_tile(look.soil_texture, rng)
+        textures.append((GroundTexture(tile, look.relief_texel_m, rng.uniform(0, 2 * math.pi)), look.relief))
+    if look.grain > 0:
+        grain = GroundTexture(bank_noise(rng, 256, 1.0), 0.004, rng.uniform(0, 2 * math.pi))
+        textures.append((grain, look.grain))
+    detail = [sample([tex], gmap, offset)[0] for tex, _ in textures]
+    rut = shading = None
+    if scene.ruts:
+        rut, shading = (
+            cv2.resize(m, (W, H), interpolation=cv2.INTER_LINEAR) for m in marks.ruts(scene, small)
+        )
+    for rows in row_chunks(0, H, W):
+        relief = np.zeros((rows.stop - rows.start, W), np.float32)
+        for (_, strength), values in zip(textures, detail, strict=True):
+            relief += np.float32(strength) * np.tanh(values[rows])
+        lum = np.float32(1.0) + relief
+        if rut is not None:
+            lum -= np.float32(0.7) * rut[rows] * relief
+            lum *= np.float32(1.0) - np.float32(look.rut_darkness) * (rut[rows] - np.float32(0.5) * shading[rows])
+        for c in range(3):
+            planes[c][rows] *= lum
 
 
 def _sky(look: LookParams, gmap: GroundMap, planes: Planes, rng: np.random.Generator) -> None:
@@ -186,6 +228,21 @@ def render(
     camera: PinholeCamera, scene: SceneParams, look: LookParams, rng: np.random.Generator
 ) -> np.ndarray:
     """The image (H, W, 3) uint8 RGB of a scene seen by a camera."""
+    return _render(camera, scene, look, rng, want_mask=False)[0]
+
+
+def render_with_plant_mask(
+    camera: PinholeCamera, scene: SceneParams, look: LookParams, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """The same image, and an (H, W) bool mask of the pixels a crop plant covers (weeds that grow over
+    a plant hide it). The mask costs no random draws, so the image is the one `render` makes."""
+    image, mask = _render(camera, scene, look, rng, want_mask=True)
+    return image, mask
+
+
+def _render(
+    camera: PinholeCamera, scene: SceneParams, look: LookParams, rng: np.random.Generator, want_mask: bool
+) -> tuple[np.ndarray, np.ndarray | None]:
     W, H = camera.width, camera.height
     gmap = ground_map(camera.image_to_ground, camera.horizon, camera.center[:2], (W, H))
     # Soil at half resolution: G maps half-resolution pixel (i, j) from full-resolution (2i+½, 2j+½).
@@ -195,6 +252,8 @@ def render(
     soil, soil_noise, patches, offset = _soil(scene, look, small, rng)
     planes = [cv2.resize(p, (W, H), interpolation=cv2.INTER_LINEAR) for p in soil]
     ragged = cv2.resize(np.tanh(soil_noise * np.float32(1.5)), (W, H), interpolation=cv2.INTER_LINEAR)
+    if look.relief > 0 or look.grain > 0 or scene.ruts:
+        _soil_detail(planes, scene, look, gmap, small, offset, rng)
     if scene.residue_density_per_m2 > 0:  # at full resolution: straws are thin
         tile = _residue_tile(rng, scene.residue_density_per_m2, 768, 0.006)
         (residue,) = sample([GroundTexture.from_tile(tile, 0.006)], gmap, offset)  # unrotated: along Y
@@ -206,11 +265,19 @@ def render(
                 p += residue[rows] * (straw[c] - p)
     near_crops, table, leaf_px = crop_plants(camera, scene, look, rng)
     region = _paint_rows(camera, scene, gmap, leaf_px)
-    canopy.paint(planes, gmap, small, camera, scene, table, look.crop_rgb, ragged, region)
+    cover = np.zeros((H, W), np.float32) if want_mask else None
+    canopy.paint(planes, gmap, small, camera, scene, table, look.crop_rgb, ragged, region, cover)
     _sky(look, gmap, planes, rng)
     image = cv2.merge([np.clip(p, 0, 255).astype(np.uint8) for p in planes])
     weeds = weed_polygons(camera, scene, look, patches, offset, rng)
-    Polygons.concat([near_crops, weeds]).draw(image)
+    polygons = Polygons.concat([near_crops, weeds])
+    polygons.draw(image)
+    mask = None
+    if cover is not None:
+        mask = ((cover >= 0.5) & gmap.ground).astype(np.uint8) * np.uint8(255)
+        is_crop = np.concatenate([np.ones(len(near_crops.depth)), np.zeros(len(weeds.depth))])
+        polygons.draw(mask, values=255.0 * is_crop)
+        mask = mask >= 128
 
     # Haze, shadows, exposure, white balance and vignetting: one blend and one gain per plane.
     # Haze is capped: at full strength it would draw a bright line along the horizon. It varies
@@ -218,19 +285,43 @@ def render(
     haze = np.float32(1.0) - np.exp(-small.distance_m * np.float32(1.0 / look.visibility_m))
     haze = cv2.resize(np.minimum(haze, np.float32(0.5)), (W, H), interpolation=cv2.INTER_LINEAR)
     shadow = _shadow_mask(rng, scene.shadow_count, (W, H)) if scene.shadow_count > 0 else None
+    vehicle = None
+    if scene.vehicle_shadow is not None:
+        vehicle = cv2.resize(
+            marks.vehicle_shadow(scene.vehicle_shadow, small), (W, H), interpolation=cv2.INTER_LINEAR
+        )
+    # Shadows keep some blue (skylight) unless the look says otherwise; a neutral look keeps the
+    # first presets' arithmetic exactly.
+    tinted = vehicle is not None or look.shadow_rgb != (1.0, 1.0, 1.0)
     u2 = ((np.arange(W, dtype=np.float32) - np.float32((W - 1) / 2)) / np.float32(W / 2)) ** 2
     v2 = ((np.arange(H, dtype=np.float32) - np.float32((H - 1) / 2)) / np.float32(W / 2)) ** 2
-    gains = [np.float32(look.exposure * look.white_balance[c]) for c in range(3)]
+    gains = [np.float32(look.exposure * look.white_balance[c] * look.cast_rgb[c]) for c in range(3)]
     planes = [p.astype(np.float32) for p in cv2.split(image)]
     for rows in row_chunks(0, H, W):
         h = haze[rows] * gmap.ground[rows]
         light = np.float32(1.0) - np.float32(look.vignette * 0.5) * (u2[None, :] + v2[rows, None])
-        if shadow is not None:
+        shade = None
+        if tinted:
+            lit = np.ones(light.shape, np.float32)
+            if shadow is not None:
+                lit -= np.float32(scene.shadow_strength) * shadow[rows] * gmap.ground[rows]
+            if vehicle is not None:
+                lit *= np.float32(1.0) - np.float32(scene.vehicle_shadow.strength) * vehicle[rows]
+            shade = np.float32(1.0) - lit
+        elif shadow is not None:
             light *= np.float32(1.0) - np.float32(scene.shadow_strength) * shadow[rows] * gmap.ground[rows]
         for c in range(3):
             p = planes[c][rows]
             p += h * (np.float32(look.haze_rgb[c]) - p)
-            p *= light * gains[c]
+            if shade is None:
+                p *= light * gains[c]
+            else:
+                p *= light * (np.float32(1.0) - shade * np.float32(look.shadow_rgb[c])) * gains[c]
+        if look.saturation != 1.0:
+            r, g, b = (planes[c][rows] for c in range(3))
+            grey = np.float32(0.299) * r + np.float32(0.587) * g + np.float32(0.114) * b
+            for p in (r, g, b):
+                p -= np.float32(1.0 - look.saturation) * (p - grey)
     scale = W / 640.0
     if look.motion_blur_px > 0:
         kernel = _motion_kernel(look.motion_blur_px * scale, look.motion_blur_angle_deg)
@@ -250,7 +341,10 @@ def render(
         for c in range(3):
             value = planes[c][rows] + n + (chroma[c][rows] - np.float32(0.5)) * (sigma * np.float32(0.6))
             bgr[rows, :, 2 - c] = np.clip(value, 0.0, 255.0)
+    if look.gamma != 1.0:
+        levels = np.arange(256, dtype=np.float64) / 255.0
+        bgr = cv2.LUT(bgr, np.round(255.0 * levels**look.gamma).astype(np.uint8))
     ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(look.jpeg_quality)])
     if not ok:
         raise RuntimeError("JPEG encoding failed")
-    return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB), mask
