@@ -64,7 +64,7 @@ def run_train(args: argparse.Namespace) -> None:
             setattr(config, key, value)
     try:
         best = train(config, args.data, args.out, val_dir=args.val, resume=args.resume, device=args.device,
-                     skip_bad=args.skip_bad, backbone_weights=args.backbone_weights)
+                     skip_bad=args.skip_bad, backbone_weights=args.backbone_weights, init=args.init)
     except CheckpointError as error:
         raise CliError(str(error)) from error
     print(f"best checkpoint: {best}")
@@ -170,6 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--val", help="validation folder with images/ and labels/")
     trainer.add_argument("--out", required=True, help="output folder: checkpoints, history, plot")
     trainer.add_argument("--resume", help="continue from this checkpoint (OUT/last.pt)")
+    trainer.add_argument("--init", help="start from this checkpoint's model and weights, with a fresh schedule")
     trainer.add_argument("--device", help="cpu or cuda (default: cuda when available)")
     trainer.add_argument("--epochs", type=int)
     trainer.add_argument("--batch-size", type=int)

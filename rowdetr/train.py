@@ -219,9 +219,14 @@ def train(
     device: str | None = None,
     skip_bad: bool = False,
     backbone_weights: Path | str | None = None,
+    init: Path | str | None = None,
     log=print,
 ) -> Path:
-    """Train and return the path of the best checkpoint (the last one without validation)."""
+    """Train and return the path of the best checkpoint (the last one without validation).
+
+    `init` starts from a checkpoint's model (its config and weights) with a fresh schedule: a
+    fine-tune; `resume` continues a run where it stopped.
+    """
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -230,7 +235,15 @@ def train(
     # OpenCV's thread pool does not survive fork(): a data-loading worker would hang in its first
     # cv2 call. One OpenCV thread here means no pool, and the workers use the cores instead.
     cv2.setNumThreads(1)
-    model_config = config.model_config()
+    if init is not None and resume is not None:
+        raise CheckpointError(init, "give --init (start a new run from it) or --resume (continue a run), not both")
+    initial = load_checkpoint(init, device) if init is not None else None
+    if initial is not None:
+        model_config = initial.config
+    elif resume is not None:  # the run's own model, whatever the preset says now (it may have been a fine-tune)
+        model_config = load_checkpoint(resume, device).config
+    else:
+        model_config = config.model_config()
 
     scan = scan_dataset(data_dir, model_config.degree, skip_bad)
     log(f"training images: {len(scan.samples)} (skipped {len(scan.skipped)} bad)")
@@ -251,7 +264,10 @@ def train(
                         persistent_workers=False)  # workers re-fork each epoch and see set_epoch
 
     model = build_model(model_config).to(device)
-    if backbone_weights is not None and resume is None:
+    if initial is not None:
+        model.load_state_dict(initial.model.state_dict())
+        log(f"initialized from {init} ({initial.model_version})")
+    elif backbone_weights is not None and resume is None:
         report = load_backbone_weights(model.backbone, backbone_weights)
         log(f"backbone weights: {report}")
     optimizer = build_optimizer(model, config)
@@ -266,6 +282,7 @@ def train(
     start_epoch, step = 0, 0
     history: list[dict[str, Any]] = []
     best: dict[str, float] | None = None
+    initialized_from = initial.model_version if initial is not None else None
     if resume is not None:
         state = read_checkpoint(resume).get("training")
         if state is None:
@@ -276,6 +293,7 @@ def train(
         optimizer.load_state_dict(state["optimizer"])
         scaler.load_state_dict(state["scaler"])
         start_epoch, step, history, best = state["epoch"], state["step"], state["history"], state["best"]
+        initialized_from = state.get("initialized_from")
         torch.set_rng_state(state["torch_rng"])
         generator.set_state(state["loader_rng"])
         log(f"resumed from {resume} at epoch {start_epoch}, step {step}")
@@ -331,6 +349,7 @@ def train(
             "history": history,
             "best": best,
             "train_config": dataclasses.asdict(config),
+            "initialized_from": initialized_from,
             "torch_rng": torch.get_rng_state(),
             "loader_rng": generator.get_state(),
         }

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from rowdetr.checkpoint import load_checkpoint, read_checkpoint
 from rowdetr.cli import main
 from rowdetr.criterion import SetCriterion
 from rowdetr.data.dataset import fit_targets
@@ -79,6 +80,36 @@ def test_train_writes_checkpoints_history_and_plot_and_resumes(small_set, tmp_pa
     assert history[1]["step"] == 2 * history[0]["step"]
     assert "resumed from" in capsys.readouterr().out
     assert Predictor.from_checkpoint(out / "last.pt").model_version.startswith("tiny-")
+
+
+def test_init_fine_tunes_a_checkpoint_with_a_fresh_schedule_and_its_own_model(small_set, tmp_path, capsys):
+    """--init takes the checkpoint's model config and weights whatever the preset says, and starts at step 0."""
+    base = tmp_path / "base"
+    assert main(train_args(small_set, base)) == 0
+    tuned = tmp_path / "tuned"
+    args = ["train", "--preset", "demo", "--data", str(small_set), "--out", str(tuned), "--epochs", "1",
+            "--init", str(base / "last.pt"), "--lr", "0", "--batch-size", "4", "--workers", "0"]
+    assert main(args) == 0
+
+    start, result = load_checkpoint(base / "last.pt"), load_checkpoint(tuned / "last.pt")
+    assert result.config == start.config, "the checkpoint's model, not the demo preset's"
+    weights = {k: v for k, v in start.model.state_dict().items() if k.endswith(".weight")}
+    changed = [k for k, v in result.model.state_dict().items() if k in weights and not torch.equal(v, weights[k])]
+    assert changed == [], "with lr 0 the fine-tune keeps the checkpoint's weights"
+    history = json.loads((tuned / "history.json").read_text())
+    assert [h["epoch"] for h in history] == [1]
+    assert history[0]["step"] == json.loads((base / "history.json").read_text())[0]["step"]
+    assert read_checkpoint(tuned / "last.pt")["training"]["initialized_from"] == start.model_version
+    assert "initialized from" in capsys.readouterr().out
+
+    resumed = [*args[:-8], "--resume", str(tuned / "last.pt"), "--batch-size", "4", "--workers", "0"]
+    resumed[resumed.index("--epochs") + 1] = "2"
+    assert main(resumed) == 0, "a fine-tune resumes with its own model"
+    assert read_checkpoint(tuned / "last.pt")["training"]["initialized_from"] == start.model_version
+
+    both = [*args, "--resume", str(tuned / "last.pt")]
+    assert main(both) == 2
+    assert "not both" in capsys.readouterr().err
 
 
 def break_sample(data: Path, how: str) -> Path:
