@@ -47,15 +47,15 @@ class RefineSettings:
 
     neighbour_share: float = 0.35  # of the distance to the nearest other row
     max_shift_frac: float = 0.05  # of the image width
-    samples: int = 64  # along each row
-    band_steps: int = 49  # across each row, over ±1.2 bounds
+    samples: int = 48  # along each row
+    band_steps: int = 33  # across each row, over ±1.2 bounds
     along_sigma: float = 1.5  # samples: smoothing of the evidence along the row
     across_sigma: float = 0.25  # bounds: smoothing across the row (a bound is ~1/3 of the row spacing)
     min_peak: float = 0.15  # smoothed evidence a sample's best response needs to count
     min_support: float = 0.2  # share of the row's samples with a response before it is moved
     min_scale_px: float = 1.0  # floor of the robust scale of the displacements
     min_span: float = 0.5  # support over less than this share of the row is fitted as a straight shift
-    passes: int = 2
+    passes: int = 1  # a second pass from the moved row changed CRDA by under 0.005 on synthetic fields
     degree: int | None = None  # of the refined rows' U(λ), V(λ); None keeps each prior's degree
 
 
@@ -111,9 +111,10 @@ def _bands(evidence: PlantEvidence, points: np.ndarray, normals: np.ndarray, bou
            settings: RefineSettings) -> tuple[np.ndarray, np.ndarray]:
     """Smoothed evidence across every sample of every row: (units (m,), band (R, n, m)); units × bound = px."""
     units = np.linspace(-_BAND_REACH, _BAND_REACH, settings.band_steps)
-    grid = points[:, :, None, :] + (units[None, None, :] * bounds[..., None])[..., None] * normals[:, :, None, :]
-    flat = grid.reshape(-1, settings.band_steps, 2).astype(np.float32)
-    band = evidence.sample(flat[..., 0], flat[..., 1]).reshape(grid.shape[:3])
+    across = units.astype(np.float32)[None, None, :] * bounds.astype(np.float32)[..., None]  # (R, n, m) px
+    x = points[..., 0, None].astype(np.float32) + across * normals[..., 0, None].astype(np.float32)
+    y = points[..., 1, None].astype(np.float32) + across * normals[..., 1, None].astype(np.float32)
+    band = evidence.sample(x.reshape(-1, settings.band_steps), y.reshape(-1, settings.band_steps)).reshape(x.shape)
     step = units[1] - units[0]
     smoothed = gaussian_filter(band, sigma=(0.0, settings.along_sigma, settings.across_sigma / step), mode="nearest")
     return units, smoothed

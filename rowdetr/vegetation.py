@@ -34,7 +34,7 @@ SOIL_PERCENTILE = 20.0  # ExG below which a field photo is surely soil (plants r
 GREEN_MARGIN = 0.03  # how much greener than that soil a pixel must be to count at all ...
 GREEN_RAMP = 0.07  # ... and over how much more its evidence rises from 0 to 1
 DARK_SUM = 40.0  # R+G+B below which chromatic coordinates are noise: such pixels count as soil
-SELECTION_SIDE = 160  # the index is chosen on a copy this small: the histogram's shape needs no more
+SELECTION_SIDE = 128  # the index is chosen on a copy this small: the histogram's shape needs no more
 HISTOGRAM_BINS = 256
 
 
@@ -120,7 +120,10 @@ def otsu_separability(values: np.ndarray) -> tuple[float, float]:
     low, high = float(flat.min()), float(flat.max())
     if high - low < 1e-6:
         return low, 0.0
-    counts, edges = np.histogram(flat, bins=HISTOGRAM_BINS, range=(low, high))
+    width = (high - low) / HISTOGRAM_BINS
+    bins = np.minimum(((flat - low) * (1.0 / width)).astype(np.intp), HISTOGRAM_BINS - 1)
+    counts = np.bincount(bins, minlength=HISTOGRAM_BINS)  # np.histogram's bins, a fraction of its cost
+    edges = low + width * np.arange(HISTOGRAM_BINS + 1)
     centres = (edges[:-1] + edges[1:]) / 2
     p = counts / counts.sum()
     omega = np.cumsum(p)
