@@ -55,7 +55,7 @@ class RefineSettings:
     min_support: float = 0.2  # share of the row's samples with a response before it is moved
     min_scale_px: float = 1.0  # floor of the robust scale of the displacements
     min_span: float = 0.5  # support over less than this share of the row is fitted as a straight shift
-    passes: int = 1  # a second pass from the moved row changed CRDA by under 0.005 on synthetic fields
+    passes: int = 1  # a second pass, from the moved row, barely changes where rows end up
     degree: int | None = None  # of the refined rows' U(λ), V(λ); None keeps each prior's degree
 
 
