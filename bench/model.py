@@ -88,8 +88,7 @@ def measure(name: str, runs: int, threads: int) -> Measurement:
         model, config = predictor.model, predictor.config
         image = generate("mixed", 0, (640, 384)).image
         predict_ms = median_ms(lambda: predictor.predict(image), runs)
-        refining = Predictor.from_checkpoint(default_checkpoint(), refine=True)
-        refining.field_prior = True
+        refining = Predictor.from_checkpoint(default_checkpoint(), refine=True, field_prior=True)
         refined_ms = median_ms(lambda: refining.predict(image), runs)
     else:
         backbone, _, variant = name.partition("-")

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from rowdetr.checkpoint import LoadedCheckpoint, load_checkpoint
+from rowdetr.field_prior import PRIOR_VERSION, prior_selected
 from rowdetr.geometry import RowCurve, clip_polyline
 from rowdetr.losses import pairwise_poly_opt_loss
 from rowdetr.model import RowDetr, RowDetrConfig, RowDetrOutput, normalize_images
@@ -324,25 +325,29 @@ class Predictor:
     """A loaded model that turns images into rows. Thread-compatible: one forward at a time."""
 
     def __init__(self, model: RowDetr, config: RowDetrConfig, model_version: str, device: str = "cpu",
-                 refine: bool = False):
+                 refine: bool = False, field_prior: bool = False):
         self.model = model.to(device).eval()
         self.config = config
         self.network_version = model_version
-        self.refine = refine  # move confident rows onto the plants of the photo (`rowdetr.refine`)
+        self.refine = refine or field_prior  # move confident rows onto the plants of the photo (`rowdetr.refine`)
+        # then fill, extend and drop them by their field's spacing law (`rowdetr.field_prior`); it reads
+        # the plant evidence refinement keeps, so it needs `refine`
+        self.field_prior = field_prior
         self.device = torch.device(device)
 
     @classmethod
-    def from_checkpoint(cls, path: Path | str, device: str = "cpu", fuse: bool = True, refine: bool = False
-                        ) -> Predictor:
+    def from_checkpoint(cls, path: Path | str, device: str = "cpu", fuse: bool = True, refine: bool = False,
+                        field_prior: bool = False) -> Predictor:
         """Load a checkpoint; `fuse` folds BatchNorm and RepVGG branches (same rows, less work)."""
         loaded: LoadedCheckpoint = load_checkpoint(path, device)
         model = fuse_for_inference(loaded.model) if fuse else loaded.model
-        return cls(model, loaded.config, loaded.model_version, device, refine=refine)
+        return cls(model, loaded.config, loaded.model_version, device, refine=refine, field_prior=field_prior)
 
     @property
     def model_version(self) -> str:
-        """The checkpoint's version, marked when rows are refined: the two give different rows."""
-        return f"{self.network_version}+{REFINE_VERSION}" if self.refine else self.network_version
+        """The checkpoint's version, marked when rows are refined and again when the field prior works on them."""
+        version = f"{self.network_version}+{REFINE_VERSION}" if self.refine else self.network_version
+        return f"{version}+{PRIOR_VERSION}" if self.field_prior else version
 
     @property
     def input_size(self) -> tuple[int, int]:
@@ -368,6 +373,8 @@ class Predictor:
 
         Images already `prepare`d are taken as they are; the others are prepared here.
         """
+        if self.field_prior and not self.refine:
+            raise ValueError("field_prior needs refine: the field prior reads the plant evidence refinement keeps")
         results: list[Prediction] = []
         for start in range(0, len(images), batch_size):
             began = time.perf_counter()
@@ -383,12 +390,17 @@ class Predictor:
                 original = to_original_frame(curves_np[b], self.input_size, (width, height))
                 refined, evidence = refine_selected(original, scores_np[b], queries, image) if self.refine else (
                     original, None)
+                row_scores = scores_np[b]
+                if self.field_prior and image.evidence is not None:  # the confident rows, as refinement takes them
+                    refined, row_scores, queries, evidence = prior_selected(
+                        refined, row_scores, queries, image.evidence, (width, height), evidence or {},
+                        DEFAULT_THRESHOLD)
                 results.append(
                     Prediction(
                         width=width,
                         height=height,
                         model_version=self.model_version,
-                        rows=rows_from_curves(refined, scores_np[b], queries, width, height, evidence),
+                        rows=rows_from_curves(refined, row_scores, queries, width, height, evidence),
                         elapsed_ms=elapsed,
                         intermediates=_intermediates(output, b) if intermediates else None,
                     )

@@ -1,0 +1,700 @@
+"""A field prior: the rows of one field obey one spacing law, so rows that break it are suspect.
+
+Parallel, equally spaced rows on flat or gently tilted ground cross any image line parallel to the
+horizon at equally spaced points, with a spacing that shrinks linearly towards the horizon. In
+image rows (y) that reads
+
+    x_i(y) = a(y) + b(y) · s(i),   s(i) = i / (1 + γ i),   i an integer (the row's lattice index),
+
+with a(y) a quartic (the field may bend), b(y) linear in y (zero at the horizon) and γ a small
+projective term: with the camera rolled, an image row is not parallel to the horizon, and the
+spacing then changes from one row to the next along it. For straight rows this is exact (every
+row is a line through the vanishing point; the index maps projectively onto its direction); a
+curved field bends a(y) and keeps the law approximately.
+
+`apply_field_prior` fits the law to the detected rows (integer indices found by chaining the gaps
+between neighbours in units of the spacing, then the coefficients by weighted least squares, γ by
+a one-dimensional search) and uses it to decide, never to reshape a row:
+
+1. an index between detected rows with no row is filled when the plant evidence along the law's
+   candidate for it is high and clearly higher than half a spacing to either side; the candidate
+   bends with its neighbours (their offsets from the law are interpolated), and is then moved
+   onto the plants with `rowdetr.refine`;
+2. every row is extended along the law towards the image bottom and upwards while the evidence
+   keeps showing plants there, and stops where the plants stop;
+3. a row off the law (median offset from its lattice position above `law_share` of the spacing),
+   or crossing a better row, or sharing its index with a better row, is dropped unless its own
+   plant evidence is strong: evidence outweighs the model;
+4. with fewer than `min_rows` rows, or a fit that explains too few of them, the rows come back
+   unchanged.
+
+Positions are in pixels of the W×H image the curves are normalized to; evidence is read at its own
+resolution. Every new or extended row is fitted with `fit_row`, so it keeps the chord-length λ.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from rowdetr.geometry import RowCurve, RowGeometryError, fit_row
+from rowdetr.refine import RefineSettings, refine_curves
+from rowdetr.vegetation import PlantEvidence
+
+PRIOR_VERSION = "prior1"  # appended to the model version of predictions the prior worked on (caches tell them apart)
+_A_DEGREE = 4  # a(y): enough for a field's gentle bend across the image height
+_B_DEGREE = 1  # b(y): the spacing vanishes linearly towards the horizon
+_GAMMA_REACH = 0.1  # |γ|: up to 10 % change in spacing per row, more than a few degrees of roll make
+_GAMMA_STEPS = 9  # γ is searched on this grid, then on as fine a one around the best
+# γ must earn its place: it is taken only where it lowers the mean squared offset by more than
+# (γ / _GAMMA_SCALE)², so it cannot warp the law around a ghost half a spacing off at the field's edge.
+_GAMMA_SCALE = 0.2
+_SAMPLE_SIDE = 1024  # evidence is sampled in blocks this wide (OpenCV's remap takes < 2^15 rows)
+_DOUBTFUL_GAP = 0.3  # spacings off a whole number: the rows beside such a gap sit out the first fit
+_FIT_ROUNDS = 4  # of fitting the law and moving rows to their nearest index
+_ACROSS = 5  # evidence is read at this many points across a path ...
+_SMOOTH_STEPS = 5  # ... and averaged over this many steps along it, so single plants and holes count little
+_EXTEND_SUPPORT = 0.6  # share of an extension's steps that must show plants, up to its end
+
+
+class RowStatus(StrEnum):
+    KEPT = "kept"
+    FILLED = "filled"
+    EXTENDED = "extended"
+    DROPPED = "dropped"
+
+
+@dataclass(frozen=True)
+class FieldPriorSettings:
+    """Thresholds of the field prior; distances as shares of the local row spacing unless named _px."""
+
+    steps: int = 96  # image rows along which rows are read (the law is fitted on every other one)
+    min_rows: int = 3  # fewer rows cannot show a spacing law
+    law_share: float = 0.25  # halfway between on a lattice position (0) and between two (0.5)
+    min_inlier_share: float = 0.6  # of the rows on the law, else the fit is poor and nothing changes
+    window_share: float = 0.15  # evidence is read within ± this share of the spacing of a path
+    min_window_px: float = 1.5
+    min_evidence: float = 0.5  # windowed evidence along a row of plants rarely falls below it ...
+    min_contrast: float = 0.15  # ... and is this much above the evidence half a spacing to each side
+    strong_share: float = 0.75  # of the median evidence of the rows on the law: strong, never dropped
+    min_extension_share: float = 0.03  # of the image height: shorter extensions are not worth a change
+    min_spacing_px: float = 8.0  # rows closer than this cannot be told apart: no extension there
+    refine: RefineSettings | None = None  # how filled rows are moved onto their plants
+
+
+@dataclass(frozen=True)
+class FieldModel:
+    """The fitted spacing law x_i(y) = a(y) + b(y)·i/(1 + γ i) of one image (i relative to `origin`)."""
+
+    a: np.ndarray  # polynomial in ŷ = 2y/H − 1, highest power first
+    b: np.ndarray
+    gamma: float
+    origin: int  # the lattice index that i = 0 stands for
+    y_low: float  # the image rows the law was fitted on: beyond them it is continued linearly
+    y_high: float
+    height: int
+
+    def coefficients_at(self, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """a(y) and b(y), continued along their tangents outside the fitted rows."""
+        ys = np.asarray(ys, dtype=np.float64)
+        clipped = np.clip(ys, self.y_low, self.y_high)
+        t, dt = _normalized(clipped, self.height), (ys - clipped) * 2.0 / self.height
+        values = []
+        for poly in (self.a, self.b):
+            value, slope = np.zeros_like(t), np.zeros_like(t)
+            for c in poly:  # Horner's rule for the value and its derivative together
+                slope = slope * t + value
+                value = value * t + c
+            values.append(value + slope * dt)
+        return values[0], values[1]
+
+    def position(self, index: np.ndarray | float, ys: np.ndarray) -> np.ndarray:
+        """x of (possibly fractional) lattice index at image rows y; broadcasts index against ys."""
+        a, b = self.coefficients_at(ys)
+        return a + b * _warp(np.asarray(index, dtype=np.float64) - self.origin, self.gamma)
+
+    def spacing(self, index: np.ndarray | float, ys: np.ndarray) -> np.ndarray:
+        """Distance in pixels from index − ½ to index + ½ at image rows y."""
+        i = np.asarray(index, dtype=np.float64) - self.origin
+        return self.coefficients_at(ys)[1] * (_warp(i + 0.5, self.gamma) - _warp(i - 0.5, self.gamma))
+
+
+@dataclass(frozen=True)
+class PriorRow:
+    coeffs: np.ndarray  # (2, k+1) normalized to the image; a dropped row keeps its own
+    score: float
+    status: RowStatus
+    source: int | None  # which input row it is; None for a filled row
+    lattice_index: int | None  # its integer index in the field; None where no law was fitted
+    evidence: float  # plant evidence along the row in [0, 1], windowed as the prior reads it; a filled row
+    # that refinement moved carries refinement's score instead, as every refined row does
+    offset: float  # median distance from its lattice position, in spacings (NaN: not measured)
+    reason: str = ""  # why it was dropped, filled or extended
+
+
+@dataclass(frozen=True)
+class FieldPriorResult:
+    rows: list[PriorRow]  # the input rows in their order, then the filled ones
+    model: FieldModel | None  # None: the prior was not applied
+    applied: bool
+    reason: str  # why it was not applied, when it was not
+
+    @property
+    def kept(self) -> list[PriorRow]:
+        """Every row the prior keeps (as it was, extended or filled)."""
+        return [r for r in self.rows if r.status is not RowStatus.DROPPED]
+
+
+@dataclass(frozen=True)
+class FieldFit:
+    """The spacing law fitted to a set of rows, and where each row stands in it."""
+
+    model: FieldModel
+    index: np.ndarray  # (R,) int lattice index per row
+    offset: np.ndarray  # (R,) median |offset| in spacings
+    on_law: np.ndarray  # (R,) bool
+
+
+def _normalized(ys: np.ndarray, height: int) -> np.ndarray:
+    return 2.0 * np.asarray(ys, dtype=np.float64) / height - 1.0
+
+
+def _warp(i: np.ndarray, gamma: float) -> np.ndarray:
+    """s(i) = i / (1 + γ i): where the spacing law puts row i, in spacings at the origin."""
+    return i / np.maximum(1.0 + gamma * i, 0.2)
+
+
+def _nanmedian(values: np.ndarray) -> np.ndarray:
+    """Median over the last axis of the known (finite) values; NaN where there are none."""
+    ordered = np.sort(values, axis=-1)  # NaN sorts last
+    count = np.isfinite(values).sum(axis=-1)
+    low = np.take_along_axis(ordered, np.maximum((count - 1) // 2, 0)[..., None], axis=-1)[..., 0]
+    high = np.take_along_axis(ordered, np.maximum(count // 2, 0)[..., None], axis=-1)[..., 0]
+    return np.where(count > 0, 0.5 * (low + high), np.nan)
+
+
+def _nanmean(values: np.ndarray) -> np.ndarray:
+    """Mean over the last axis of the known values; NaN where there are none."""
+    known = np.isfinite(values)
+    count = known.sum(axis=-1)
+    total = np.where(known, values, 0.0).sum(axis=-1)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def _crossings(curves: np.ndarray, size: tuple[int, int], ys: np.ndarray) -> np.ndarray:
+    """(R, n) x where each row (R, 2, 3) first crosses the image rows ys (camera end first); NaN where it does not.
+
+    The quadratic V(λ) = y/H is solved for all rows at once, as `RowCurve.x_at_y` does for one;
+    other degrees go row by row.
+    """
+    width, height = size
+    if curves.shape[2] != 3:
+        xs = np.stack([RowCurve(c, width, height).x_at_y(ys)[:, 0] for c in curves])
+        return np.where((xs >= -0.5) & (xs <= width - 0.5), xs, np.nan)
+    a, b, c = (curves[:, 1, k][:, None] for k in range(3))
+    c = c - np.asarray(ys, dtype=np.float64)[None, :] / height
+    with np.errstate(all="ignore"):
+        disc = b * b - 4.0 * a * c
+        root = np.sqrt(np.where(disc >= 0, disc, np.nan))
+        q = -0.5 * (b + np.copysign(root, np.where(b == 0, 1.0, b)))
+        first, second = q / a, np.where(q != 0, c / q, np.nan)
+        linear = np.where(np.abs(b) > 1e-15, -c / b, np.nan)
+    flat = np.abs(a) < 1e-12
+    first, second = np.where(flat, linear, first), np.where(flat, np.nan, second)
+    inside = lambda lam: np.where((lam >= -1e-9) & (lam <= 1 + 1e-9), lam, np.inf)  # noqa: E731
+    lam = np.minimum(inside(first), inside(second))
+    lam = np.where(np.isfinite(lam), np.clip(lam, 0.0, 1.0), np.nan)
+    u = curves[:, 0]
+    xs = ((u[:, 0, None] * lam + u[:, 1, None]) * lam + u[:, 2, None]) * width
+    return np.where((xs >= -0.5) & (xs <= width - 0.5), xs, np.nan)
+
+
+def _straight_extrapolation(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Each row's crossings with its gaps and ends filled by its own least-squares line x = p + q·y."""
+    known = np.isfinite(x)
+    m = known.astype(float)
+    xv = np.where(known, x, 0.0)
+    s0, sy, sx = m.sum(axis=1), m @ ys, xv.sum(axis=1)
+    syy, sxy = m @ (ys * ys), xv @ ys
+    denominator = s0 * syy - sy * sy
+    with np.errstate(all="ignore"):
+        slope = np.where(denominator > 1e-9, (s0 * sxy - sy * sx) / denominator, 0.0)
+        offset = (sx - slope * sy) / s0
+    line = offset[:, None] + slope[:, None] * ys[None, :]
+    return np.where(known, x, line)
+
+
+def _left_to_right(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Row order across the field: by how many other rows each lies right of, where they overlap (else extended)."""
+    extended = _straight_extrapolation(x, ys)
+    both = np.isfinite(x)[:, None, :] & np.isfinite(x)[None, :, :]
+    delta = extended[:, None, :] - extended[None, :, :]
+    measured = _nanmean(np.where(both, delta, np.nan))
+    right_of = np.where(np.isfinite(measured), measured, np.mean(delta, axis=2)) > 0
+    return np.argsort(right_of.sum(axis=1), kind="stable")
+
+
+def _initial_spacing(x: np.ndarray, ys: np.ndarray, height: int) -> np.ndarray | None:
+    """b(y) (n,) from the gaps between neighbouring rows (in left-to-right order), each counted in whole spacings.
+
+    Starts from the median gap of each image row (most gaps are one spacing) and refits a line in y
+    to the gaps that are close to a whole number of spacings, so a ghost between two rows does not
+    shrink the spacing.
+    """
+    gaps = np.diff(x, axis=0)  # (R-1, n), NaN where either row is absent
+    gaps = np.where(gaps > 0, gaps, np.nan)
+    known = np.isfinite(gaps)
+    if not known.any():
+        return None
+    t = _normalized(ys, height)
+    per_level = _nanmedian(gaps.T)
+    level_known = np.isfinite(per_level)
+    if level_known.sum() < 2:
+        return np.full(len(ys), float(np.median(gaps[known])))
+    spacing = np.maximum(_line_through(t[level_known], per_level[level_known], t), 1e-3)
+    for _ in range(2):
+        ratio = gaps / spacing
+        whole = known & (ratio >= 0.75) & (np.abs(ratio - np.round(ratio)) <= 0.25)
+        if len(np.unique(np.nonzero(whole)[1])) < 2:
+            break
+        per_gap = gaps / np.maximum(np.round(ratio), 1.0)
+        spacing = np.maximum(_line_through(np.broadcast_to(t, gaps.shape)[whole], per_gap[whole], t), 1e-3)
+    return spacing
+
+
+def _line_through(t: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """The least-squares line through (t, values), evaluated at `at`."""
+    t_mean, v_mean = t.mean(), values.mean()
+    spread = float(np.sum((t - t_mean) ** 2))
+    slope = float(np.sum((t - t_mean) * (values - v_mean))) / spread if spread > 0 else 0.0
+    return v_mean + slope * (at - t_mean)
+
+
+def _initial_indices(x: np.ndarray, ys: np.ndarray, spacing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Integer indices of the rows x (R, n), and which of them to trust in the first fit.
+
+    The gap between two rows, in spacings, is near a whole number when both stand on the lattice.
+    The anchor is the row with the most such gaps to the others (a ghost has few); from it, indices
+    are chained outwards, each row counted from the nearest trusted row before it. A row whose gap
+    is far from a whole number gets the nearest index but is not trusted, and is not chained from.
+    """
+    extended = _straight_extrapolation(x, ys)
+    both = np.isfinite(x)[:, None, :] & np.isfinite(x)[None, :, :]
+    measured = _nanmedian(np.where(both, x[None, :, :] - x[:, None, :], np.nan) / spacing)  # [j, k]: x_k − x_j
+    guessed = np.median((extended[None, :, :] - extended[:, None, :]) / spacing, axis=2)
+    ratio = np.where(np.isfinite(measured), measured, guessed)
+    whole = np.abs(ratio - np.round(ratio)) <= _DOUBTFUL_GAP
+    anchor = int(np.argmax(whole.sum(axis=1) + 1e-3 * np.isfinite(x).sum(axis=1) / x.shape[1]))
+    index, trusted = np.zeros(len(x), dtype=int), np.zeros(len(x), dtype=bool)
+    trusted[anchor] = True
+    for side in (ratio[anchor] > 0, (ratio[anchor] <= 0) & (np.arange(len(x)) != anchor)):
+        last = anchor
+        for k in sorted(np.flatnonzero(side), key=lambda k: abs(ratio[anchor, k])):
+            steps = ratio[last, k]
+            index[k] = index[last] + int(np.round(steps))
+            if abs(steps - np.round(steps)) <= _DOUBTFUL_GAP and index[k] != index[last]:
+                trusted[k], last = True, k
+    return index, trusted
+
+
+def _solve(x: np.ndarray, ys: np.ndarray, index: np.ndarray, weights: np.ndarray, scale: np.ndarray,
+           height: int) -> FieldModel | None:
+    """The law's coefficients for given integer indices: weighted least squares for each γ of a grid, the best kept.
+
+    Residuals are weighed in spacings (divided by `scale`, the spacing per image row), so the far
+    rows count as much as the near ones; a small γ is preferred (`_GAMMA_SCALE`).
+    """
+    origin = int(np.round(np.median(index[weights > 0])))
+    t = _normalized(ys, height)
+    valid = np.isfinite(x) & (weights[:, None] > 0)
+    rows, levels = np.nonzero(valid)
+    if len(rows) < 2 * (_A_DEGREE + _B_DEGREE + 2):
+        return None
+    w = np.sqrt(weights[rows]) / scale[levels]
+    pa = np.vander(t[levels], _A_DEGREE + 1) * w[:, None]  # (N, A)
+    pb = np.vander(t[levels], _B_DEGREE + 1) * w[:, None]  # (N, B)
+    target = x[rows, levels] * w
+    aa, a_target, energy = pa.T @ pa, pa.T @ target, float(target @ target)
+    ridge = 1e-9 * np.trace(aa) * np.eye(pa.shape[1] + pb.shape[1])
+
+    def best_of(gammas: np.ndarray) -> tuple[float, np.ndarray]:
+        s = _warp(index[rows][None, :] - origin, gammas[:, None])  # (G, N)
+        ab = np.einsum("ni,nj,gn->gij", pa, pb, s)
+        bb = np.einsum("ni,nj,gn->gij", pb, pb, s * s)
+        normal = np.concatenate([np.concatenate([np.broadcast_to(aa, ab.shape[:1] + aa.shape), ab], axis=2),
+                                 np.concatenate([ab.transpose(0, 2, 1), bb], axis=2)], axis=1) + ridge
+        rhs = np.concatenate([np.broadcast_to(a_target, (len(gammas), len(a_target))),
+                              np.einsum("ni,n,gn->gi", pb, target, s)], axis=1)
+        coeffs = np.linalg.solve(normal, rhs[..., None])[..., 0]
+        error = energy - np.einsum("gi,gi->g", coeffs, rhs) + len(rows) * (gammas / _GAMMA_SCALE) ** 2
+        best = int(np.argmin(error))
+        return float(gammas[best]), coeffs[best]
+
+    coarse = np.linspace(-_GAMMA_REACH, _GAMMA_REACH, _GAMMA_STEPS)
+    step = coarse[1] - coarse[0]
+    gamma, _ = best_of(coarse)
+    gamma, coeffs = best_of(np.linspace(gamma - step, gamma + step, _GAMMA_STEPS))
+    fitted_levels = ys[valid.any(axis=0)]
+    return FieldModel(a=coeffs[: _A_DEGREE + 1], b=coeffs[_A_DEGREE + 1:], gamma=gamma, origin=origin,
+                      y_low=float(fitted_levels.min()), y_high=float(fitted_levels.max()), height=height)
+
+
+def _nearest_indices(model: FieldModel, x: np.ndarray, ys: np.ndarray, around: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Per row the integer index (within ±2 of `around`) whose lattice position it lies closest to, and
+    its median distance from it in spacings (NaN for a row with no crossing)."""
+    a, b = model.coefficients_at(ys)
+    candidates = around[:, None] + np.arange(-2, 3)[None, :]  # (R, 5)
+    i = (candidates - model.origin)[..., None].astype(np.float64)
+    expected = a + b * _warp(i, model.gamma)  # (R, 5, n)
+    spacing = np.abs(b * (_warp(i + 0.5, model.gamma) - _warp(i - 0.5, model.gamma)))
+    share = _nanmedian(np.abs(x[:, None, :] - expected) / np.maximum(spacing, 1e-6))  # NaN crossings stay NaN
+    best = np.argmin(np.nan_to_num(share, nan=np.inf), axis=1)
+    rows = np.arange(len(x))
+    return candidates[rows, best], share[rows, best]
+
+
+def fit_field(x: np.ndarray, ys: np.ndarray, height: int, settings: FieldPriorSettings) -> FieldFit | None:
+    """The spacing law of rows given by their crossings x (R, n) of image rows ys, or None when none fits.
+
+    Indices are chained from the gaps, the law fitted, every row moved to its nearest index and
+    rows far off the law left out of the next fit, until nothing changes (a few rounds at most).
+    """
+    spacing = _initial_spacing(x[_left_to_right(x, ys)], ys, height)
+    if spacing is None:
+        return None
+    index, trusted = _initial_indices(x, ys, spacing)
+    weights = trusted.astype(float) if trusted.sum() >= settings.min_rows else np.ones(len(x))
+    for _ in range(_FIT_ROUNDS):
+        model = _solve(x, ys, index, weights, spacing, height)
+        if model is None:
+            return None
+        new_index, offset = _nearest_indices(model, x, ys, index)
+        new_weights = (np.nan_to_num(offset, nan=np.inf) <= settings.law_share).astype(float)
+        settled = np.array_equal(new_index, index) and np.array_equal(new_weights, weights)
+        index = new_index
+        if settled or new_weights.sum() < settings.min_rows:
+            break
+        weights = new_weights
+        spacing = np.maximum(np.abs(np.median(model.spacing(index[weights > 0][:, None], ys[None, :]), axis=0)), 1e-3)
+    on_law = np.nan_to_num(offset, nan=np.inf) <= settings.law_share
+    return FieldFit(model=model, index=index, offset=offset, on_law=on_law)
+
+
+class _Reader:
+    """Plant evidence along paths in image pixels: the best response across each point, averaged along the path."""
+
+    def __init__(self, evidence: PlantEvidence, size: tuple[int, int], settings: FieldPriorSettings):
+        self.evidence = evidence
+        self.scale = np.array([evidence.width / size[0], evidence.height / size[1]])
+        self.settings = settings
+
+    def read(self, xs: np.ndarray, ys: np.ndarray, spacing: np.ndarray) -> np.ndarray:
+        """Evidence (..., n) along paths x (..., n) at image rows y; NaN where a path has no point (x NaN).
+
+        Each point reads ± `window_share` of the local spacing across, so a row a few pixels off its
+        plants still finds them.
+        """
+        known = np.isfinite(xs)
+        ys = np.broadcast_to(ys, xs.shape)[known]
+        half = np.maximum(self.settings.window_share * np.abs(np.broadcast_to(spacing, xs.shape)[known]),
+                          self.settings.min_window_px)
+        across = np.linspace(-1.0, 1.0, _ACROSS)
+        gx = (xs[known][:, None] + half[:, None] * across + 0.5) * self.scale[0] - 0.5  # only where paths are
+        gy = np.repeat(((ys + 0.5) * self.scale[1] - 0.5)[:, None], _ACROSS, axis=1)
+        best = np.full(xs.shape, np.nan)
+        if len(gx):
+            best[known] = _sample(self.evidence, gx, gy).max(axis=1)
+        return _running_mean(best, _SMOOTH_STEPS)
+
+
+def _sample(evidence: PlantEvidence, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """`evidence.sample` of any number of points, in blocks of `_SAMPLE_SIDE` (points past the end read nothing)."""
+    count = x.size
+    side = _SAMPLE_SIDE * int(np.ceil(count / _SAMPLE_SIDE))
+    flat = [np.pad(v.ravel().astype(np.float32), (0, side - count), constant_values=-1e4).reshape(-1, _SAMPLE_SIDE)
+            for v in (x, y)]
+    return evidence.sample(flat[0], flat[1]).ravel()[:count].reshape(x.shape)
+
+
+def _running_mean(values: np.ndarray, steps: int) -> np.ndarray:
+    """Mean of the known values within ± steps // 2 along the last axis; unknown (NaN) stays unknown."""
+    known = np.isfinite(values)
+    reach = steps // 2
+    pad = [(0, 0)] * (values.ndim - 1) + [(reach + 1, reach)]
+    total = np.cumsum(np.pad(np.where(known, values, 0.0), pad), axis=-1)
+    count = np.cumsum(np.pad(known.astype(float), pad), axis=-1)
+    window = lambda c: c[..., steps:] - c[..., :-steps]  # noqa: E731
+    return np.where(known, window(total) / np.maximum(window(count), 1.0), np.nan)
+
+
+def _plants(on: np.ndarray, left: np.ndarray, right: np.ndarray, settings: FieldPriorSettings) -> np.ndarray:
+    """Where a path shows a row of plants: strong evidence, clearly stronger than half a spacing to either side."""
+    aside = np.nan_to_num(_nanmean(np.stack([left, right], axis=-1)), nan=0.0)
+    return (np.nan_to_num(on) >= settings.min_evidence) & (np.nan_to_num(on) - aside >= settings.min_contrast)
+
+
+def _crossing_pairs(x: np.ndarray, spacing: np.ndarray) -> np.ndarray:
+    """(R, R) bool: rows that change sides of each other by more than a tenth of a spacing."""
+    tolerance = np.maximum(0.1 * spacing, 1.0)
+    with np.errstate(invalid="ignore"):
+        delta = x[:, None, :] - x[None, :, :]
+        return np.any(delta > tolerance, axis=2) & np.any(delta < -tolerance, axis=2)
+
+
+def _refit(points: np.ndarray, size: tuple[int, int], degree: int) -> np.ndarray | None:
+    """A path's points as U(λ), V(λ) in the chord-length parameter, or None when they cannot make a row."""
+    try:
+        return fit_row(points, size[0], size[1], degree=degree).coeffs
+    except RowGeometryError:
+        return None
+
+
+def _unchanged(curves: list[np.ndarray], scores: list[float], reason: str) -> FieldPriorResult:
+    rows = [PriorRow(coeffs=np.asarray(c, dtype=np.float64), score=float(s), status=RowStatus.KEPT, source=r,
+                     lattice_index=None, evidence=float("nan"), offset=float("nan"))
+            for r, (c, s) in enumerate(zip(curves, scores, strict=True))]
+    return FieldPriorResult(rows=rows, model=None, applied=False, reason=reason)
+
+
+@dataclass(eq=False)
+class _Row:
+    """A row while the prior works on it."""
+
+    coeffs: np.ndarray
+    score: float
+    source: int | None
+    index: int | None
+    path: np.ndarray  # (m,) x at each step's image row, NaN where it does not cross it
+    evidence: float
+    offset: float
+    status: RowStatus = RowStatus.KEPT
+    reason: str = ""
+
+
+def apply_field_prior(evidence: PlantEvidence, curves: list[np.ndarray], scores: list[float], size: tuple[int, int],
+                      settings: FieldPriorSettings | None = None) -> FieldPriorResult:
+    """The rows (curves normalized to the `size` = (W, H) image) checked against their field's spacing law.
+
+    Returns one `PriorRow` per input row (kept, extended or dropped), then one per filled row.
+    """
+    settings = settings or FieldPriorSettings()
+    height = size[1]
+    if len(curves) < settings.min_rows:
+        return _unchanged(curves, scores, f"{len(curves)} rows: a spacing law needs {settings.min_rows}")
+    stacked = np.stack([np.asarray(c, dtype=np.float64) for c in curves])
+    steps = np.linspace(0.0, height - 1.0, settings.steps)
+    paths = _crossings(stacked, size, steps)
+    present = np.flatnonzero(np.isfinite(paths[:, ::2]).sum(axis=1) >= 2)
+    if len(present) < settings.min_rows:
+        return _unchanged(curves, scores, "too few rows cross the image")
+    fit = fit_field(paths[present, ::2], steps[::2], height, settings)
+    if fit is None:
+        return _unchanged(curves, scores, "no spacing law fits the rows")
+    on_law = fit.on_law
+    explained = len(set(fit.index[on_law].tolist()))  # rows on one lattice position count once
+    if explained < settings.min_rows or explained < settings.min_inlier_share * len(curves):
+        return _unchanged(curves, scores, f"the spacing law explains {explained} of {len(curves)} rows")
+    model = fit.model
+    if np.any(model.spacing(float(model.origin), steps[steps >= model.y_low]) <= 0):
+        return _unchanged(curves, scores, "the fitted spacing does not shrink towards the horizon")
+
+    reader = _Reader(evidence, size, settings)
+    spacing = model.spacing(fit.index[:, None], steps[None, :])  # (P, m)
+    row_evidence = _nanmean(reader.read(paths[present], steps, spacing))
+    strong_level = max(settings.min_evidence, settings.strong_share * float(np.median(row_evidence[on_law])))
+    rows = [_Row(coeffs=stacked[r], score=float(scores[r]), source=r, index=None, path=paths[r],
+                 evidence=float("nan"), offset=float("nan")) for r in range(len(curves))]
+    for k, r in enumerate(present):
+        rows[r].index, rows[r].offset = int(fit.index[k]), float(fit.offset[k])
+        rows[r].evidence = float(row_evidence[k])
+    fitted = [rows[r] for r in present]
+    _drop(fitted, on_law, row_evidence >= strong_level, _crossing_pairs(paths[present], np.abs(spacing).mean(axis=0)))
+    filled = _fill(model, reader, [row for row, law in zip(fitted, on_law, strict=True)
+                                   if law and row.status is not RowStatus.DROPPED], steps, size, settings)
+    live = [row for row in fitted if row.status is not RowStatus.DROPPED] + filled
+    _extend(model, reader, live, steps, size, settings)
+    _refine_filled(evidence, live, size, settings)
+    return FieldPriorResult(
+        rows=[PriorRow(coeffs=row.coeffs, score=row.score, status=row.status, source=row.source,
+                       lattice_index=row.index, evidence=row.evidence, offset=row.offset, reason=row.reason)
+              for row in rows + filled],
+        model=model, applied=True, reason="")
+
+
+def _read_beside(reader: _Reader, paths: np.ndarray, steps: np.ndarray, spacing: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Evidence along paths (P, m) and half a spacing to their left and right, in one read."""
+    half = 0.5 * spacing
+    read = reader.read(np.stack([paths, paths - half, paths + half]), steps, np.broadcast_to(spacing, paths.shape))
+    return read[0], read[1], read[2]
+
+
+def _drop(rows: list[_Row], on_law: np.ndarray, strong: np.ndarray, crossing: np.ndarray) -> None:
+    """Mark rows that contradict the law: off it, crossing a better row, or on a better row's index; strong ones stay.
+
+    Rows are judged best first (on the law or strong, then by evidence), so of two rows in conflict
+    the weaker one goes.
+    """
+    for k, row in enumerate(rows):
+        if not on_law[k] and not strong[k]:
+            row.status, row.reason = RowStatus.DROPPED, f"{row.offset:.2f} spacings off the law, weak evidence"
+    order = sorted(range(len(rows)), key=lambda k: (bool(on_law[k] or strong[k]), rows[k].evidence), reverse=True)
+    accepted: list[int] = []
+    for k in order:
+        if rows[k].status is RowStatus.DROPPED:
+            continue
+        rival = next((j for j in accepted
+                      if crossing[k, j] or (rows[k].index == rows[j].index and on_law[k] and on_law[j])), None)
+        if rival is not None and not strong[k]:
+            what = "crosses" if crossing[k, rival] else "shares its lattice index with"
+            rows[k].status, rows[k].reason = RowStatus.DROPPED, f"{what} a better row, weak evidence"
+            continue
+        accepted.append(k)
+
+
+def _fill(model: FieldModel, reader: _Reader, anchors: list[_Row], steps: np.ndarray, size: tuple[int, int],
+          settings: FieldPriorSettings) -> list[_Row]:
+    """New rows at the lattice indices between rows on the law that have none, where plants show.
+
+    A candidate runs where both its nearest neighbours do, at the offset from the law interpolated
+    between theirs, so it bends as they do. Its score is its neighbours' mean score times its share
+    of their evidence (at most 1): as sure as they are, less so with fewer plants.
+    """
+    anchors = sorted(anchors, key=lambda row: row.index)
+    taken = {row.index for row in anchors}
+    candidates: list[tuple[int, _Row, _Row]] = []
+    for left, right in zip(anchors, anchors[1:], strict=False):
+        candidates += [(i, left, right) for i in range(left.index + 1, right.index) if i not in taken]
+    if not candidates:
+        return []
+    index = np.array([c[0] for c in candidates], dtype=float)
+    spacing = model.spacing(index[:, None], steps[None, :])  # (C, m)
+    xs = np.empty_like(spacing)
+    for c, (i, left, right) in enumerate(candidates):
+        weight = (i - left.index) / (right.index - left.index)
+        share = [(row.path - model.position(row.index, steps)) / model.spacing(row.index, steps)
+                 for row in (left, right)]
+        xs[c] = model.position(i, steps) + ((1 - weight) * share[0] + weight * share[1]) * spacing[c]
+    on, left_of, right_of = _read_beside(reader, xs, steps, spacing)
+    mean_on, mean_aside = _nanmean(on), _nanmean(np.concatenate([left_of, right_of], axis=1))
+    filled = []
+    for c, (i, left, right) in enumerate(candidates):
+        known = np.isfinite(xs[c])
+        if known.sum() < _SMOOTH_STEPS or not (
+                mean_on[c] >= settings.min_evidence
+                and mean_on[c] - np.nan_to_num(mean_aside[c]) >= settings.min_contrast):
+            continue
+        coeffs = _refit(np.stack([xs[c, known], steps[known]], axis=1), size, left.coeffs.shape[1] - 1)
+        if coeffs is None:
+            continue
+        share = min(1.0, float(mean_on[c]) / max(0.5 * (left.evidence + right.evidence), 1e-6))
+        filled.append(_Row(coeffs=coeffs, score=0.5 * (left.score + right.score) * share, source=None, index=i,
+                           path=xs[c], evidence=float(mean_on[c]), offset=0.0, status=RowStatus.FILLED,
+                           reason=f"evidence {mean_on[c]:.2f} at lattice index {i}"))
+    return filled
+
+
+def _extend(model: FieldModel, reader: _Reader, rows: list[_Row], steps: np.ndarray, size: tuple[int, int],
+            settings: FieldPriorSettings) -> None:
+    """Extend rows beyond both ends along the law while their plants continue.
+
+    Beyond its end a row keeps the offset from its lattice position it ends with. A step shows
+    plants by `_plants`; an extension reaches the farthest such step up to which `_EXTEND_SUPPORT`
+    of the steps showed plants (a gap in the plants is bridged, bare soil is not), inside the image
+    and where rows are still `min_spacing_px` apart.
+    """
+    if not rows:
+        return
+    width, height = size
+    m = len(steps)
+    index = np.array([row.index for row in rows], dtype=float)[:, None]
+    position, spacing = model.position(index, steps[None, :]), model.spacing(index, steps[None, :])  # (R, m)
+    known = np.isfinite(np.stack([row.path for row in rows]))
+    rank = np.arange(m)
+    first = np.where(known.any(axis=1), np.argmax(known, axis=1), m)
+    last = np.where(known.any(axis=1), m - 1 - np.argmax(known[:, ::-1], axis=1), -1)
+    ends = np.stack([last, first])  # (2, R): downwards (towards the camera) from the last step, upwards from the first
+    sign = np.array([1, -1])[:, None, None]
+    level = ends[..., None] + (rank + 1) * sign  # (2, R, m): the steps beyond each end, nearest first
+    inside = (level >= 0) & (level < m) & (last >= first)[None, :, None]
+    level = np.clip(level, 0, m - 1)
+    near = np.clip(ends[..., None] - sign * np.arange(3), 0, m - 1)  # the row's own last three steps
+    offsets = (np.stack([row.path for row in rows]) - position) / spacing
+    share = _nanmean(np.take_along_axis(np.broadcast_to(offsets, (2, *offsets.shape)), near, axis=2))
+    local = np.take_along_axis(np.broadcast_to(spacing, (2, *spacing.shape)), level, axis=2)
+    xs = np.take_along_axis(np.broadcast_to(position, (2, *position.shape)), level, axis=2)
+    xs = xs + np.nan_to_num(share)[..., None] * local
+    inside &= (xs >= 0) & (xs <= width - 1) & (local >= settings.min_spacing_px)
+    reachable = np.cumprod(inside, axis=2).astype(bool)
+    xs = np.where(reachable, xs, np.nan)
+    ys = steps[level]
+    read = reader.read(np.stack([xs, xs - 0.5 * local, xs + 0.5 * local]), ys, local)
+    plants = _plants(read[0], read[1], read[2], settings) & reachable
+    good = plants & (np.cumsum(plants, axis=2) / (rank + 1) >= _EXTEND_SUPPORT)
+    reach = np.where(good.any(axis=2), m - np.argmax(good[..., ::-1], axis=2), 0)  # steps up to the last good one
+    long_enough = reach * (steps[1] - steps[0]) >= settings.min_extension_share * height
+    gained = [[np.stack([xs[d, r, : reach[d, r]], ys[d, r, : reach[d, r]]], axis=1) for d in range(2)
+               if long_enough[d, r]] for r in range(len(rows))]
+    for row, parts in zip(rows, gained, strict=True):
+        if not parts:
+            continue
+        own = RowCurve(row.coeffs, width, height).resample_px(steps[1] - steps[0])
+        coeffs = _refit(np.concatenate([own, *parts]), size, row.coeffs.shape[1] - 1)
+        if coeffs is None:
+            continue
+        row.coeffs = coeffs
+        if row.status is RowStatus.KEPT:
+            row.status = RowStatus.EXTENDED
+            row.reason = f"{sum(len(p) for p in parts)} steps of plants along the law"
+
+
+def _refine_filled(evidence: PlantEvidence, rows: list[_Row], size: tuple[int, int],
+                   settings: FieldPriorSettings) -> None:
+    """Move each filled row onto its plants, bounded by the rows beside it (refinement of those is kept out)."""
+    ordered = sorted(rows, key=lambda row: row.index)
+    for k, row in enumerate(ordered):
+        if row.status is not RowStatus.FILLED:
+            continue
+        group = ordered[max(k - 1, 0): k + 2]
+        result = refine_curves(evidence, [r.coeffs for r in group], size, settings.refine)[group.index(row)]
+        if result.moved:
+            row.coeffs, row.evidence = result.coeffs, result.evidence
+
+
+def prior_selected(curves: np.ndarray, scores: np.ndarray, queries: list[int], evidence: PlantEvidence,
+                   size: tuple[int, int], row_evidence: dict[int, float], threshold: float,
+                   settings: FieldPriorSettings | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, list[int], dict[int, float]]:
+    """A prediction's selected rows after the field prior, as the predictor hands rows on.
+
+    `curves` (M, 2, k+1) and `scores` (M,) are per query; only the selected rows scoring at least
+    `threshold` take part, as in refinement. Returns the curves and scores with filled rows
+    appended (as queries M, M+1, ..., which no network query has), the queries kept (dropped ones
+    removed, filled ones last) and each row's evidence (refinement's, a filled row's own).
+    """
+    confident = [q for q in queries if scores[q] >= threshold]
+    result = apply_field_prior(evidence, [curves[q] for q in confident], [float(scores[q]) for q in confident],
+                               size, settings)
+    if not result.applied:
+        return curves, scores, queries, row_evidence
+    filled = [row for row in result.rows if row.status is RowStatus.FILLED]
+    out_curves = np.concatenate([np.asarray(curves, dtype=np.float64), *(row.coeffs[None] for row in filled)])
+    out_scores = np.concatenate([scores, [row.score for row in filled]]).astype(scores.dtype)
+    dropped = set()
+    for row in result.rows:
+        if row.source is None:
+            continue
+        q = confident[row.source]
+        out_curves[q] = row.coeffs
+        if row.status is RowStatus.DROPPED:
+            dropped.add(q)
+    new = list(range(len(curves), len(curves) + len(filled)))
+    out_evidence = dict(row_evidence) | {q: row.evidence for q, row in zip(new, filled, strict=True)}
+    return out_curves, out_scores, [q for q in queries if q not in dropped] + new, out_evidence
+
+
+__all__ = ["PRIOR_VERSION", "FieldFit", "FieldModel", "FieldPriorResult", "FieldPriorSettings", "PriorRow",
+           "RowStatus", "apply_field_prior", "fit_field", "prior_selected"]
