@@ -321,6 +321,7 @@ class PredictedRow(StrictModel):
     v: list[float]
     score: float
     polyline: list[Point]
+    evidence: float | None = None  # mean plant evidence along a refined row, 0 (bare soil) to 1
 
 
 class PredictResponse(StrictModel):

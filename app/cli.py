@@ -17,6 +17,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from rowdetr import cli as library_cli
 from rowdetr.cli import CliError
+from rowdetr.predictors import CLASSICAL
 
 if TYPE_CHECKING:
     from annotations.store import Store
@@ -53,11 +54,13 @@ def run_serve(args: argparse.Namespace) -> None:
         raise CliError(f"--prelabel-batch {args.prelabel_batch}: must be at least 1")
     if args.threads < 1:
         raise CliError(f"--threads {args.threads}: must be at least 1")
-    if args.model is not None and not Path(args.model).is_file():
-        raise CliError(f"--model {args.model}: no such file")
+    if args.model not in (None, CLASSICAL) and not Path(args.model).is_file():
+        raise CliError(f"--model {args.model}: no such checkpoint file (or {CLASSICAL!r} for the training-free "
+                       "detector)")
     settings = Settings(data_dir=Path(args.data), db_url=args.db, model_path=args.model,
                         seed_demo=not args.no_demo, public_url=f"http://{args.host}:{args.port}",
-                        torch_threads=args.threads, prelabel_batch=args.prelabel_batch)
+                        torch_threads=args.threads, prelabel_batch=args.prelabel_batch, refine=args.refine,
+                        field_prior=args.field_prior)
     settings.host, settings.allow_remote = args.host, args.allow_remote
     settings.allowed_hosts = tuple(args.allowed_host)
     settings.session_idle_seconds = args.session_idle_hours * HOURS
@@ -196,8 +199,10 @@ def add_server_commands(commands: argparse._SubParsersAction) -> None:
     data_options(serve)
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=8000)
-    serve.add_argument("--model", help="checkpoint (default: the shipped demo model)")
+    serve.add_argument("--model", help="checkpoint, or 'classical' for the training-free baseline detector "
+                                       "(default: the shipped demo model)")
     serve.add_argument("--no-demo", action="store_true", help="do not seed a demo project on first start")
+    library_cli.add_postprocess_arguments(serve)
     serve.add_argument("--threads", type=int, default=default_torch_threads(),
                        help="torch threads for the model (default: half the cores, at least 1: %(default)s "
                             "here); a smaller team stays fast beside other busy processes")

@@ -35,7 +35,9 @@ def default_torch_threads() -> int:
 class Settings:
     data_dir: Path = DEFAULT_DATA_DIR
     db_url: str | None = None  # default: SQLite file <data_dir>/rowdetr.db (WAL mode)
-    model_path: Path | None = None  # default: the shipped demo checkpoint
+    model_path: Path | str | None = None  # a checkpoint or "classical"; default: the shipped demo checkpoint
+    refine: bool = True  # pre-labels moved onto the plants of each photo (`rowdetr.refine`)
+    field_prior: bool = False  # ... and filled, extended and dropped by the field's spacing law
     admin_token: str | None = None  # default: $ROWDETR_ADMIN_TOKEN, else generated on first start
     seed_demo: bool = True  # a "demo" project of synthetic images on first start
     demo_images: int = 12

@@ -38,7 +38,8 @@ STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 def load_model(settings: Settings, store: Store) -> ModelService:
     from rowdetr.weights import default_checkpoint
 
-    return ModelService(settings.model_path or default_checkpoint(), store, settings.torch_threads)
+    return ModelService(settings.model_path or default_checkpoint(), store, settings.torch_threads,
+                        refine=settings.refine, field_prior=settings.field_prior)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

@@ -35,13 +35,17 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
 from annotations.schemas import MIN_THRESHOLD, PredictedRow, PredictResponse
 from annotations.store import Store
-from rowdetr.inference import ModelImage, Prediction, Predictor
+from rowdetr.inference import ModelImage, Prediction
+from rowdetr.predictors import load_predictor
+
+if TYPE_CHECKING:
+    from rowdetr.predictors import RowPredictor
 
 T = TypeVar("T")
 
@@ -68,7 +72,8 @@ def _to_response(prediction: Prediction) -> PredictResponse:
     """The predictor's rows as the API's answer, built unvalidated: every value is a float the model just
     made, and validating every point of every row again would add to each uncached predict."""
     rows = [PredictedRow.model_construct(u=row.coeffs[0].tolist(), v=row.coeffs[1].tolist(), score=float(row.score),
-                                         polyline=np.round(row.polyline, 2).tolist())
+                                         polyline=np.round(row.polyline, 2).tolist(),
+                                         evidence=None if row.evidence is None else round(float(row.evidence), 4))
             for row in prediction.rows]
     return PredictResponse.model_construct(model_version=prediction.model_version, rows=rows,
                                            elapsed_ms=round(prediction.elapsed_ms, 2), cached=False)
@@ -80,25 +85,30 @@ def above(response: PredictResponse, threshold: float) -> PredictResponse:
 
 
 class ModelService:
-    def __init__(self, checkpoint: Path, store: Store, torch_threads: int | None = None):
+    def __init__(self, model: str | Path, store: Store, torch_threads: int | None = None, refine: bool = False,
+                 field_prior: bool = False):
+        """`model`: a checkpoint path, or "classical" for the training-free detector (rowdetr.predictors);
+        `refine` and `field_prior`: the network's post-processes."""
         self.store = store
         self._tasks: queue.PriorityQueue[tuple[int, int, Task | None]] = queue.PriorityQueue()
         self._order = itertools.count()  # first come, first served within a priority
         self._pending: dict[int, PredictResponse] = {}  # image id -> new prediction not yet in the database
         self._thread = threading.Thread(target=self._serve, name="model", daemon=True)
         self._thread.start()
-        self.predictor: Predictor
+        self.predictor: RowPredictor
         self.torch_threads: int  # what the model's thread runs with, for /api/health
-        self.predictor, self.torch_threads = self._submit(self._load, checkpoint, torch_threads).result()
+        self.predictor, self.torch_threads = self._submit(self._load, model, torch_threads, refine,
+                                                          field_prior).result()
 
     @staticmethod
-    def _load(checkpoint: Path, torch_threads: int | None) -> tuple[Predictor, int]:
+    def _load(model: str | Path, torch_threads: int | None, refine: bool, field_prior: bool
+              ) -> tuple[RowPredictor, int]:
         """The predictor and the thread count torch uses on this thread (torch's own default if None)."""
         import torch
 
         if torch_threads:
             torch.set_num_threads(torch_threads)
-        return Predictor.from_checkpoint(checkpoint), torch.get_num_threads()
+        return load_predictor(model, refine=refine, field_prior=field_prior), torch.get_num_threads()
 
     @property
     def model_version(self) -> str:

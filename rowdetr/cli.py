@@ -12,6 +12,8 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from rowdetr.predictors import CLASSICAL
+
 
 class CliError(Exception):
     """A problem with the user's input: printed as one line naming the file, exit status 2."""
@@ -79,6 +81,8 @@ def run_predict(args: argparse.Namespace) -> None:
         raise CliError(f"--batch-size {args.batch_size}: must be at least 1")
     has_video = any(is_video(Path(item)) and Path(item).is_file() for item in args.images)
     if args.rerun or args.rerun_connect or has_video:
+        if args.model == CLASSICAL:
+            raise CliError(f"--model {CLASSICAL}: {NO_INTERMEDIATES_HINT}; videos and --rerun need a network")
         if args.out is None and not (args.rerun or args.rerun_connect):
             raise CliError("give --out (JSON and overlays), --rerun FILE.rrd or --rerun-connect HOST:PORT")
         if args.rerun_connect:
@@ -93,17 +97,30 @@ def run_predict(args: argparse.Namespace) -> None:
         predict_frames(args.images, rerun_path=Path(args.rerun) if args.rerun else None,
                        rerun_connect=args.rerun_connect, out_dir=Path(args.out) if args.out else None,
                        checkpoint=args.model, threshold=args.threshold, batch_size=args.batch_size,
-                       every=args.every, overlays=not args.no_overlays)
+                       every=args.every, overlays=not args.no_overlays, refine=args.refine,
+                       field_prior=args.field_prior)
         return
     if args.out is None:
         raise CliError("give --out (JSON and overlays), --rerun FILE.rrd or --rerun-connect HOST:PORT")
     from rowdetr.predict_files import predict_files
 
     predict_files(args.images, Path(args.out), checkpoint=args.model, threshold=args.threshold,
-                  batch_size=args.batch_size, overlays=not args.no_overlays)
+                  batch_size=args.batch_size, overlays=not args.no_overlays, refine=args.refine,
+                  field_prior=args.field_prior)
 
 
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+NO_INTERMEDIATES_HINT = "the classical detector has no network intermediates to show"
+
+
+def add_postprocess_arguments(parser: argparse.ArgumentParser) -> None:
+    """--refine/--no-refine and --field-prior/--no-field-prior: what `rowdetr predict` and `rowdetr serve` do
+    to the network's rows."""
+    parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
+                        help="move the network's rows onto the plants of each photo, at its own resolution "
+                             "(default: on)")
+    parser.add_argument("--field-prior", action=argparse.BooleanOptionalAction, default=False,
+                        help="then fill, extend and drop rows by their field's spacing law (default: off)")
 
 
 def run_inspect(args: argparse.Namespace) -> None:
@@ -111,6 +128,8 @@ def run_inspect(args: argparse.Namespace) -> None:
         raise CliError("choose a viewer: --viser (for rerun: rowdetr predict --rerun FILE.rrd IMAGES...)")
     if args.host not in LOOPBACK_HOSTS and not args.allow_remote:
         raise CliError(f"--host {args.host}: only loopback by default; add --allow-remote to listen on {args.host}")
+    if args.model == CLASSICAL:
+        raise CliError(f"--model {CLASSICAL}: {NO_INTERMEDIATES_HINT}; inspect a network's checkpoint")
     import time
 
     from rowdetr.inference import Predictor
@@ -183,8 +202,11 @@ def build_parser() -> argparse.ArgumentParser:
     predict = commands.add_parser("predict", help="predict rows in images or videos; JSON, overlays, rerun")
     predict.add_argument("images", nargs="+", help="image files, folders of images, or video files")
     predict.add_argument("--out", help="folder for labels/ (JSON) and overlays/ (needed unless --rerun*)")
-    predict.add_argument("--model", help="checkpoint (default: the shipped demo model)")
+    predict.add_argument("--model", help="checkpoint, or 'classical' for the training-free baseline detector "
+                                         "(JSON and overlays only: it has no intermediates to record; "
+                                         "default: the shipped demo model)")
     predict.add_argument("--threshold", type=float, default=0.5)
+    add_postprocess_arguments(predict)
     predict.add_argument("--batch-size", type=int, default=8)
     predict.add_argument("--no-overlays", action="store_true", help="write JSON only")
     predict.add_argument("--rerun", metavar="FILE.rrd",

@@ -7,11 +7,12 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
+from rowdetr.checkpoint import CheckpointError
 from rowdetr.data.dataset import IMAGE_SUFFIXES
 from rowdetr.data.labels import ImageLabels, LabelFileError, RowLabel, write_labels
-from rowdetr.inference import ImageDecodeError, Prediction, Predictor, decode_image
+from rowdetr.inference import ImageDecodeError, Prediction, decode_image
+from rowdetr.predictors import load_predictor
 from rowdetr.visualize import draw_rows
-from rowdetr.weights import default_checkpoint
 
 
 def collect_images(inputs: list[str]) -> list[Path]:
@@ -42,9 +43,19 @@ def predict_files(
     threshold: float = 0.5,
     batch_size: int = 8,
     overlays: bool = True,
+    refine: bool = True,
+    field_prior: bool = False,
 ) -> list[Path]:
+    """Predict every image with `checkpoint` (None: the demo model; "classical": the training-free detector).
+
+    `refine` moves the network's rows onto the plants of each photo; `field_prior` then fills, extends and
+    drops rows by their field's spacing law.
+    """
     paths = collect_images(inputs)
-    predictor = Predictor.from_checkpoint(checkpoint or default_checkpoint())
+    try:
+        predictor = load_predictor(checkpoint, refine=refine or field_prior, field_prior=field_prior)
+    except CheckpointError as error:  # the command line names the file, like any other input it cannot read
+        raise LabelFileError(error.path, str(error).removeprefix(f"{checkpoint}: ")) from error
     (out_dir / "labels").mkdir(parents=True, exist_ok=True)
     if overlays:
         (out_dir / "overlays").mkdir(parents=True, exist_ok=True)

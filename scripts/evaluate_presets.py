@@ -3,8 +3,8 @@
     .venv/bin/python scripts/evaluate_presets.py [--model CHECKPOINT] [--count 200] [--out runs/eval]
 
 For each preset: `rowdetr synth` (seed 3000000: never used for training or validation), then
-`rowdetr predict`, then `rowdetr eval`, exactly the commands a user would run; the metrics
-JSON of each preset is kept in OUT/<preset>/metrics.json.
+`rowdetr predict --no-refine` (the network's own rows), then `rowdetr eval`, exactly the commands a
+user would run; the metrics JSON of each preset is kept in OUT/<preset>/pred/metrics.json.
 
 Then the ablation on the held-out style suite (`heldout`: generator settings outside every range
 the training presets draw from, never used to train) and on `mixed`: the network alone, with its
@@ -104,7 +104,7 @@ def main() -> None:
     for preset in PRESETS:
         folder = out / preset
         synthesize(folder, preset, args.count)
-        results[preset] = predict_and_score(folder, "pred", model)
+        results[preset] = predict_and_score(folder, "pred", [*model, "--no-refine"])  # the network's own rows
 
     lines = [
         "| preset | TuSimple F1 | TuSimple acc | FPR | FNR | F1 (paper's) | LPD px | LPD % W | lpd_rowdetr "

@@ -22,6 +22,7 @@ from fastapi.responses import FileResponse, Response
 from annotations.store import Store
 from rowdetr.inference import DEFAULT_THRESHOLD, Prediction, decode_image
 from rowdetr.inspect.frames import InspectFrame, QuerySelectionError, parse_queries
+from rowdetr.predictors import intermediates_refusal
 
 from ..deps import Id, ImageLabeler, ModelDep, StoreDep
 from ..model_service import ModelService
@@ -35,6 +36,14 @@ VIEWER_MEDIA_TYPES = {"index.html": "text/html; charset=utf-8", "re_viewer.js": 
 T = TypeVar("T")
 
 
+def require_intermediates(model: ModelService) -> None:
+    """409 when the server's model has no network inside to show (the classical detector), before any work."""
+    reason = intermediates_refusal(model.predictor)
+    if reason is not None:
+        raise HTTPException(status.HTTP_409_CONFLICT,
+                            f"model: {reason}; inspecting needs a server started with a network checkpoint")
+
+
 def inspect_frame(store: Store, model: ModelService, iid: int, threshold: float) -> InspectFrame:
     """The stored image, predicted with intermediates, with its annotated rows as ground truth."""
     image = store.get_image(iid)
@@ -46,7 +55,8 @@ def inspect_frame(store: Store, model: ModelService, iid: int, threshold: float)
 
 
 @router.get("/api/images/{iid}/inspect.rrd", response_class=Response,
-            responses={200: {"content": {RRD_MEDIA_TYPE: {}}, "description": "a rerun recording (.rrd)"}})
+            responses={200: {"content": {RRD_MEDIA_TYPE: {}}, "description": "a rerun recording (.rrd)"},
+                       409: {"description": "the server's model has no network intermediates (classical)"}})
 def inspect_recording(
     iid: Id, store: StoreDep, model: ModelDep, _: ImageLabeler,
     threshold: Annotated[float, Query(ge=0.0, le=1.0, description="final rows scoring at least this")]
@@ -57,6 +67,7 @@ def inspect_recording(
     """One image's rerun recording: proposals, every decoder layer, PolySampler and attention points."""
     from rowdetr.inspect.recording import recording_bytes
 
+    require_intermediates(model)
     try:
         selected = parse_queries(queries, model.predictor.config.num_queries)
     except QuerySelectionError as error:

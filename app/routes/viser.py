@@ -24,7 +24,7 @@ from starlette.websockets import WebSocketDisconnect
 from rowdetr.inference import DEFAULT_THRESHOLD
 
 from ..deps import Id, ImageLabeler, LabelerDep, ModelDep, StoreDep
-from .inspect import inspect_frame
+from .inspect import inspect_frame, require_intermediates
 
 if TYPE_CHECKING:
     from rowdetr.inspect.viser_view import ViserInspector
@@ -47,11 +47,13 @@ def _views(request_or_socket: Request | WebSocket) -> dict[int, ViserInspector]:
     return state.viser_views
 
 
-@router.post("/api/images/{iid}/viser", response_model=ViserLaunch)
+@router.post("/api/images/{iid}/viser", response_model=ViserLaunch,
+             responses={409: {"description": "the server's model has no network intermediates (classical)"}})
 def launch_viser(iid: Id, request: Request, store: StoreDep, model: ModelDep, access: ImageLabeler) -> ViserLaunch:
     """Add the image to the user's viser view (started on first use, on 127.0.0.1) and give its URL."""
     from rowdetr.inspect.viser_view import FrameCatalog, ViserInspector
 
+    require_intermediates(model)
     name = f"{iid} {access.image.filename}"
     with _lock:
         views = _views(request)
