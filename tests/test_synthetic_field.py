@@ -319,3 +319,20 @@ def test_the_plant_mask_costs_no_draws_and_the_first_presets_leave_the_new_optio
             assert not scene.ruts and scene.vehicle_shadow is None, (name, seed)
             assert (look.soil_texture, look.relief, look.grain) == ("plain", 0.0, 0.0), (name, seed)
             assert (look.cast_rgb, look.saturation, look.gamma) == ((1.0, 1.0, 1.0), 1.0, 1.0), (name, seed)
+
+
+def test_rows_at_a_height_are_the_planting_lines_lifted_towards_the_same_vanishing_point():
+    """The line plants show their row on: beside the planting line on a leaning row, meeting it at the VP."""
+    sample = next(s for s in (generate("easy", seed) for seed in range(40)) if s.straight and len(s.rows) >= 4)
+    assert [r.tolist() for r in sample.rows_at_height(0.0)] == [r.tolist() for r in sample.rows]
+
+    lifted = sample.rows_at_height(0.15)
+    vp = np.array(sample.vanishing_point)
+    bottom_shift = []
+    for row in lifted:
+        direction = row[-1] - row[0]
+        normal = np.array([-direction[1], direction[0]]) / np.linalg.norm(direction)
+        assert abs(float((vp - row[0]) @ normal)) < 2.0, "a lifted straight row still runs to the vanishing point"
+        planting = min(sample.rows, key=lambda r: np.abs(r[0, 0] - row[0, 0]))
+        bottom_shift.append(abs(float(np.interp(row[0, 1], planting[::-1, 1], planting[::-1, 0]) - row[0, 0])))
+    assert max(bottom_shift) > 1.0, "the outer rows' visible lines lie beside their planting lines"

@@ -48,6 +48,11 @@ class SyntheticSample:
     seed: int
     plant_mask: np.ndarray | None = None
 
+    def rows_at_height(self, height_m: float) -> list[np.ndarray]:
+        """The rows' lines `height_m` above their planting lines (`rows` are at 0 m): plants with height
+        show their row there, which is the line a person labels."""
+        return ground_truth_rows(self.camera, self.scene, height_m)
+
 
 def sample_parameters(
     preset: str | SynthPreset, seed: int, size: tuple[int, int] = (640, 384)

@@ -174,11 +174,11 @@ class RowField:
         return c + np.asarray(d, dtype=np.float64)[:, None] * n
 
     def points_3d(
-        self, camera: PinholeCamera, t: np.ndarray, offsets: np.ndarray | None = None
+        self, camera: PinholeCamera, t: np.ndarray, offsets: np.ndarray | None = None, height_m: float = 0.0
     ) -> np.ndarray:
-        """The same points (rows, n, 3) lifted onto the ground plane."""
+        """The same points (rows, n, 3) lifted onto the ground plane, and `height_m` above it."""
         xy = self.points(t, offsets)
-        z = camera.ground_z(xy[..., 0], xy[..., 1])
+        z = camera.ground_z(xy[..., 0], xy[..., 1]) + height_m
         return np.concatenate([xy, z[..., None]], axis=-1)
 
 

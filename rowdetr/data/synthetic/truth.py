@@ -89,11 +89,13 @@ def _separation_ok(uv: np.ndarray, depth: np.ndarray, min_px: float, grown: np.n
     return ok
 
 
-def ground_truth_rows(camera: PinholeCamera, scene: SceneParams) -> list[np.ndarray]:
+def ground_truth_rows(camera: PinholeCamera, scene: SceneParams, height_m: float = 0.0) -> list[np.ndarray]:
     """Every labellable row as (n, 2) float64 pixels [x, y], ordered from the camera end, left to right.
 
     Rows are returned in increasing lateral offset, which is left to right in the image because the
-    camera looks along the rows (yaw of a few degrees).
+    camera looks along the rows (yaw of a few degrees). The line is the planting line, or with
+    `height_m` the line that far above it: plants with height show their row's centre line there, on
+    a row that leans in the image beside the planting line (both meet at the vanishing point).
     """
     field = RowField(scene)
     t_far = scene.max_gt_distance_m + 1.0
@@ -103,7 +105,7 @@ def ground_truth_rows(camera: PinholeCamera, scene: SceneParams) -> list[np.ndar
         return _labellable(camera, scene, ground, uv, depth)
 
     def sample(t: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        ground = field.points_3d(camera, t, field.offsets[rows])  # (rows, n, 3)
+        ground = field.points_3d(camera, t, field.offsets[rows], height_m)  # (rows, n, 3)
         uv, depth = camera.project(ground)  # (rows, n, 2), (rows, n)
         grown = np.ones(depth.shape, dtype=bool) if starts is None else t[None, :] >= starts[rows, None]
         return uv, depth, valid_points(ground, uv, depth) & grown, grown
@@ -140,7 +142,7 @@ def ground_truth_rows(camera: PinholeCamera, scene: SceneParams) -> list[np.ndar
             line = line[: int(climbing[0]) + 1]
         row = int(all_rows[lo + k])
         if starts is not None and run[0] > 0 and t[run[0] - 1] < starts[row]:
-            line = _from_start(camera, scene, field, row, float(starts[row]), line)
+            line = _from_start(camera, scene, field, row, float(starts[row]), line, height_m)
         piece = clip_polyline(line, camera.width, camera.height)
         if piece is None or len(piece) < 4:
             continue
@@ -166,11 +168,12 @@ def _labellable(
 
 
 def _from_start(
-    camera: PinholeCamera, scene: SceneParams, field: RowField, row: int, start: float, line: np.ndarray
+    camera: PinholeCamera, scene: SceneParams, field: RowField, row: int, start: float, line: np.ndarray,
+    height_m: float = 0.0,
 ) -> np.ndarray:
     """The row's samples with the exact point where its plants begin put first (the dense samples
     only bracket it), when that point itself may be labelled and lies below the first sample."""
-    ground = field.points_3d(camera, np.array([start]), field.offsets[[row]])
+    ground = field.points_3d(camera, np.array([start]), field.offsets[[row]], height_m)
     uv, depth = camera.project(ground)
     if _labellable(camera, scene, ground, uv, depth)[0, 0] and uv[0, 0, 1] > line[0, 1]:
         return np.concatenate([uv[0], line])
