@@ -19,6 +19,7 @@ from rowdetr.data.synthetic import PRESETS, generate, ground_truth_rows, sample_
 from rowdetr.data.synthetic.canopy import row_coordinates
 from rowdetr.data.synthetic.render import render
 from rowdetr.data.synthetic.scene import RowField
+from rowdetr.geometry import polyline_x_at_y
 
 SIZE = (640, 384)
 FIELD = PRESETS["field"]
@@ -333,6 +334,7 @@ def test_rows_at_a_height_are_the_planting_lines_lifted_towards_the_same_vanishi
         direction = row[-1] - row[0]
         normal = np.array([-direction[1], direction[0]]) / np.linalg.norm(direction)
         assert abs(float((vp - row[0]) @ normal)) < 2.0, "a lifted straight row still runs to the vanishing point"
-        planting = min(sample.rows, key=lambda r: np.abs(r[0, 0] - row[0, 0]))
-        bottom_shift.append(abs(float(np.interp(row[0, 1], planting[::-1, 1], planting[::-1, 0]) - row[0, 0])))
+        near = row[len(row) // 4]  # a point of the near half, where the lift shows most
+        crossings = np.concatenate([polyline_x_at_y(r, np.array([near[1]]))[0] for r in sample.rows])
+        bottom_shift.append(float(np.nanmin(np.abs(crossings - near[0]))))
     assert max(bottom_shift) > 1.0, "the outer rows' visible lines lie beside their planting lines"
