@@ -40,7 +40,7 @@ DUPLICATE_DISTANCE = 1e-4
 POLYLINE_STEP_PX = 10.0
 JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # C4 DHT, C8 JPG, CC DAC are not frames
 JPEG_STANDALONE_MARKERS = frozenset([0x01, *range(0xD0, 0xD8)])  # TEM and RSTn carry no length
-REFINE_MIN_SIDE = 1024  # refinement reads a photo at full size up to this short side, reduced beyond it
+REFINE_MIN_SIDE = 1024  # refinement reads a photo at full size up to this short side, reduced to it beyond
 REFINE_VERSION = "refine1"  # appended to the model version of refined predictions (caches tell them apart)
 REDUCED_FLAGS = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
@@ -200,7 +200,7 @@ def prepare_image(image: ImageInput | ModelImage, input_size: tuple[int, int], r
     else:
         min_side = max(width, height, REFINE_MIN_SIDE) if refine else max(width, height)
         pixels, original_width, original_height = decode_reduced(image, min_side)
-    evidence = plant_evidence(pixels) if refine else None
+    evidence = plant_evidence(_short_side_at_most(pixels, REFINE_MIN_SIDE)) if refine else None
     if pixels.shape[:2] != (height, width):
         pixels = cv2.resize(pixels, (width, height), interpolation=cv2.INTER_AREA)
     return ModelImage(pixels=pixels, width=original_width, height=original_height, evidence=evidence)
@@ -209,7 +209,18 @@ def prepare_image(image: ImageInput | ModelImage, input_size: tuple[int, int], r
 def photo_evidence(image: str | Path | bytes) -> tuple[PlantEvidence, int, int]:
     """A photo's plant evidence at the resolution refinement reads it, and the photo's (width, height)."""
     pixels, width, height = decode_reduced(image, REFINE_MIN_SIDE)
-    return plant_evidence(pixels), width, height
+    return plant_evidence(_short_side_at_most(pixels, REFINE_MIN_SIDE)), width, height
+
+
+def _short_side_at_most(pixels: np.ndarray, side: int) -> np.ndarray:
+    """The pixels resized (keeping the aspect) so the short side is at most `side`: a bound on the memory a
+    prepared image holds, whatever the photo's size or format."""
+    short = min(pixels.shape[:2])
+    if short <= side:
+        return pixels
+    scale = side / short
+    size = (max(round(pixels.shape[1] * scale), 1), max(round(pixels.shape[0] * scale), 1))
+    return cv2.resize(pixels, size, interpolation=cv2.INTER_AREA)
 
 
 def _read(image: str | Path | bytes) -> bytes:

@@ -82,3 +82,20 @@ def test_the_server_refines_pre_labels_by_default_and_not_with_no_refine(tmp_pat
     assert [r for r in refined_rows if r["evidence"] is None] == []
     assert [r["evidence"] for r in plain_rows if r["evidence"] is not None] == []
     assert [r["u"] for r in refined_rows] != [r["u"] for r in plain_rows], "refined rows moved"
+
+
+def test_a_huge_photo_keeps_at_most_a_1024_px_short_side_for_refinement_and_rows_in_its_own_pixels():
+    from rowdetr.inference import Predictor
+    from rowdetr.weights import default_checkpoint
+
+    photo = np.ascontiguousarray(np.repeat(np.repeat(generate(LOW_PLANTS, 3_000_002, (600, 400)).image, 5, 0), 5, 1))
+    predictor = Predictor.from_checkpoint(default_checkpoint(), refine=True)
+
+    prepared = predictor.prepare(photo)  # 3000 x 2000
+    assert (prepared.evidence.width, prepared.evidence.height) == (1536, 1024)
+    prediction = predictor.predict(prepared)
+    assert (prediction.width, prediction.height) == (3000, 2000)
+    assert prediction.rows, "the network found rows"
+    assert [r.evidence for r in prediction.rows if r.score >= 0.5 and r.evidence is None] == []
+    far_right = max(float(r.polyline[:, 0].max()) for r in prediction.rows)
+    assert far_right > 1600, "rows in the photo's pixels, not the evidence map's"
