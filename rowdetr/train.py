@@ -79,6 +79,12 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(name="tiny", model={"preset": "tiny"}, epochs=5, batch_size=4, warmup_steps=10,
                         ema_warmup_steps=10, workers=0, val_limit=20),
     "demo": TrainConfig(name="demo", model={"preset": "demo"}, epochs=30, workers=1, val_limit=100),
+    # The demo model's layout, wider and at 448x256 with 60 queries: fields of 20-50 narrow rows need
+    # more queries and pixels than the demo's 30 at 320x192, and it still trains on a CPU.
+    "field": TrainConfig(name="field", model={"preset": "demo", "input_width": 448, "input_height": 256,
+                                              "tiny_channels": [64, 128, 256], "tiny_depth": 2, "d_model": 96,
+                                              "encoder_ffn": 384, "decoder_ffn": 384, "num_queries": 60},
+                         epochs=30, workers=1, val_limit=100),
     "full": TrainConfig(name="rowdetr-r18", model={"preset": "full"}, epochs=750, batch_size=32, lr=2e-4,
                         warmup_steps=2000, ema_decay=0.9999, ema_warmup_steps=2000, workers=8),
     "fast": TrainConfig(name="rowdetr-r18-fast", model={"preset": "fast"}, epochs=750, batch_size=32, lr=2e-4,

@@ -169,3 +169,14 @@ def test_unknown_training_setting_in_a_config_file_is_named(small_set, tmp_path,
     assert "train.toml" in err
     assert "learning_rate" in err
     shutil.rmtree(tmp_path / "o", ignore_errors=True)
+
+
+def test_the_field_preset_trains_a_model_that_ships_under_25_mb(tmp_path):
+    """More queries and pixels than the demo model, for fields of many narrow rows, within the shipping size."""
+    from rowdetr.checkpoint import save_checkpoint
+    from rowdetr.train import TRAIN_PRESETS
+
+    config = TRAIN_PRESETS["field"].model_config()
+    assert (config.input_width, config.input_height, config.num_queries) == (448, 256, 60)
+    save_checkpoint(tmp_path / "field.pt", build_model(config), config, "field")
+    assert (tmp_path / "field.pt").stat().st_size < 25 * 2**20
