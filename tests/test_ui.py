@@ -16,9 +16,12 @@ import cv2
 import numpy as np
 import pytest
 from browser import CHROMIUM, CURVE_POINT_JS, HIT_JS, VERTEX_CENTER_JS, VERTICES_JS, launch_chromium, log_in
+from fields import line, plant_row, soil
 from playwright.sync_api import Page, expect, sync_playwright
 from samples import synthetic_png
 from users import new_user
+
+from rowdetr.inference import encode_image
 
 ROOT = Path(__file__).resolve().parent.parent
 SCREENSHOT = ROOT / "docs" / "images" / "editor.png"  # rewritten only with ROWDETR_UPDATE_SCREENSHOTS=1
@@ -496,6 +499,52 @@ def test_keyboard_only_next_select_accept_move_insert_delete_save_submit(server,
     # Submitted = what the labeler saw: no pre-label below the threshold.
     assert all(r["score"] >= 0.5 for r in submitted["rows"] if r["source"] == "model")
     assert admin.get(f"/api/images/{image_id}").json()["held_by"] is None
+
+
+def test_snap_moves_the_selected_row_onto_its_plants_and_undo_takes_it_back(admin, open_page):
+    """S on a row drawn 9 px beside its plants puts it on them (one undo step); S with no selection snaps all."""
+    width, height = 960, 540
+    field = soil(width, height)
+    truth = [line(300, 420, height), line(620, 560, height)]
+    for seed, row in enumerate(truth):
+        plant_row(field, row, radius=9, step=18, seed=seed)
+    created = admin.post("/api/projects", json={"name": f"snap-{time.monotonic_ns()}"}).json()
+    image = admin.post(f"/api/projects/{created['id']}/images",
+                       files=[("files", ("field.png", encode_image(field), "image/png"))]).json()[0]
+    off = [{"id": f"r{i}", "points": [[float(x + 9), float(y)] for x, y in row[::13]]} for i, row in enumerate(truth)]
+    saved = admin.put(f"/api/images/{image['id']}/annotation", json={"base_version": 0, "rows": off})
+    assert saved.status_code == 200, saved.text
+    labeler = new_user(admin, projects=[created["id"]])
+    page = open_image(open_page, labeler, image["id"])
+
+    def off_by(row_id: str, index: int) -> float:
+        """The largest |x - true x| of the row's vertices."""
+        row = truth[index]
+        return max(abs(x - float(np.interp(y, row[::-1, 1], row[::-1, 0]))) for x, y in vertices(page, row_id))
+
+    def until(check, what: str) -> None:
+        deadline = time.monotonic() + 15
+        while not check():
+            assert time.monotonic() < deadline, what
+            time.sleep(0.1)
+
+    assert off_by("r0", 0) > 8.0
+    before = vertices(page, "r0")
+    page.mouse.click(*free_curve_point(page, "r0"))  # a click on an unselected row's curve selects it
+    assert row_ids(page, f"{ROWS}.selected") == ["r0"]
+    assert vertices(page, "r0") == before
+    page.keyboard.press("s")
+    until(lambda: off_by("r0", 0) < 1.5, "the selected row reached its plants")
+    expect(page.locator(".message")).to_contain_text("Snap 1 row onto the plants")
+    assert off_by("r1", 1) > 8.0, "only the selected row moved"
+
+    page.keyboard.press("Control+z")
+    until(lambda: vertices(page, "r0") == before, "undo gave the row's vertices back")
+
+    page.keyboard.press("Escape")  # nothing selected: every visible row
+    page.locator("button", has_text="Snap").click()
+    until(lambda: off_by("r0", 0) < 1.5 and off_by("r1", 1) < 1.5, "both rows reached their plants")
+    expect(page.locator(".message")).to_contain_text("Snap 2 rows onto the plants")
 
 
 # ------------------------------------------------------------------------------------------------

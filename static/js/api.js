@@ -77,6 +77,8 @@ export const api = {
   save: (iid, body) => request('PUT', `/api/images/${iid}/annotation`, body),
   history: (iid) => request('GET', `/api/images/${iid}/history`),
   fit: (points, width, height, degree = 2) => request('POST', '/api/fit', { points, width, height, degree }),
+  /** Move rows `snap` (indices into `rows`, each {points}) onto the plants of the image; nothing is stored. */
+  snap: (iid, rows, snap) => request('POST', `/api/images/${iid}/snap`, { rows, snap }),
   prelabel: (pid, params = {}) => request('POST', `/api/projects/${pid}/prelabel`, params),
   job: (jid) => request('GET', `/api/jobs/${jid}`),
   jobs: (pid) => request('GET', `/api/projects/${pid}/jobs`),

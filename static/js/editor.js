@@ -167,6 +167,18 @@ const edits = {
     if (!row || row.source !== 'model') return null;
     return replaceRow('Accept pre-label', row, Object.freeze({ ...row, source: 'edited' }));
   },
+  applySnap(state, { moves }) {
+    // `moves`: [{rowId, before, points}] from the server's snap; a row changed since is left alone.
+    const commands = [];
+    for (const { rowId, before, points } of moves) {
+      const row = state.rows.find((r) => r.id === rowId);
+      if (!row || row !== before) continue;
+      commands.push(replaceRow('Snap', row, withPoints(row, points, state.size)));
+    }
+    if (commands.length === 0) return null;
+    const label = `Snap ${commands.length} row${commands.length === 1 ? '' : 's'} onto the plants`;
+    return commands.length === 1 ? { ...commands[0], label } : batch(label, commands);
+  },
   acceptVisible(state) {
     const rows = state.rows.filter((r) => r.source === 'model' && !isHidden(r, state.threshold));
     if (rows.length === 0) return null;

@@ -54,6 +54,12 @@ export const EDITOR_KEYS = [
   },
   {
     group: 'Rows',
+    keys: ['S'],
+    help: 'Snap the selected row (no row selected: every visible row) onto the plants',
+    run: (a) => a.snap(),
+  },
+  {
+    group: 'Rows',
     keys: ['N'],
     help: 'Draw a new row: click its points, Enter finishes, Esc cancels',
     run: (a) => a.dispatch({ type: 'drawStart' }),

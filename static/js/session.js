@@ -91,6 +91,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     acceptAll: toolButton('✓ All ≥', 'Accept every pre-label at or above the threshold (Shift+A)', () =>
       edit('acceptVisible'),
     ),
+    snap: toolButton('⌖ Snap', 'Snap the selected row, or every visible row, onto the plants (S)', () => snap()),
     save: toolButton('Save', 'Save (Ctrl+S)', () => save()),
     skip: toolButton('Skip', 'Save, give this image back and open the next one', () => skip()),
     submit: toolButton('Submit & next', 'Submit and open the next image (Ctrl+Enter)', () => finish('submitted'), {
@@ -199,7 +200,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
         { class: 'toolbar' },
         queueLink,
         h('span', { class: 'group' }, ui.undo, ui.redo),
-        h('span', { class: 'group' }, ui.draw, ui.accept, ui.acceptAll),
+        h('span', { class: 'group' }, ui.draw, ui.accept, ui.acceptAll, ui.snap),
         h(
           'label',
           { class: 'threshold', title: 'Hide pre-labels below this score (1-9, comma, period)' },
@@ -243,6 +244,43 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     if (store.state === before && !before.drag && !before.draft) say(HINTS[name] || 'Nothing to do', 'warn');
   }
 
+  /** Move the selected row (none selected: every visible row) onto the plants, one undo step. */
+  async function snap() {
+    const state = store.state;
+    if (state.drag || state.draft || !state.image) return;
+    const bounds = state.rows.filter((r) => r.fit && !isHidden(r, state.threshold));
+    const chosen = bounds.filter((r) => (state.selection.rowId ? r.id === state.selection.rowId : true));
+    if (chosen.length === 0) {
+      const why = state.selection.rowId ? 'The selected row cannot be snapped: fix its points first' : 'No visible row to snap';
+      say(why, 'warn');
+      return;
+    }
+    say(`Snapping ${plural(chosen.length, 'row')}…`, 'info');
+    let reply;
+    try {
+      reply = await api.snap(
+        state.image.id,
+        bounds.map((r) => ({ points: r.points })),
+        chosen.map((r) => bounds.indexOf(r)),
+      );
+    } catch (error) {
+      if (error.status === 401) return unauthorized();
+      say(`Could not snap: ${error.message}`, 'error');
+      return;
+    }
+    if (closed || store.state.image?.id !== state.image.id) return;
+    const moves = reply.rows
+      .filter((r) => r.moved)
+      .map((r) => ({ rowId: bounds[r.index].id, before: bounds[r.index], points: r.points }));
+    if (moves.length === 0) {
+      say('No plants near the row to snap it to', 'warn');
+      return;
+    }
+    const before = store.state;
+    store.dispatch({ type: 'edit', edit: 'applySnap', moves });
+    if (store.state === before) say('The rows changed while snapping: press S again', 'warn');
+  }
+
   function setThreshold(value) {
     store.dispatch({ type: 'threshold', value: Math.round(value * 100) / 100 });
     setPreference('threshold', store.state.threshold);
@@ -256,6 +294,9 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   const actions = {
     dispatch: (action) => store.dispatch(action),
     edit,
+    snap: () => {
+      snap();
+    },
     save: () => {
       save();
     },
