@@ -53,7 +53,7 @@ def predict_files(
     """
     paths = collect_images(inputs)
     try:
-        predictor = load_predictor(checkpoint, refine=refine or field_prior, field_prior=field_prior)
+        predictor = load_predictor(checkpoint, refine=refine, field_prior=field_prior)  # the prior implies refine
     except CheckpointError as error:  # the command line names the file, like any other input it cannot read
         raise LabelFileError(error.path, str(error).removeprefix(f"{checkpoint}: ")) from error
     (out_dir / "labels").mkdir(parents=True, exist_ok=True)

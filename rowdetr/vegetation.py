@@ -71,23 +71,10 @@ class PlantEvidence:
     def width(self) -> int:
         return int(self.pixels.shape[1])
 
-    @property
-    def index(self) -> str:
-        return self.rule.index
-
-    @property
-    def separability(self) -> float:
-        return self.rule.separability
-
     @cached_property
     def strength(self) -> np.ndarray:
         """(h, w) float32 in [0, 1]: 0 soil, 1 surely a plant."""
         return self.rule.strength(self.pixels)
-
-    @property
-    def plant_fraction(self) -> float:
-        """Share of pixels with strength ≥ 0.5."""
-        return float(np.mean(self.strength >= 0.5))
 
     def sample(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Evidence at pixel positions (float32 arrays of one shape, 2-D); 0 outside the photo."""

@@ -64,8 +64,7 @@ def predict_frames(
     """
     from .recording import RecordingWriter
 
-    predictor = Predictor.from_checkpoint(checkpoint or default_checkpoint(), refine=refine or field_prior,
-                                          field_prior=field_prior)
+    predictor = Predictor.from_checkpoint(checkpoint or default_checkpoint(), refine=refine, field_prior=field_prior)
     writer = RecordingWriter(rerun_path, rerun_connect) if (rerun_path or rerun_connect) else None
     if out_dir is not None:
         (out_dir / "labels").mkdir(parents=True, exist_ok=True)
