@@ -236,5 +236,5 @@ def _configure_sqlite(engine: Engine) -> None:
     def on_begin(connection: sa.Connection) -> None:
         options = connection.get_execution_options()
         if options.get(AUTOCOMMIT_OPTION, False):
-            return  # the driver runs each statement in a transaction of its own (annotations.quick_reads)
+            return  # the driver runs each statement in a transaction of its own (migrate, Store._rows)
         connection.exec_driver_sql("BEGIN IMMEDIATE" if options.get(WRITE_OPTION, False) else "BEGIN")

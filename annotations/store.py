@@ -30,6 +30,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from .db import (
     ACTIVE_JOB_STATUSES,
+    AUTOCOMMIT_OPTION,
     WRITE_OPTION,
     Base,
     ImageRecord,
@@ -44,7 +45,6 @@ from .db import (
 )
 from .images import MAX_BYTES, MAX_PIXELS, ImageFiles, ImageInfo, inspect_image
 from .migrate import upgrade
-from .quick_reads import QuickReads
 from .schemas import (
     Annotation,
     Image,
@@ -74,7 +74,7 @@ HUMAN_STATUSES = (Status.in_progress, Status.submitted, Status.reviewed, Status.
 #: Saving with one of these hands the image back (the labeler is done with it).
 RELEASING_STATUSES = (Status.submitted, Status.reviewed, Status.rejected)
 
-# The quick reads' statements (annotations.quick_reads), built once, their values bound by name.
+# The hottest reads' statements (Store._rows), built once, their values bound by name.
 USERS, SESSIONS, MEMBERSHIPS = UserRecord.__table__, SessionRecord.__table__, MembershipRecord.__table__
 USER_BY_TOKEN = select(USERS).where(USERS.c.token_sha256 == bindparam("token_sha256"),
                                     USERS.c.token_revoked_at.is_(None))
@@ -205,7 +205,8 @@ class Store:
         self._read = sessionmaker(self.engine, expire_on_commit=False)
         # Writes start with BEGIN IMMEDIATE on SQLite (see annotations.db); on PostgreSQL nothing differs.
         self._write = sessionmaker(self.engine.execution_options(**{WRITE_OPTION: True}), expire_on_commit=False)
-        self._quick = QuickReads(self.engine)  # the hottest reads skip the session (annotations.quick_reads)
+        # The hottest reads are one statement each: no session, and on SQLite no BEGIN (annotations.db).
+        self._hot_reads = self.engine.execution_options(**{AUTOCOMMIT_OPTION: True})
         if not memberships_existed:
             self._grant_existing_projects()
 
@@ -221,6 +222,11 @@ class Store:
                 select(ProjectRecord.id, UserRecord.id, UserRecord.role).join(UserRecord, sa.true())  # every pair
                 .where(UserRecord.role != Role.admin.value)))
 
+    def _rows(self, statement: sa.Executable, **params: object) -> list[sa.Row]:
+        """The rows of one of the module's prebuilt statements, on a pooled connection of its own."""
+        with self._hot_reads.connect() as connection:
+            return connection.execute(statement, params).all()
+
     @property
     def kind(self) -> str:
         """Which database this is ("sqlite" or "postgresql"), for the health check."""
@@ -228,7 +234,6 @@ class Store:
 
     def close(self) -> None:
         """Close every pooled connection (a test can then drop its database)."""
-        self._quick.close()
         self.engine.dispose()
 
     # --------------------------------------------------------------------------------------------
@@ -273,11 +278,11 @@ class Store:
     def user_for_token(self, token: str) -> User | None:
         """Authenticate a request: the user whose unrevoked token hashes to the stored hash, else None.
 
-        A quick read, made for every request a bearer token sends: no cache can outlive a revocation.
+        One indexed read, made for every request a bearer token sends: no cache can outlive a revocation.
         """
         if not token:
             return None
-        records = self._quick.rows(USER_BY_TOKEN, token_sha256=token_hash(token))
+        records = self._rows(USER_BY_TOKEN, token_sha256=token_hash(token))
         return _user(records[0]) if records else None
 
     def revoke_token(self, name: str) -> User:
@@ -322,12 +327,12 @@ class Store:
     def user_for_session(self, session_id: str, idle_seconds: float) -> User | None:
         """The user of a live session, else None (an expired one is removed); renews its idle clock.
 
-        A quick read per request; the write that renews `last_seen_at` happens at most once a minute
+        One read per request; the write that renews `last_seen_at` happens at most once a minute
         (more often only for an idle limit of minutes, so that activity always keeps a session alive).
         """
         if not session_id:
             return None
-        records = self._quick.rows(SESSION_USER, sid_sha256=token_hash(session_id))
+        records = self._rows(SESSION_USER, sid_sha256=token_hash(session_id))
         if not records:
             return None
         found, now = records[0], _now()
@@ -387,11 +392,11 @@ class Store:
     def project_role(self, user: User, pid: int) -> Role | None:
         """What `user` may do in project `pid`: admin everywhere, else their membership's role, else None.
 
-        A quick read: every project-scoped request asks it.
+        One read: every project-scoped request asks it.
         """
         if user.role == Role.admin:
             return Role.admin
-        records = self._quick.rows(MEMBER_ROLE, user_id=user.id, project_id=pid)
+        records = self._rows(MEMBER_ROLE, user_id=user.id, project_id=pid)
         return Role(records[0].role) if records else None
 
     def _visible_projects(self, s: Session, user: User | None) -> sa.Select | None:
@@ -533,10 +538,10 @@ class Store:
     def get_image(self, iid: int) -> Image:
         """One image's metadata and status; NotFound if there is none.
 
-        A quick read: every route of one image starts with it (a save needs the image's size to fit its
+        One read: every route of one image starts with it (a save needs the image's size to fit its
         rows), and through a session it would be a large share of a save's time in the store.
         """
-        records = self._quick.rows(IMAGE_BY_ID, id=iid)
+        records = self._rows(IMAGE_BY_ID, id=iid)
         if not records:
             raise NotFound(f"image {iid} does not exist")
         return _image(records[0], _now())
@@ -546,8 +551,8 @@ class Store:
         return self.image_files([iid])[iid]
 
     def image_files(self, iids: list[int]) -> dict[int, Path]:
-        """Where each image's bytes are, in one quick read (a pre-label batch); NotFound if one is missing."""
-        records = self._quick.rows(FILES_OF_IMAGES, ids=iids)
+        """Where each image's bytes are, in one read (a pre-label batch); NotFound if one is missing."""
+        records = self._rows(FILES_OF_IMAGES, ids=iids)
         found = {r.id: self.files.path(r.sha256, r.extension) for r in records}
         for iid in iids:
             if iid not in found:
@@ -740,7 +745,7 @@ class Store:
 
     def get_predictions(self, iids: list[int], model_version: str) -> dict[int, PredictResponse]:
         """The cached predictions among these images (one query for a pre-label batch)."""
-        records = self._quick.rows(PREDICTIONS_OF_IMAGES, ids=iids, model_version=model_version)
+        records = self._rows(PREDICTIONS_OF_IMAGES, ids=iids, model_version=model_version)
         return {r.image_id: _prediction(r) for r in records}
 
     def all_predictions(self, iid: int) -> list[PredictResponse]:
@@ -752,9 +757,9 @@ class Store:
         """An image's cached prediction (None if there is none yet) and its file, in one query.
 
         What "predict" needs before it may run the model; NotFound if there is no such image.
-        A quick read, made before every predict.
+        One read, made before every predict.
         """
-        records = self._quick.rows(PREDICTION_OR_FILE, id=iid, model_version=model_version)
+        records = self._rows(PREDICTION_OR_FILE, id=iid, model_version=model_version)
         if not records:
             raise NotFound(f"image {iid} does not exist")
         found = records[0]
@@ -827,11 +832,11 @@ class Store:
         raise StoreError(f"project {pid}: could not queue a job (the active job kept changing)")
 
     def get_job(self, jid: int) -> Job:
-        """A job's progress; NotFound if there is none. A quick read: a progress bar polls it."""
+        """A job's progress; NotFound if there is none. A progress bar polls it."""
         return _job(self._job_row(jid))
 
     def _job_row(self, jid: int) -> sa.Row:
-        records = self._quick.rows(JOB_BY_ID, id=jid)
+        records = self._rows(JOB_BY_ID, id=jid)
         if not records:
             raise NotFound(f"job {jid} does not exist")
         return records[0]
@@ -888,14 +893,14 @@ class Store:
 
         Status is checked now, so an image someone labeled since the job was queued is passed over.
         `after` skips further ahead than the stored cursor: a runner that predicts the next batch while
-        the last one is still being written asks for the images after that one. Quick reads: the
-        runner makes them while the model predicts the batch before.
+        the last one is still being written asks for the images after that one. The runner makes
+        these reads while the model predicts the batch before.
         """
         job = self._job_row(jid)
         if not JobStatus(job.status).active:
             return []
         statuses = [x.value for x in prelabel_statuses(PrelabelRequest.model_validate(job.params))]
-        records = self._quick.rows(JOB_CANDIDATES, project_id=job.project_id, statuses=statuses, limit=max(limit, 0),
+        records = self._rows(JOB_CANDIDATES, project_id=job.project_id, statuses=statuses, limit=max(limit, 0),
                                    after=max(job.cursor_image_id, after or 0), last=job.last_image_id)
         now = _now()
         return [_image(r, now) for r in records]

@@ -2,7 +2,7 @@
 
 The login cookie holds a random session id, never the token: logging out or revoking a user ends the
 session on the server, and a stolen cookie dies with its session (idle and absolute limits). A valid
-credential is checked against the database on every request (one indexed quick read), so a
+credential is checked against the database on every request (one indexed read), so a
 revocation, made by this process, another server process or the `rowdetr users` command, is refused
 at the very next request. Only refusals are remembered, for a few seconds: a client repeating a bad
 token costs the database nothing, and no cache can let a revoked one through.
@@ -60,7 +60,7 @@ MAX_REFUSED = 10_000  # refusals remembered at most (then forgotten all at once,
 
 class Authenticator:
     """Credentials to users, with the session limits of the server's settings. Each call is one indexed
-    quick read (annotations.quick_reads), and a session's may renew it (a write); the memory of refusals
+    read, and a session's may renew it (a write); the memory of refusals
     is a dict the GIL keeps whole, so any thread may call it."""
 
     def __init__(self, store: Store, idle_seconds: float):

@@ -111,7 +111,7 @@ def in_project(needed: Role) -> Callable[..., ProjectAccess]:
 
 
 def on_image(needed: Role) -> Callable[..., ImageAccess]:
-    """A dependency for /api/images/{iid}/...: the image (one quick read), and the user's role in its project."""
+    """A dependency for /api/images/{iid}/...: the image (one read), and the user's role in its project."""
 
     def check(iid: Id, request: Request) -> ImageAccess:
         image = request.app.state.store.get_image(iid)

@@ -21,7 +21,7 @@ and written right after each one it delays the next back-to-back predict. So wri
 wait until the model has been idle for `CACHE_IDLE_S`, or until `CACHE_BATCH` (256) are pending, and go to
 the database in one transaction. Until then the pending answers are served from memory.
 
-bench/server.py: runs before this thread missed the uncached-predict and pre-label targets (docs/benchmarks.md).
+bench/model_thread.py: with several clients predicting at once, the thread pool behind a lock is slower.
 """
 
 from __future__ import annotations

@@ -88,13 +88,14 @@ def rss_mb(pid: int) -> tuple[float, float]:
 
 
 def load_predictor(threads: int, warmup: list[bytes]) -> Predictor:
-    """The demo model in this process, as a user of the library would run it, warmed up both ways."""
+    """The demo model in this process as `rowdetr serve` runs it by default (rows refined on the plants),
+    as a user of the library would run it, warmed up both ways."""
     import torch
 
     from rowdetr.weights import default_checkpoint
 
     torch.set_num_threads(threads)
-    predictor = Predictor.from_checkpoint(default_checkpoint())
+    predictor = Predictor.from_checkpoint(default_checkpoint(), refine=True)
     for image in warmup[:3]:
         predictor.predict(image)
     predictor.predict_batch(warmup[:JOB_BATCH], threshold=JOB_THRESHOLD, batch_size=JOB_BATCH)
@@ -259,6 +260,8 @@ def main() -> None:
         try:
             with live.client() as admin:
                 model_version = admin.get("/api/health").json()["model_version"]
+            if model_version != predictor.model_version:  # the ratios would compare different work
+                raise SystemExit(f"the server runs {model_version}, the bare predictor {predictor.model_version}")
             latency_projects = [upload(live, f"latency-{r}", images) for r, images in enumerate(latency_images)]
             ratio_rounds = [upload(live, f"uncached-{r}", ratio_images)[1] for r in range(args.rounds)]
             job_projects = [upload(live, f"job-{r}", job_images)[0] for r in range(args.rounds + 1)]

@@ -383,8 +383,8 @@ def test_predict_looks_up_cache_and_file_together(store):
         store.image_files([first, 99])
 
 
-def test_quick_reads_see_every_commit_and_hold_no_transaction(store, db_url, tmp_path):
-    """The hot reads run on connections kept open: they must still see what another server committed since,
+def test_hot_reads_see_every_commit_and_hold_no_transaction(store, db_url, tmp_path):
+    """The hot reads run on pooled connections: they must still see what another server committed since,
     and leave nothing open that would block a writer or (PostgreSQL) sit "idle in transaction"."""
     pid = store.create_project(ProjectCreate(name="field")).id
     iid = add_images(store, pid, 1)[0]
@@ -414,7 +414,7 @@ def test_quick_reads_see_every_commit_and_hold_no_transaction(store, db_url, tmp
 
 
 @pytest.mark.parametrize("db_url", ["postgresql"], indirect=True)
-def test_quick_reads_reconnect_after_the_database_dropped_them(store):
+def test_hot_reads_reconnect_after_the_database_dropped_them(store):
     """A PostgreSQL restart (here: every connection of this database terminated) costs no failed request."""
     pid = store.create_project(ProjectCreate(name="field")).id
     job = store.create_job(pid, PrelabelRequest(), "admin", "m1")

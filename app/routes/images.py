@@ -27,7 +27,6 @@ from annotations.store import NotFound, Store
 
 from ..deps import Id, ImageAccess, ImageLabeler, LabelerDep, ModelDep, SettingsDep, StoreDep, Version, image_labeler
 from ..model_service import above
-from ..responses import json_response
 from ..snap import snap_rows
 
 # Every route here is about one image: only members of its project reach them (admins reach all).
@@ -94,19 +93,12 @@ def release(iid: Id, store: StoreDep, access: ImageLabeler) -> None:
 
 
 @router.post("/{iid}/predict", response_model=PredictResponse)
-async def predict(iid: Id, model: ModelDep, body: PredictRequest | None = None) -> Response:
-    """The model's rows above `threshold`, cached per image and model_version (cached after answering).
-
-    The answer is a PredictResponse the server made itself, serialized as it is: FastAPI's check of the
-    response model would validate every row's polyline again.
-    """
+async def predict(iid: Id, model: ModelDep, body: PredictRequest | None = None) -> PredictResponse:
+    """The model's rows above `threshold`, cached per image and model_version (cached after answering)."""
     threshold = (body or PredictRequest()).threshold
-    return json_response(above(await model.predict_image(iid), threshold))
+    return above(await model.predict_image(iid), threshold)
 
 
-# An image's annotation is read when a labeler opens the image and written at every save; the store
-# builds it from validated rows, so it is sent as it is (FastAPI's second validation of the answer would
-# run in another thread-pool hop).
 @router.post("/{iid}/snap", response_model=SnapResponse)
 def snap(iid: Id, body: SnapRequest, store: StoreDep, access: ImageLabeler) -> SnapResponse:
     """Move rows onto the plants of this photo (the editor's snap tool); nothing is stored."""
@@ -115,8 +107,8 @@ def snap(iid: Id, body: SnapRequest, store: StoreDep, access: ImageLabeler) -> S
 
 
 @router.get("/{iid}/annotation", response_model=Annotation)
-def get_annotation(iid: Id, store: StoreDep) -> Response:
-    return json_response(store.get_annotation(iid))
+def get_annotation(iid: Id, store: StoreDep) -> Annotation:
+    return store.get_annotation(iid)
 
 
 def base_rows(store: Store, iid: int, version: int) -> list[Row]:
@@ -131,7 +123,7 @@ def base_rows(store: Store, iid: int, version: int) -> list[Row]:
 
 @router.put("/{iid}/annotation", response_model=Annotation)
 def save_annotation(iid: Id, body: AnnotationUpdate, store: StoreDep, model: ModelDep, settings: SettingsDep,
-                    access: ImageLabeler) -> Response:
+                    access: ImageLabeler) -> Annotation:
     """Fit every row and save a new revision; a stale base_version is a 409 and nothing is written.
 
     The workflow's rules hold here, not only in the editor: a rejection says what to fix, model rows are
@@ -147,10 +139,9 @@ def save_annotation(iid: Id, body: AnnotationUpdate, store: StoreDep, model: Mod
     check_may_set(access, new_status)
     if any(row.source != RowSource.human for row in rows):
         check_provenance(rows, model.known_predictions(iid), base_rows(store, iid, body.base_version))
-    return json_response(store.save_annotation(iid, body.base_version, rows, new_status, user.name,
-                                               comment=body.comment, seconds_spent=body.seconds_spent,
-                                               role=access.role, respect_holds=True, take_over=body.take_over,
-                                               hold_seconds=settings.hold_seconds))
+    return store.save_annotation(iid, body.base_version, rows, new_status, user.name,
+                                 comment=body.comment, seconds_spent=body.seconds_spent, role=access.role,
+                                 respect_holds=True, take_over=body.take_over, hold_seconds=settings.hold_seconds)
 
 
 @router.get("/{iid}/history", response_model=list[Revision])

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter
 
 from annotations.schemas import Job, PrelabelRequest
 
 from ..deps import Id, JobLabeler, JobReviewer, ModelDep, ProjectLabeler, ProjectReviewer, RunnerDep, StoreDep
-from ..responses import json_response
 
 router = APIRouter(tags=["jobs"])
 
@@ -30,14 +29,14 @@ def list_jobs(pid: Id, store: StoreDep, _: ProjectLabeler) -> list[Job]:
 
 
 @router.get("/api/jobs/{jid}", response_model=Job)
-async def get_job(jid: Id, access: JobLabeler) -> Response:
+async def get_job(jid: Id, access: JobLabeler) -> Job:
     """A job's progress: what a progress bar polls, several times a second while a job runs.
 
-    Its access dependency reads the job (one indexed quick read, in the thread pool); the route itself is
-    async and serializes the job once, so a poll adds no second thread-pool hop and no validation of the
-    answer: CPU a poll spends is taken from the model's cores while it pre-labels.
+    Its access dependency reads the job (one indexed read, in the thread pool); the route itself is
+    async, so a poll adds no second thread-pool hop: CPU a poll spends is taken from the model's cores
+    while it pre-labels.
     """
-    return json_response(access.job)
+    return access.job
 
 
 @router.post("/api/jobs/{jid}/cancel", response_model=Job)
