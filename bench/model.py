@@ -9,8 +9,9 @@ and for the whole model (`overhead` = whole / backbone − 1: what the encoder a
 Every model is measured as `Predictor` runs it: BatchNorm folded and RepVGG blocks re-parameterized
 (`fuse_for_inference`). `NAME` rows use the paper's sizes (preset "full"), `NAME-fast` rows the
 "fast" preset's slimmer encoder and decoder. The demo row runs the real `Predictor` (resize, forward,
-row extraction) on a synthetic image, then again with its rows refined on the plants and the field
-prior applied (`refined ms`), as `rowdetr predict` and the server run it by default.
+row extraction) on a synthetic image three ways, taking turns run by run: the network's rows alone,
+refined on the plants (`refined ms`, what `rowdetr predict` and the server run by default), and
+refined with the optional field prior too (`+prior ms`).
 """
 
 from __future__ import annotations
@@ -24,14 +25,14 @@ from dataclasses import asdict, dataclass
 
 # bench/report.py and bench/timing.py (this folder is first on sys.path)
 from report import add_docs_arguments, aligned, markdown_table, write_section
-from timing import median_ms
+from timing import interleaved_median_ms, median_ms
 
 MODELS = ("resnet18", "resnet18-fast", "resnet34", "resnet34-fast", "resnet50", "resnet50-fast", "demo")
 PAPER = {"resnet18": "31 M, 6.7 ms (RTX 4090 FP32)"}
 DOCS_HEADING = "Model latency and size: `bench/model.py`"  # its section of docs/benchmarks.md
-PRINT_WIDTHS = ("<14", ">8", ">8", ">9", ">9", ">8", ">8", ">8", ">9", ">10")  # every column but the paper's
+PRINT_WIDTHS = ("<14", ">8", ">8", ">9", ">9", ">8", ">8", ">8", ">8", ">9", ">10")  # every column but the paper's
 DOCS_HEADER = ("model", "input", "params (M)", "backbone params (M)", "backbone ms", "model ms", "predict ms",
-               "refined ms", "encoder+decoder overhead", "extra RSS MB", "paper")
+               "refined ms", "+prior ms", "encoder+decoder overhead", "extra RSS MB", "paper")
 REFINE_TARGET = 0.30  # refinement and the field prior may add this much to a demo predict
 
 
@@ -45,7 +46,8 @@ class Measurement:
     model_ms: float
     predict_ms: float | None
     extra_rss_mb: float
-    refined_ms: float | None = None
+    refined_ms: float | None = None  # with rows refined on the plants (the default)
+    prior_ms: float | None = None  # refined, and the field prior applied
 
     @property
     def overhead(self) -> float:
@@ -53,10 +55,10 @@ class Measurement:
 
     def cells(self) -> list[str]:
         """The table's row for this model, one string per `DOCS_HEADER` column."""
-        predict = f"{self.predict_ms:.1f}" if self.predict_ms is not None else "-"
-        refined = f"{self.refined_ms:.1f}" if self.refined_ms is not None else "-"
+        predict, refined, prior = (f"{ms:.1f}" if ms is not None else "-"
+                                   for ms in (self.predict_ms, self.refined_ms, self.prior_ms))
         return [self.name, self.input_size, f"{self.params_total / 1e6:.2f}", f"{self.params_backbone / 1e6:.2f}",
-                f"{self.backbone_ms:.1f}", f"{self.model_ms:.1f}", predict, refined, f"{self.overhead:+.0%}",
+                f"{self.backbone_ms:.1f}", f"{self.model_ms:.1f}", predict, refined, prior, f"{self.overhead:+.0%}",
                 f"{self.extra_rss_mb:.0f}", PAPER.get(self.name, "")]
 
 
@@ -78,18 +80,18 @@ def measure(name: str, runs: int, threads: int) -> Measurement:
     from rowdetr.model.fusion import fuse_for_inference
 
     baseline = rss_mb()
-    predict_ms = refined_ms = None
+    predict_ms = refined_ms = prior_ms = None
     if name == "demo":
         from rowdetr.data.synthetic import generate
         from rowdetr.inference import Predictor
         from rowdetr.weights import default_checkpoint
 
-        predictor = Predictor.from_checkpoint(default_checkpoint())
-        model, config = predictor.model, predictor.config
+        predictors = [Predictor.from_checkpoint(default_checkpoint(), refine=refine, field_prior=prior)
+                      for refine, prior in ((False, False), (True, False), (True, True))]
+        model, config = predictors[0].model, predictors[0].config
         image = generate("mixed", 0, (640, 384)).image
-        predict_ms = median_ms(lambda: predictor.predict(image), runs)
-        refining = Predictor.from_checkpoint(default_checkpoint(), refine=True, field_prior=True)
-        refined_ms = median_ms(lambda: refining.predict(image), runs)
+        predict_ms, refined_ms, prior_ms = interleaved_median_ms(
+            [lambda p=predictor: p.predict(image) for predictor in predictors], runs)
     else:
         backbone, _, variant = name.partition("-")
         config = get_config(variant or "full", backbone=backbone)
@@ -109,6 +111,7 @@ def measure(name: str, runs: int, threads: int) -> Measurement:
         predict_ms=predict_ms,
         extra_rss_mb=peak - baseline,
         refined_ms=refined_ms,
+        prior_ms=prior_ms,
     )
 
 
@@ -133,9 +136,9 @@ def main() -> None:
     context = f"batch 1, {args.threads} threads, median of {args.runs} runs, fp32 eager, fused for inference, CPU"
     print(context)
     header = (f"{'model':<14} {'input':>8} {'params':>8} {'backbone':>9} {'backbone':>9} {'model':>8} "
-              f"{'predict':>8} {'refined':>8} {'overhead':>9} {'extra RSS':>10}  paper")
+              f"{'predict':>8} {'refined':>8} {'+prior':>8} {'overhead':>9} {'extra RSS':>10}  paper")
     print(header)
-    print(f"{'':<14} {'':>8} {'(M)':>8} {'params(M)':>9} {'(ms)':>9} {'(ms)':>8} {'(ms)':>8} {'(ms)':>8} "
+    print(f"{'':<14} {'':>8} {'(M)':>8} {'params(M)':>9} {'(ms)':>9} {'(ms)':>8} {'(ms)':>8} {'(ms)':>8} {'(ms)':>8} "
           f"{'(ratio)':>9} "
           f"{'(MB)':>10}")
     for m in rows:
@@ -144,11 +147,12 @@ def main() -> None:
     print("targets: overhead <= +30 % of the backbone's latency; demo predict <= 300 MB extra RSS; "
           f"refinement + field prior <= +{REFINE_TARGET:.0%} of a demo predict")
     for m in rows:
-        if m.refined_ms is not None and m.predict_ms:
-            added = m.refined_ms / m.predict_ms - 1
+        if m.predict_ms is None:
+            continue
+        for what, ms in (("refinement", m.refined_ms), ("refinement + field prior", m.prior_ms)):
+            added = ms / m.predict_ms - 1
             verdict = "met" if added <= REFINE_TARGET else "MISSED"
-            print(f"{m.name}: refinement + field prior {m.refined_ms:.1f} ms against {m.predict_ms:.1f} ms: "
-                  f"{added:+.0%} ({verdict})")
+            print(f"{m.name}: {what} {ms:.1f} ms against {m.predict_ms:.1f} ms: {added:+.0%} ({verdict})")
     fast = [m for m in rows if m.name.endswith("-fast")]
     if fast:
         worst = max(fast, key=lambda m: m.overhead)
@@ -157,7 +161,7 @@ def main() -> None:
     if args.write_docs:
         import torch  # noqa: F401  (the measurements ran in subprocesses: the docs' line names this torch's version)
 
-        write_section(DOCS_HEADING, [markdown_table(DOCS_HEADER, [m.cells() for m in rows], align="llrrrrrrrl")],
+        write_section(DOCS_HEADING, [markdown_table(DOCS_HEADER, [m.cells() for m in rows], align="llrrrrrrrrl")],
                       context, args.docs)
 
 

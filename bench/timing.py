@@ -19,6 +19,21 @@ def median_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
     return statistics.median(times)
 
 
+def interleaved_median_ms(fns: list[Callable[[], object]], runs: int, warmup: int = 3) -> list[float]:
+    """Median wall time of each of `fns` in milliseconds, the calls taking turns run by run, so that a
+    drift in the machine's speed reaches every one of them alike."""
+    for _ in range(warmup):
+        for fn in fns:
+            fn()
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(runs):
+        for fn, own in zip(fns, times, strict=True):
+            began = time.perf_counter()
+            fn()
+            own.append((time.perf_counter() - began) * 1000)
+    return [statistics.median(own) for own in times]
+
+
 class StolenTime:
     """The share of the machine's CPU time the hypervisor gave to other guests (Linux's "steal").
 
