@@ -338,7 +338,7 @@ def test_unsaved_edit_survives_reload_and_flagged_rows_are_not_sent(admin, proje
     select_row(page, row_id)
     while len(vertices(page, row_id)) > 1:
         page.keyboard.press("]")
-        page.keyboard.press("Delete")
+        page.keyboard.press("Alt+Delete")
     expect(page.locator(f"[data-row-id='{row_id}']")).to_have_class("row src-edited invalid selected")
     page.keyboard.press("Control+s")
     expect(page.locator(".statusbar .message")).to_contain_text("1 flagged row not sent")
@@ -484,7 +484,7 @@ def test_keyboard_only_next_select_accept_move_insert_delete_save_submit(server,
     assert moved == [round(start[0] - 3, 2), round(start[1] - 11, 2)]
     page.keyboard.press("i")  # insert after vertex 1, then delete it again
     assert len(vertices(page, row_id)) == count + 1
-    page.keyboard.press("Delete")
+    page.keyboard.press("Alt+Delete")
     assert len(vertices(page, row_id)) == count
     page.keyboard.press("Control+s")
     wait_saved(page)

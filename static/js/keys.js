@@ -72,18 +72,19 @@ export const EDITOR_KEYS = [
   },
   {
     group: 'Rows',
-    keys: ['Shift+Delete', 'Shift+Backspace'],
-    help: 'Delete the selected row',
-    run: (a) => a.edit('deleteRow'),
+    keys: ['Delete', 'Backspace'],
+    aliases: ['Shift+Delete', 'Shift+Backspace'],
+    help: 'Delete the selected row, whichever of its vertices is selected (drawing: remove the last point)',
+    run: (a) => {
+      if (a.drawing()) a.dispatch({ type: 'drawBack' });
+      else a.edit('deleteRow');
+    },
   },
   {
     group: 'Rows',
-    keys: ['Delete', 'Backspace'],
-    help: 'Delete the selected vertex, or the row when no vertex is selected (drawing: remove the last point)',
-    run: (a) => {
-      if (a.drawing()) a.dispatch({ type: 'drawBack' });
-      else a.edit(a.selection().vertex === null ? 'deleteRow' : 'deleteVertex');
-    },
+    keys: ['Alt+Delete', 'Alt+Backspace'],
+    help: 'Delete the selected vertex (select one with [ and ], or Alt+click a vertex)',
+    run: (a) => a.edit('deleteVertex'),
   },
   {
     group: 'Rows',
