@@ -11,11 +11,13 @@
  */
 
 import { addRow, batch, removeRow, replaceRow } from './commands.js';
-import { FitError, clampToImage, fitPoints, insertionIndex } from './geometry.js';
+import { FitError, clampToImage, curvePoint, fitPoints, insertionIndex } from './geometry.js';
 
 /** Rows the model scores below this are never shown (the API's MIN_THRESHOLD). */
 export const MIN_THRESHOLD = 0.05;
 const UNDO_LIMIT = 500;
+/** Vertices a simplified row keeps: enough for its degree-2 curve, few enough that one drag bends it smoothly. */
+export const SIMPLE_VERTICES = 4;
 
 /**
  * @typedef {object} Row
@@ -179,6 +181,12 @@ const edits = {
     const label = `Snap ${commands.length} row${commands.length === 1 ? '' : 's'} onto the plants`;
     return commands.length === 1 ? { ...commands[0], label } : batch(label, commands);
   },
+  simplify(state, { rowId }) {
+    const row = state.rows.find((r) => r.id === rowId);
+    if (!row || !row.fit || row.points.length <= SIMPLE_VERTICES) return null;
+    const points = controlPoints(row.fit, state.size, SIMPLE_VERTICES);
+    return replaceRow(`Simplify row to ${SIMPLE_VERTICES} vertices`, row, withPoints(row, points, state.size));
+  },
   acceptVisible(state) {
     const rows = state.rows.filter((r) => r.source === 'model' && !isHidden(r, state.threshold));
     if (rows.length === 0) return null;
@@ -277,8 +285,22 @@ export function reduce(state, action) {
         selection: { rowId: before.id, vertex: action.vertex },
       };
     }
+    case 'moveRowStart': {
+      // Shift+drag: the whole row follows the pointer (one undo step, like a vertex drag).
+      const before = state.rows.find((r) => r.id === action.rowId);
+      if (!before || state.draft) return state;
+      return {
+        ...state,
+        drag: { rowId: before.id, vertex: null, before, label: 'Move row', origin: action.point },
+        selection: { rowId: before.id, vertex: null },
+      };
+    }
     case 'dragMove': {
       if (!state.drag) return state;
+      if (state.drag.origin) {
+        const moved = movedRow(state, action.point);
+        return { ...state, rows: state.rows.map((r) => (r.id === moved.id ? moved : r)) };
+      }
       const row = state.rows.find((r) => r.id === state.drag.rowId);
       const point = clampToImage(action.point, state.size.width, state.size.height);
       const current = row.points[state.drag.vertex];
@@ -392,6 +414,44 @@ export function reduce(state, action) {
     default:
       throw new Error(`unknown action ${action.type}`);
   }
+}
+
+/** The dragged row shifted by the pointer's way from where the drag began, kept whole inside the image. */
+function movedRow(state, point) {
+  const { before, origin } = state.drag;
+  const { width, height } = state.size;
+  const xs = before.points.map((p) => p[0]);
+  const ys = before.points.map((p) => p[1]);
+  const dx = Math.min(Math.max(point[0] - origin[0], -Math.min(...xs)), width - Math.max(...xs));
+  const dy = Math.min(Math.max(point[1] - origin[1], -Math.min(...ys)), height - Math.max(...ys));
+  if (dx === 0 && dy === 0) return before;
+  return withPoints(before, before.points.map(([x, y]) => clampToImage([x + dx, y + dy], width, height)), state.size);
+}
+
+/**
+ * `count` vertices on a fitted row whose own fit draws (nearly) the same curve: points at evenly
+ * spaced λ, each nudged twice by what the refit still misses there (the refit's chord-length λ of
+ * so few points differs a little from the curve's own).
+ */
+function controlPoints(fit, size, count) {
+  const { width, height } = size;
+  const at = Array.from({ length: count }, (_, i) => i / (count - 1));
+  const targets = at.map((lam) => curvePoint(fit, lam, width, height));
+  let points = targets.map((p) => clampToImage(p, width, height));
+  for (let pass = 0; pass < 2; pass++) {
+    let refit;
+    try {
+      refit = fitPoints(points, width, height);
+    } catch (caught) {
+      if (caught instanceof FitError) break;
+      throw caught;
+    }
+    points = points.map(([x, y], i) => {
+      const [rx, ry] = curvePoint(refit, at[i], width, height);
+      return clampToImage([x + targets[i][0] - rx, y + targets[i][1] - ry], width, height);
+    });
+  }
+  return points;
 }
 
 /** Where a click on the selected row's curve inserts a vertex (for `dragStart`). */

@@ -60,6 +60,12 @@ export const EDITOR_KEYS = [
   },
   {
     group: 'Rows',
+    keys: ['R'],
+    help: 'Simplify the selected row to 4 vertices that draw the same curve (then each drag bends it smoothly)',
+    run: (a) => a.edit('simplify'),
+  },
+  {
+    group: 'Rows',
     keys: ['N'],
     help: 'Draw a new row: click its points, Enter finishes, Esc cancels',
     run: (a) => a.dispatch({ type: 'drawStart' }),
@@ -122,8 +128,9 @@ export const EDITOR_KEYS = [
   {
     group: 'Mouse',
     keys: ['Click curve'],
-    help: 'Select the row; on the selected row (or with Shift): insert a vertex there',
+    help: 'Select the row; on the selected row: insert a vertex there',
   },
+  { group: 'Mouse', keys: ['Shift+drag row'], help: 'Move the whole row' },
   { group: 'Mouse', keys: ['Alt+click vertex'], help: 'Delete the vertex' },
   { group: 'Mouse', keys: ['Wheel', 'Space+drag'], help: 'Zoom at the cursor; pan (or drag empty space)' },
 
@@ -146,6 +153,12 @@ export const EDITOR_KEYS = [
     keys: [',', '.'],
     help: 'Threshold down / up by 0.05',
     run: (a, e) => a.threshold(a.thresholdValue() + (e.key === ',' ? -0.05 : 0.05)),
+  },
+  {
+    group: 'View',
+    keys: ['T'],
+    help: "Reset the threshold to the project's (its last pre-label job's), forgetting your own",
+    run: (a) => a.resetThreshold(),
   },
 ];
 

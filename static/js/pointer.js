@@ -3,8 +3,8 @@
  *
  * - wheel: zoom around the cursor; drag on empty space, middle-drag or Space+drag: pan;
  * - click a row: select it; drag a vertex: move it; Alt+click a vertex: delete it;
- * - click the selected row's curve (or Shift+click any row's curve): insert a vertex there, and keep
- *   dragging to place it (one undo step);
+ * - Shift+drag any part of a row: move the whole row (one undo step);
+ * - click the selected row's curve: insert a vertex there, and keep dragging to place it (one undo step);
  * - while drawing a new row: every click adds a point.
  *
  * The only state kept here is the gesture in progress (a pan, whether Space is held); what the
@@ -67,6 +67,11 @@ export function attachPointer(svg, store, onActivity = () => {}) {
     }
     const rowElement = event.target.closest('[data-row-id]');
     const handle = event.target.closest('[data-vertex-index]');
+    if (rowElement && event.shiftKey) {
+      store.dispatch({ type: 'moveRowStart', rowId: rowElement.dataset.rowId, point: imagePoint(event) });
+      capture(event);
+      return;
+    }
     if (rowElement && handle) {
       const rowId = rowElement.dataset.rowId;
       const vertex = Number(handle.dataset.vertexIndex);
@@ -81,7 +86,7 @@ export function attachPointer(svg, store, onActivity = () => {}) {
     }
     if (rowElement) {
       const rowId = rowElement.dataset.rowId;
-      if (state.selection.rowId === rowId || event.shiftKey) {
+      if (state.selection.rowId === rowId) {
         const row = state.rows.find((r) => r.id === rowId);
         const { row: inserted, vertex } = rowWithInsertedVertex(row, imagePoint(event), state.size);
         store.dispatch({ type: 'dragStart', rowId, vertex, row: inserted });
