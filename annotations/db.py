@@ -104,6 +104,7 @@ class ProjectRecord(Base):
     name: Mapped[str] = mapped_column(String(200), unique=True)
     description: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[datetime]
+    prelabel_threshold: Mapped[float | None] = mapped_column(Float)  # the last pre-label job's; None: the default
 
 
 class ImageRecord(Base):

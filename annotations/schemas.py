@@ -22,6 +22,8 @@ MAX_LABEL_LENGTH = 64
 #: The lowest score threshold the API takes. Rows under it are noise; leaving them out keeps cached
 #: predictions small (the model makes M rows per image, most of them near zero).
 MIN_THRESHOLD = 0.05
+#: The score threshold a project shows its pre-labels from until a pre-label job sets its own.
+DEFAULT_THRESHOLD = 0.5
 
 # Text every export format can carry, so a save never makes a file that cannot be exported or read back:
 # no control characters (XML cannot hold most of them; free text keeps tab, newline and carriage return,
@@ -205,6 +207,9 @@ class Project(StrictModel):
     created_at: datetime
     image_count: int = 0
     counts: dict[Status, int] = Field(default_factory=dict)  # images per status
+    # The last pre-label job's threshold: the editor shows pre-labels from it (until a labeler sets their
+    # own) and an export leaves out untouched pre-labels below it on images nobody has submitted.
+    threshold: float = DEFAULT_THRESHOLD
 
 
 class Image(StrictModel):
@@ -312,6 +317,29 @@ class SnapResponse(StrictModel):
     rows: list[SnappedRow]
 
 
+class RowAtRequest(StrictModel):
+    """POST /api/images/{iid}/row_at: where the labeler clicked, in the image's pixels."""
+
+    point: Point
+
+    @field_validator("point")
+    @classmethod
+    def finite(cls, point: list[float]) -> list[float]:
+        if not all(math.isfinite(v) for v in point):
+            raise ValueError("must be finite")
+        return point
+
+
+class RowAtResponse(StrictModel):
+    """The whole row through a click: the model's best candidate there, moved onto the plants and
+    through the click, or a straight row through it when the model has none there."""
+
+    points: list[Point]  # editable vertices along the row
+    score: float | None  # the candidate's score (None: the straight fall-back)
+    polyline: list[Point]
+    evidence: float  # mean plant evidence along the row, 0 (bare soil) to 1
+
+
 class PredictRequest(StrictModel):
     threshold: float = Field(default=0.5, ge=MIN_THRESHOLD, le=1.0)
 
@@ -353,12 +381,14 @@ class PrelabelRequest(StrictModel):
     only_unlabeled: only images nobody and no model has annotated yet; false also refreshes images
     that hold model rows only. overwrite_human: also visit images people have worked on, replacing
     their model rows while keeping every human and edited row as it is (a person's row is never
-    overwritten or deleted by a job).
+    overwritten or deleted by a job). threshold: the project's threshold from now on (see Project); the
+    job itself stores every row scoring at least MIN_THRESHOLD, with its score, as the editor's own
+    pre-labels are, so that the slider shows and hides a job's pre-labels as it does the editor's.
     """
 
     only_unlabeled: bool = True
     overwrite_human: bool = False
-    threshold: float = Field(default=0.5, ge=MIN_THRESHOLD, le=1.0)
+    threshold: float = Field(default=DEFAULT_THRESHOLD, ge=MIN_THRESHOLD, le=1.0)
 
 
 class Job(StrictModel):

@@ -46,6 +46,7 @@ from .db import (
 from .images import MAX_BYTES, MAX_PIXELS, ImageFiles, ImageInfo, inspect_image
 from .migrate import upgrade
 from .schemas import (
+    DEFAULT_THRESHOLD,
     Annotation,
     Image,
     ImagePage,
@@ -801,12 +802,13 @@ class Store:
         """Queue a pre-label job over the project's images as they are now; JobBusy if one is active.
 
         A partial unique index (one queued/running job per project) decides between concurrent callers.
+        The job's threshold becomes the project's, in the same transaction: a job that is refused changes none.
         """
         statuses = [s.value for s in prelabel_statuses(params)]
         for _ in range(3):
             try:
                 with self._write.begin() as s:
-                    self._project_record(s, pid)
+                    project = self._project_record(s, pid)
                     active = self._active_job(s, pid)
                     if active is not None:
                         raise JobBusy(_job(active))
@@ -821,6 +823,7 @@ class Store:
                                        model_version=model_version, created_by=created_by, cursor_image_id=0,
                                        last_image_id=last_image_id, created_at=now, updated_at=now)
                     s.add(record)
+                    project.prelabel_threshold = params.threshold
                     s.flush()
                     return _job(record)
             except IntegrityError:  # another caller's job got in first (or the project was deleted)
@@ -1026,8 +1029,9 @@ def _user(record: UserRecord | sa.Row) -> User:
 
 def _project(record: ProjectRecord, counts: dict[Status, int]) -> Project:
     counts = {status: counts.get(status, 0) for status in Status}
+    threshold = DEFAULT_THRESHOLD if record.prelabel_threshold is None else record.prelabel_threshold
     return Project(id=record.id, name=record.name, description=record.description, created_at=record.created_at,
-                   image_count=sum(counts.values()), counts=counts)
+                   image_count=sum(counts.values()), counts=counts, threshold=threshold)
 
 
 def _image(record: ImageRecord | sa.Row, now: datetime) -> Image:

@@ -10,6 +10,10 @@ predictor's batch rate (bench/server.py compares the two).
 Cancellation is seen between batches: a cancelled job has no next images, and the batch already
 queued is predicted but not written (`Store.apply_prelabels` writes nothing for an inactive job).
 
+A job stores every row the model scores at least MIN_THRESHOLD, with its score, as the editor's own
+pre-labels are: the job's threshold is the project's display threshold (`Store.create_job`), so the
+editor's slider hides and shows a job's pre-labels exactly as it does the ones it predicts itself.
+
 Nothing a job does can end the thread: a job that raises ends as failed with the reason, a job whose
 project was deleted under it (the job went with it) is treated as cancelled, and anything else that
 escapes is caught by a supervisor that logs it and starts the loop again, so later jobs still run.
@@ -28,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from annotations.schemas import Image, Job, JobStatus, PredictResponse, Row, RowSource
+from annotations.schemas import MIN_THRESHOLD, Image, Job, JobStatus, PredictResponse, Row, RowSource
 from annotations.store import NotFound, Store
 from rowdetr.inference import ImageDecodeError, ModelImage, Prediction
 
@@ -190,7 +194,7 @@ class PrelabelRunner:
         if not job.status.active:
             return
         self.store.set_job_status(job_id, JobStatus.running)
-        threshold = job.params.threshold
+        threshold = MIN_THRESHOLD  # every candidate; the job's own threshold is what the editor shows first
         writing: Future | None = None
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="prelabel-write") as writer:
             try:
@@ -226,7 +230,7 @@ class PrelabelRunner:
                 written = []
                 self.store.fail_prelabel(job.id, image.id, str(prediction))
             else:
-                written.append((image.id, model_rows(prediction, job.params.threshold)))
+                written.append((image.id, model_rows(prediction, MIN_THRESHOLD)))
         if written:
             self.store.apply_prelabels(job.id, written, model_version)
 
@@ -256,7 +260,7 @@ class PrelabelRunner:
                      ) -> list[PredictResponse | Prediction | Exception]:
         """A batch's predictions in order: cached, the forward pass's, or the error of an image that broke.
 
-        Fresh predictions stay the predictor's own objects, made at the job's threshold, and are not
+        Fresh predictions stay the predictor's own objects, made at MIN_THRESHOLD, and are not
         cached: the job stores its rows as annotations, which is what the editor opens, and skipping
         the conversion and the cache write keeps the job at the predictor's speed.
         """

@@ -2,7 +2,8 @@
 
 The rows are fitted as a save would fit them, refined together on the photo's plant evidence
 (`rowdetr.refine`), and answered with editable vertices like a pre-label's. A labeler snaps several
-rows of one image in a row, so the evidence of the last few photos is kept.
+rows of one image in a row (and picks rows by clicking, `app.row_at`), so the evidence of the last
+few photos is kept.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ EVIDENCE_CACHE = 4  # photos
 
 
 @lru_cache(maxsize=EVIDENCE_CACHE)
-def _evidence(path: Path, sha256: str) -> PlantEvidence:  # sha256: a new file under the same path is new evidence
+def photo_evidence_of(path: Path, sha256: str) -> PlantEvidence:
+    """A stored photo's plant evidence, kept for the last few (sha256: a new file under a path is new evidence)."""
     return photo_evidence(path)[0]
 
 
@@ -42,7 +44,7 @@ def snap_rows(body: SnapRequest, path: Path, sha256: str, width: int, height: in
             curves.append(fit_row(np.asarray(row.points, dtype=np.float64), width, height, lower_degree=True).coeffs)
         except RowGeometryError as error:
             raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, f"rows[{index}].points: {error}") from None
-    refined = refine_curves(_evidence(path, sha256), curves, (width, height))
+    refined = refine_curves(photo_evidence_of(path, sha256), curves, (width, height))
     answered = []
     for index in dict.fromkeys(chosen):
         result = refined[index]

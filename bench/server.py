@@ -51,7 +51,7 @@ from annotations.schemas import MIN_THRESHOLD  # noqa: E402
 from rowdetr.data.synthetic import generate  # noqa: E402
 from rowdetr.inference import Predictor, encode_image  # noqa: E402
 
-JOB_THRESHOLD = 0.5  # the pre-label job's default threshold
+JOB_THRESHOLD = MIN_THRESHOLD  # a pre-label job predicts every candidate, whatever its own threshold
 JOB_BATCH = 8  # the server's default --prelabel-batch
 FIT_P99_TARGET_MS = 5.0  # /api/fit p99 at the most clients
 DOCS_HEADING = "The labeling server: `bench/server.py`"  # its section of docs/benchmarks.md

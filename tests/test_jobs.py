@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from annotations.schemas import Job, JobStatus, PrelabelRequest, ProjectCreate, Row, RowSource, Status
+from annotations.schemas import MIN_THRESHOLD, Job, JobStatus, PrelabelRequest, ProjectCreate, Row, RowSource, Status
 from annotations.store import Store
 from app.jobs import EDIT_VERTICES, PrelabelRunner, model_rows, vertices_along
 from rowdetr.data.synthetic import generate
@@ -111,7 +111,8 @@ def test_every_image_gets_its_own_prediction_and_a_broken_file_fails_alone(store
         if iid == ids[3]:
             assert annotation.version == 0
             continue
-        expected = model_rows(model.predictor.predict(data, threshold=0.5), threshold=0.5)
+        # every candidate, whatever the job's threshold: the editor's slider hides the weak ones
+        expected = model_rows(model.predictor.predict(data, threshold=MIN_THRESHOLD), threshold=MIN_THRESHOLD)
         assert annotation.status == Status.prelabeled, iid
         assert expected, f"the demo model finds no row in image {iid}"
         assert len(annotation.rows) == len(expected)

@@ -23,6 +23,7 @@ from live_server import LiveServer
 from samples import synthetic_png
 from users import user_token
 
+from annotations.schemas import MIN_THRESHOLD
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import encode_image
 
@@ -412,7 +413,8 @@ def test_prelabel_keeps_human_rows(admin, project):
         pre = admin.get(f"/api/images/{image['id']}/annotation").json()
         assert pre["status"] == "prelabeled"
         assert pre["rows"]
-        assert [r for r in pre["rows"] if not (r["source"] == "model" and r["score"] >= 0.5)] == []
+        # every candidate with its score: the job's threshold 0.5 is where the editor starts showing them
+        assert [r for r in pre["rows"] if not (r["source"] == "model" and r["score"] >= MIN_THRESHOLD)] == []
     # overwrite_human: model rows are added, the person's row stays exactly as it was
     job = admin.post(f"/api/projects/{pid}/prelabel", json={"only_unlabeled": False, "overwrite_human": True}).json()
     wait_for_job(admin, job["id"])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from fastapi.responses import FileResponse
 
@@ -18,6 +20,8 @@ from annotations.schemas import (
     Revision,
     Role,
     Row,
+    RowAtRequest,
+    RowAtResponse,
     RowSource,
     SnapRequest,
     SnapResponse,
@@ -27,7 +31,8 @@ from annotations.store import NotFound, Store
 
 from ..deps import Id, ImageAccess, ImageLabeler, LabelerDep, ModelDep, SettingsDep, StoreDep, Version, image_labeler
 from ..model_service import above
-from ..snap import snap_rows
+from ..row_at import row_at
+from ..snap import photo_evidence_of, snap_rows
 
 # Every route here is about one image: only members of its project reach them (admins reach all).
 router = APIRouter(prefix="/api/images", tags=["images"], dependencies=[Depends(image_labeler)])
@@ -104,6 +109,24 @@ def snap(iid: Id, body: SnapRequest, store: StoreDep, access: ImageLabeler) -> S
     """Move rows onto the plants of this photo (the editor's snap tool); nothing is stored."""
     image = access.image
     return snap_rows(body, store.image_file(iid), image.sha256, image.width, image.height)
+
+
+@router.post("/{iid}/row_at", response_model=RowAtResponse)
+async def row_at_click(iid: Id, body: RowAtRequest, model: ModelDep, store: StoreDep,
+                       access: ImageLabeler) -> RowAtResponse:
+    """The whole row through a click (the editor's click-to-row); nothing is stored."""
+    image = access.image
+    x, y = body.point
+    if not (0 <= x <= image.width and 0 <= y <= image.height):
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
+                            f"point: [{x:g}, {y:g}] lies outside the {image.width}x{image.height} image")
+    prediction = await model.predict_image(iid)
+    path = store.image_file(iid)
+
+    def answer() -> RowAtResponse:
+        return row_at(prediction, body.point, photo_evidence_of(path, image.sha256), image.width, image.height)
+
+    return await asyncio.to_thread(answer)
 
 
 @router.get("/{iid}/annotation", response_model=Annotation)

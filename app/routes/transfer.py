@@ -16,7 +16,7 @@ from fastapi.responses import Response
 from pydantic import BaseModel
 
 from annotations.formats import ImageAnnotation, export_annotations, import_annotations
-from annotations.schemas import SETTABLE_STATUSES, Image, Status
+from annotations.schemas import SETTABLE_STATUSES, Image, Row, RowSource, Status
 from annotations.store import Store
 
 from ..deps import Id, ProjectReviewer, SettingsDep, StoreDep, project_labeler
@@ -24,6 +24,8 @@ from ..deps import Id, ProjectReviewer, SettingsDep, StoreDep, project_labeler
 router = APIRouter(prefix="/api/projects/{pid}", tags=["transfer"], dependencies=[Depends(project_labeler)])
 
 FormatName = Literal["rowdetr", "labelme", "cvat"]
+#: Images nobody has submitted: their untouched pre-labels are every candidate a job or the editor stored.
+UNSUBMITTED = (Status.prelabeled, Status.in_progress)
 
 
 class ImportResult(BaseModel):
@@ -41,14 +43,28 @@ def project_images(store: Store, pid: int) -> Iterator[Image]:
             return
 
 
+def exported_rows(rows: list[Row], status: Status, threshold: float) -> list[Row]:
+    """The rows an export holds: on an image nobody submitted, no untouched pre-label below `threshold`.
+
+    A pre-label job stores every candidate down to MIN_THRESHOLD, which the editor hides below the
+    project's threshold; exported, they would be rows nobody was ever shown. A submitted (or reviewed,
+    or rejected) image holds what its labeler saw, whatever their threshold was, and is exported whole.
+    """
+    if status not in UNSUBMITTED:
+        return rows
+    return [row for row in rows
+            if not (row.source == RowSource.model and row.score is not None and row.score < threshold)]
+
+
 @router.get("/export")
 def export(pid: Id, store: StoreDep, format: FormatName = "rowdetr") -> Response:
     project = store.get_project(pid)
     images = []
     for image in project_images(store, pid):
         annotation = store.get_annotation(image.id)
+        rows = exported_rows(annotation.rows, annotation.status, project.threshold)
         images.append(ImageAnnotation(filename=image.filename, width=image.width, height=image.height,
-                                      rows=annotation.rows, status=annotation.status))
+                                      rows=rows, status=annotation.status))
     try:
         content, media_type, filename = export_annotations(format, images)
     except ValueError as error:  # text stored before such text was refused, which this format cannot hold

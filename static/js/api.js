@@ -79,6 +79,8 @@ export const api = {
   fit: (points, width, height, degree = 2) => request('POST', '/api/fit', { points, width, height, degree }),
   /** Move rows `snap` (indices into `rows`, each {points}) onto the plants of the image; nothing is stored. */
   snap: (iid, rows, snap) => request('POST', `/api/images/${iid}/snap`, { rows, snap }),
+  /** The whole row through a click at `point` [x, y]: the model's candidate there, on the plants. */
+  rowAt: (iid, point) => request('POST', `/api/images/${iid}/row_at`, { point }),
   prelabel: (pid, params = {}) => request('POST', `/api/projects/${pid}/prelabel`, params),
   job: (jid) => request('GET', `/api/jobs/${jid}`),
   jobs: (pid) => request('GET', `/api/projects/${pid}/jobs`),

@@ -10,7 +10,7 @@
  */
 
 import { ApiError, api } from './api.js';
-import { h } from './dom.js';
+import { fill, h } from './dom.js';
 import { renderLogin, renderProjects, renderQueue } from './pages.js';
 import { openEditor } from './session.js';
 
@@ -28,7 +28,9 @@ function navigate(hash, notice = null) {
 }
 
 function renderHeader() {
-  header.replaceChildren(
+  // fill, not replaceChildren: that would write the logged-out nulls as the text "null"
+  fill(
+    header,
     h('a', { class: 'brand', href: '#/' }, 'RowDetr'),
     user ? h('span', { class: 'user' }, `${user.name} (${user.role})`) : null,
     user ? h('button', { type: 'button', class: 'link', onclick: logout }, 'Log out') : null,

@@ -56,7 +56,7 @@ export function draftImageIds(user) {
   return ids;
 }
 
-/** A small per-user preference (the threshold), kept across images and reloads. */
+/** A small preference (a project's threshold), kept across images and reloads. */
 export function preference(name, fallback) {
   try {
     const value = localStorage.getItem(`rowdetr.pref.${name}`);
@@ -71,5 +71,14 @@ export function setPreference(name, value) {
     localStorage.setItem(`rowdetr.pref.${name}`, JSON.stringify(value));
   } catch {
     // not kept: a preference is not work
+  }
+}
+
+/** Forget a preference: `preference(name, fallback)` answers the fallback again. */
+export function clearPreference(name) {
+  try {
+    localStorage.removeItem(`rowdetr.pref.${name}`);
+  } catch {
+    // storage disabled: there is nothing to forget
   }
 }

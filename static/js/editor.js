@@ -85,6 +85,8 @@ export function initialState() {
     threshold: 0.5,
     showRows: true,
     draft: null, // points of a row being drawn, or null
+    picking: false, // click-to-row: the next click on the image asks for the row there
+    redraw: null, // id of the row whose stretch the draft replaces, or null for a new row
     drag: null, // { rowId, vertex, before, label } while a vertex is dragged
     undo: [],
     redo: [],
@@ -187,6 +189,12 @@ const edits = {
     const points = controlPoints(row.fit, state.size, SIMPLE_VERTICES);
     return replaceRow(`Simplify row to ${SIMPLE_VERTICES} vertices`, row, withPoints(row, points, state.size));
   },
+  addPicked(state, { points, score }) {
+    // Click-to-row's answer: the model's candidate a person chose is theirs ("edited", with its score);
+    // the straight fall-back, which the model had no part in, is a person's own row.
+    const row = makeRow({ points, source: score === null ? 'human' : 'edited', score }, state.size);
+    return row.error ? null : addRow('Add the row at the click', row);
+  },
   acceptVisible(state) {
     const rows = state.rows.filter((r) => r.source === 'model' && !isHidden(r, state.threshold));
     if (rows.length === 0) return null;
@@ -217,6 +225,8 @@ export function reduce(state, action) {
           selection: { rowId: null, vertex: null },
           draft: null,
           drag: null,
+          picking: false,
+          redraw: null,
           undo: [],
           redo: [],
           savedKey,
@@ -331,17 +341,42 @@ export function reduce(state, action) {
       const { before } = state.drag;
       return { ...state, drag: null, rows: state.rows.map((r) => (r.id === before.id ? before : r)) };
     }
+    case 'pickStart':
+      if (state.drag || state.draft) return state;
+      return {
+        ...state,
+        picking: true,
+        message: { text: 'Click a row of plants: the whole row is added (Esc cancels)', kind: 'info' },
+      };
+    case 'pickEnd': {
+      if (!state.picking) return state;
+      return { ...state, picking: false, message: action.message ? { text: action.message, kind: 'info' } : state.message };
+    }
     case 'drawStart':
       if (state.drag) return state;
       return {
         ...state,
         draft: [],
+        redraw: null,
         selection: { rowId: null, vertex: null },
         message: {
           text: 'New row: click its points, Enter finishes, Backspace removes the last point, Esc cancels',
           kind: 'info',
         },
       };
+    case 'redrawStart': {
+      const row = selectedRow(state);
+      if (state.drag || state.draft || !row) return state;
+      return {
+        ...state,
+        draft: [],
+        redraw: row.id,
+        message: {
+          text: 'Redraw part of the row: click along it from where it goes wrong to where it is right again, Enter',
+          kind: 'info',
+        },
+      };
+    }
     case 'drawAdd':
       if (!state.draft) return state;
       return { ...state, draft: [...state.draft, clampToImage(action.point, state.size.width, state.size.height)] };
@@ -349,9 +384,16 @@ export function reduce(state, action) {
       if (!state.draft) return state;
       return { ...state, draft: state.draft.slice(0, -1) };
     case 'drawCancel':
-      return state.draft ? { ...state, draft: null, message: { text: 'New row cancelled', kind: 'info' } } : state;
+      if (!state.draft) return state;
+      return {
+        ...state,
+        draft: null,
+        redraw: null,
+        message: { text: state.redraw ? 'Redraw cancelled' : 'New row cancelled', kind: 'info' },
+      };
     case 'drawFinish': {
       if (!state.draft) return state;
+      if (state.redraw) return finishRedraw(state);
       const row = makeRow({ points: state.draft, source: 'human' }, state.size);
       if (row.error) return { ...state, message: { text: `Not a row yet: ${row.error}`, kind: 'warn' } };
       return run({ ...state, draft: null }, addRow('Draw row', row));
@@ -414,6 +456,43 @@ export function reduce(state, action) {
     default:
       throw new Error(`unknown action ${action.type}`);
   }
+}
+
+/**
+ * A redrawn stretch spliced into its row (CVAT's redraw): the clicks replace the row's vertices
+ * between the one nearest the first click and the one nearest the last (clicked from either end).
+ */
+function finishRedraw(state) {
+  const row = state.rows.find((r) => r.id === state.redraw);
+  const done = { ...state, draft: null, redraw: null };
+  if (!row || state.draft.length === 0) return { ...done, message: { text: 'Nothing redrawn', kind: 'info' } };
+  const nearest = (p) => {
+    let best = 0;
+    row.points.forEach((q, i) => {
+      if (Math.hypot(q[0] - p[0], q[1] - p[1]) < Math.hypot(row.points[best][0] - p[0], row.points[best][1] - p[1]))
+        best = i;
+    });
+    return best;
+  };
+  let clicks = state.draft;
+  let [from, to] = [nearest(clicks[0]), nearest(clicks[clicks.length - 1])];
+  if (from > to || (from === to && clicks.length > 1 && isReversed(row.points, from, clicks))) {
+    [from, to] = [to, from];
+    clicks = [...clicks].reverse();
+  }
+  const points = [...row.points.slice(0, from), ...clicks, ...row.points.slice(to + 1)];
+  const redrawn = withPoints(row, points, state.size);
+  if (redrawn.error) return { ...done, message: { text: `Not redrawn: ${redrawn.error}`, kind: 'warn' } };
+  return run({ ...done, selection: { rowId: row.id, vertex: null } }, replaceRow('Redraw part of row', row, redrawn));
+}
+
+/** Whether clicks that start and end at one vertex run against the row's vertex order there. */
+function isReversed(points, at, clicks) {
+  const next = points[Math.min(at + 1, points.length - 1)];
+  const previous = points[Math.max(at - 1, 0)];
+  const [first, last] = [clicks[0], clicks[clicks.length - 1]];
+  const along = [next[0] - previous[0], next[1] - previous[1]];
+  return (last[0] - first[0]) * along[0] + (last[1] - first[1]) * along[1] < 0;
 }
 
 /** The dragged row shifted by the pointer's way from where the drag began, kept whole inside the image. */

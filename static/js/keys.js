@@ -60,6 +60,18 @@ export const EDITOR_KEYS = [
   },
   {
     group: 'Rows',
+    keys: ['C'],
+    help: 'Click-to-row: then click a row of plants, and the whole row is added, found by the model',
+    run: (a) => a.pickRow(),
+  },
+  {
+    group: 'Rows',
+    keys: ['E'],
+    help: 'Redraw part of the selected row: click along the right path from where it goes wrong, Enter',
+    run: (a) => a.dispatch({ type: 'redrawStart' }),
+  },
+  {
+    group: 'Rows',
     keys: ['R'],
     help: 'Simplify the selected row to 4 vertices that draw the same curve (then each drag bends it smoothly)',
     run: (a) => a.edit('simplify'),

@@ -12,10 +12,32 @@ export const STATUSES = ['unlabeled', 'prelabeled', 'in_progress', 'submitted', 
 const PAGE_SIZE = 50;
 const REVIEWER = new Set(['reviewer', 'admin']);
 const statusLabel = (status) => status.replace('_', ' ');
+const plural = (n, word) => `${n} ${word}${n === 1 ? '' : 's'}`;
 
 function errorText(error) {
   if (!(error instanceof ApiError)) throw error;
   return error.message;
+}
+
+/** What a finished pre-label job did, in one line. */
+function jobResult(job) {
+  const head = `Pre-label job ${job.id} ${job.status}`;
+  if (job.status === 'done' && job.total === 0) {
+    const { only_unlabeled: onlyUnlabeled, overwrite_human: overwriteHuman } = job.params;
+    const why = overwriteHuman
+      ? 'the project has no images'
+      : onlyUnlabeled
+        ? 'every image is labeled'
+        : "every image holds people's rows";
+    return `${head}: nothing to pre-label: ${why}`;
+  }
+  const labeled = job.done - job.skipped - job.errors;
+  const parts = [`pre-labeled ${plural(labeled, 'image')}${job.status === 'done' ? '' : ` of ${job.total}`}`];
+  if (job.skipped) parts.push(`${job.skipped} skipped (people saved them meanwhile)`);
+  if (job.errors) parts.push(`${plural(job.errors, 'image')} failed`);
+  const last = job.error_messages.slice(-1)[0];
+  if (last && (job.errors || job.status === 'failed')) parts.push(`last error: ${last}`);
+  return `${head}: ${parts.join(', ')}`;
 }
 
 /** The login form: a token (from the admin), kept by the server in an HTTP-only cookie. */
@@ -151,6 +173,22 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
   const table = h('table', { class: 'queue' });
   const pager = h('div', { class: 'pager' });
   const progress = h('div', { class: 'job', hidden: true }, h('progress', { max: 1, value: 0 }), h('span', {}));
+  // The job's threshold becomes the project's: the editor shows its pre-labels from it (the job stores them all).
+  const jobThreshold = h('input', {
+    type: 'number',
+    min: 0.05,
+    max: 1,
+    step: 0.05,
+    class: 'prelabel-threshold',
+    'aria-label': 'pre-label threshold',
+    title: 'The job stores every row scoring 0.05 or more; the editor shows those from this threshold on',
+  });
+  // Its own line, not the message: what the page says meanwhile (a failed click, a poll) must not hide it.
+  const offline = h(
+    'p',
+    { class: 'offline-notice', role: 'alert', hidden: navigator.onLine },
+    'You are offline: nothing reaches the server until the connection is back; the queue reloads then.',
+  );
 
   async function open(statuses, mode) {
     say('Finding the next image…');
@@ -164,8 +202,10 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
   const nextImage = () => open([], 'label');
   const reviewNext = () => open(['submitted'], 'review');
 
+  /** A job's progress bar while it runs; once it ends, a line of what it did, which stays until the next action. */
   async function followJob(job) {
     progress.hidden = false;
+    delete progress.dataset.kind;
     const [bar, text] = progress.children;
     while (true) {
       bar.max = Math.max(job.total, 1);
@@ -179,16 +219,24 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
       try {
         job = await api.job(job.id);
       } catch (error) {
+        // Out of reach (offline): the job runs on at the server, and a later poll finds it again.
+        if (error instanceof ApiError && error.status === 0) continue;
         text.textContent = `Pre-label job ${job.id}: ${errorText(error)}`;
         return;
       }
     }
-    if (active) navigate(location.hash); // the statuses changed: show the queue again
+    if (!active) return;
+    text.textContent = jobResult(job);
+    progress.dataset.kind = job.status === 'failed' || job.errors ? 'error' : job.status === 'done' ? 'ok' : 'warn';
+    loadProject(); // the statuses changed
+    loadImages();
   }
 
   async function prelabel() {
     try {
-      await followJob(await api.prelabel(pid, { only_unlabeled: true }));
+      // An empty or unreadable field goes as null: the server's answer names the field and the reason.
+      const threshold = Number.isFinite(jobThreshold.valueAsNumber) ? jobThreshold.valueAsNumber : null;
+      await followJob(await api.prelabel(pid, { only_unlabeled: true, threshold }));
     } catch (error) {
       if (error instanceof ApiError && error.status === 409 && error.body && error.body.job)
         await followJob(error.body.job);
@@ -221,9 +269,11 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
               'Pre-label unlabeled',
             )
           : null,
+        reviewer ? h('label', { class: 'prelabel-threshold-field' }, 'threshold ', jobThreshold) : null,
         h('label', {}, 'Show ', filter),
       ),
       progress,
+      offline,
       message,
       table,
       pager,
@@ -235,6 +285,7 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
       .project(pid)
       .then((project) => {
         title.textContent = project.name;
+        if (document.activeElement !== jobThreshold) jobThreshold.value = project.threshold.toFixed(2);
         counts.replaceChildren(
           ...STATUSES.map((s) =>
             h(
@@ -258,67 +309,76 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
       if (running && active) followJob(running);
     })
     .catch(() => {}); // the queue works without it
-  api
-    .images(pid, { status, limit: PAGE_SIZE, offset })
-    .then((page) => {
-      const drafts = draftImageIds(user.name);
-      table.replaceChildren(
-        h(
-          'thead',
-          {},
-          h('tr', {}, ...['#', 'File', 'Status', 'Version', 'Size', 'Held by', ''].map((t) => h('th', {}, t))),
-        ),
-        h(
-          'tbody',
-          {},
-          ...page.items.map((image) =>
-            h(
-              'tr',
-              { dataset: { imageId: image.id, status: image.status } },
-              h('td', { class: 'num' }, image.id),
+  /** The page of images the filter and offset ask for (again after a job, or when back online). */
+  function loadImages() {
+    api
+      .images(pid, { status, limit: PAGE_SIZE, offset })
+      .then((page) => {
+        const drafts = draftImageIds(user.name);
+        table.replaceChildren(
+          h(
+            'thead',
+            {},
+            h('tr', {}, ...['#', 'File', 'Status', 'Version', 'Size', 'Held by', ''].map((t) => h('th', {}, t))),
+          ),
+          h(
+            'tbody',
+            {},
+            ...page.items.map((image) =>
               h(
-                'td',
-                {},
+                'tr',
+                { dataset: { imageId: image.id, status: image.status } },
+                h('td', { class: 'num' }, image.id),
                 h(
-                  'a',
-                  { href: `#/i/${image.id}${image.status === 'submitted' && reviewer ? '?mode=review' : ''}` },
-                  image.filename,
+                  'td',
+                  {},
+                  h(
+                    'a',
+                    { href: `#/i/${image.id}${image.status === 'submitted' && reviewer ? '?mode=review' : ''}` },
+                    image.filename,
+                  ),
                 ),
-              ),
-              h('td', {}, h('span', { class: 'badge', dataset: { status: image.status } }, statusLabel(image.status))),
-              h('td', { class: 'num' }, image.version),
-              h('td', { class: 'num' }, `${image.width}×${image.height}`),
-              h('td', {}, image.held_by ? (image.held_by === user.name ? 'you' : image.held_by) : ''),
-              h(
-                'td',
-                {},
-                drafts.has(image.id)
-                  ? h(
-                      'span',
-                      { class: 'badge draft', title: 'edits kept in this browser, not yet saved' },
-                      'unsaved draft',
-                    )
-                  : '',
+                h(
+                  'td',
+                  {},
+                  h('span', { class: 'badge', dataset: { status: image.status } }, statusLabel(image.status)),
+                ),
+                h('td', { class: 'num' }, image.version),
+                h('td', { class: 'num' }, `${image.width}×${image.height}`),
+                h('td', {}, image.held_by ? (image.held_by === user.name ? 'you' : image.held_by) : ''),
+                h(
+                  'td',
+                  {},
+                  drafts.has(image.id)
+                    ? h(
+                        'span',
+                        { class: 'badge draft', title: 'edits kept in this browser, not yet saved' },
+                        'unsaved draft',
+                      )
+                    : '',
+                ),
               ),
             ),
           ),
-        ),
-      );
-      if (!page.items.length)
-        say(
-          status
-            ? `No ${statusLabel(status)} images.`
-            : 'No images yet: upload them with POST /api/projects/{id}/images.',
         );
-      const link = (to, text) =>
-        h('a', { href: `#/p/${pid}?${new URLSearchParams({ ...(status ? { status } : {}), offset: to })}` }, text);
-      pager.replaceChildren(
-        offset > 0 ? link(Math.max(offset - PAGE_SIZE, 0), '← previous') : '',
-        h('span', {}, page.total ? ` ${offset + 1}–${offset + page.items.length} of ${page.total} ` : ''),
-        offset + PAGE_SIZE < page.total ? link(offset + PAGE_SIZE, 'next →') : '',
-      );
-    })
-    .catch((error) => say(`Could not list images: ${errorText(error)}`, 'error'));
+        if (!page.items.length)
+          say(
+            status
+              ? `No ${statusLabel(status)} images.`
+              : 'No images yet: upload them with POST /api/projects/{id}/images.',
+          );
+        const link = (to, text) =>
+          h('a', { href: `#/p/${pid}?${new URLSearchParams({ ...(status ? { status } : {}), offset: to })}` }, text);
+        pager.replaceChildren(
+          offset > 0 ? link(Math.max(offset - PAGE_SIZE, 0), '← previous') : '',
+          h('span', {}, page.total ? ` ${offset + 1}–${offset + page.items.length} of ${page.total} ` : ''),
+          offset + PAGE_SIZE < page.total ? link(offset + PAGE_SIZE, 'next →') : '',
+        );
+      })
+      .catch((error) => say(`Could not list images: ${errorText(error)}`, 'error'));
+  }
+
+  loadImages();
 
   const unbind = bindKeys(
     [
@@ -345,9 +405,21 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
     ],
     {},
   );
+  const onOffline = () => {
+    offline.hidden = false;
+  };
+  const onOnline = () => {
+    offline.hidden = true;
+    loadProject();
+    loadImages();
+  };
+  window.addEventListener('offline', onOffline);
+  window.addEventListener('online', onOnline);
   const leave = async () => {
     active = false;
     unbind();
+    window.removeEventListener('offline', onOffline);
+    window.removeEventListener('online', onOnline);
     return null;
   };
   return { leave, destroy: leave };

@@ -5,7 +5,8 @@
  * - click a row: select it; drag a vertex: move it; Alt+click a vertex: delete it;
  * - Shift+drag any part of a row: move the whole row (one undo step);
  * - click the selected row's curve: insert a vertex there, and keep dragging to place it (one undo step);
- * - while drawing a new row: every click adds a point.
+ * - while drawing a new row: every click adds a point;
+ * - after C (click-to-row): the next click asks for the whole row there.
  *
  * The only state kept here is the gesture in progress (a pan, whether Space is held); what the
  * gesture does to the rows goes through the store.
@@ -29,8 +30,9 @@ export function zoomedView(view, factor, px, py) {
  * @param {SVGSVGElement} svg
  * @param {{state: object, dispatch: Function}} store
  * @param {() => void} onActivity  called on every input (the time-spent clock counts active time)
+ * @param {(point: number[]) => void} onPick  a click on the image while click-to-row waits for one
  */
-export function attachPointer(svg, store, onActivity = () => {}) {
+export function attachPointer(svg, store, onActivity = () => {}, onPick = () => {}) {
   let spaceDown = false;
   let pan = null; // { x, y, view } at the start of a pan
 
@@ -60,6 +62,11 @@ export function attachPointer(svg, store, onActivity = () => {}) {
       return;
     }
     if (event.button !== 0) return;
+    if (state.picking) {
+      onPick(imagePoint(event));
+      event.preventDefault();
+      return;
+    }
     if (state.draft) {
       store.dispatch({ type: 'drawAdd', point: imagePoint(event) });
       event.preventDefault();

@@ -15,7 +15,7 @@
 import { ApiError, api } from './api.js';
 import { setRows } from './commands.js';
 import { createClock } from './clock.js';
-import { clearDraft, loadDraft, preference, saveDraft, setPreference } from './drafts.js';
+import { clearDraft, clearPreference, loadDraft, preference, saveDraft, setPreference } from './drafts.js';
 import { fill, formatSeconds, formatTime, h, toolButton } from './dom.js';
 import { MIN_THRESHOLD, createStore, importRow, isHidden, makeRow, plainRow, rowsKey, rowsToSend } from './editor.js';
 import { verticesAlong } from './geometry.js';
@@ -35,6 +35,7 @@ const HINTS = {
   deleteVertex: 'Select a vertex first ([ and ], or click it)',
   insertVertexAfter: 'Select a row and a vertex first (Tab, then ] )',
   nudgeVertex: 'Select a vertex first',
+  simplify: 'Select a row with more than 4 vertices first (Tab, or click it)',
 };
 
 const plural = (n, word) => `${n} ${word}${n === 1 ? '' : 's'}`;
@@ -79,6 +80,14 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     oninput: (e) => setThreshold(Number(e.target.value)),
   });
   const sliderValue = h('output', { class: 'threshold-value' });
+  const thresholdReset = toolButton('↺', "Back to this project's threshold (T)", () => resetThreshold(), {
+    class: 'threshold-reset',
+    'aria-label': 'Reset threshold',
+  });
+  // Over the canvas while the threshold hides every pre-label: a bare image would look like a model
+  // that found nothing.
+  const allHidden = h('div', { class: 'all-hidden', role: 'status', hidden: true });
+  let projectThreshold = store.state.threshold; // the project's own (its last pre-label job's), once loaded
   const ui = {
     title: h('span', { class: 'title' }),
     status: h('span', { class: 'badge status-badge' }),
@@ -92,6 +101,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       edit('acceptVisible'),
     ),
     snap: toolButton('⌖ Snap', 'Snap the selected row, or every visible row, onto the plants (S)', () => snap()),
+    pick: toolButton('⊕ Row at click', 'Then click a row of plants: the whole row is added (C)', () => pickRow()),
     save: toolButton('Save', 'Save (Ctrl+S)', () => save()),
     skip: toolButton('Skip', 'Save, give this image back and open the next one', () => skip()),
     submit: toolButton('Submit & next', 'Submit and open the next image (Ctrl+Enter)', () => finish('submitted'), {
@@ -200,20 +210,21 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
         { class: 'toolbar' },
         queueLink,
         h('span', { class: 'group' }, ui.undo, ui.redo),
-        h('span', { class: 'group' }, ui.draw, ui.accept, ui.acceptAll, ui.snap),
+        h('span', { class: 'group' }, ui.draw, ui.pick, ui.accept, ui.acceptAll, ui.snap),
         h(
           'label',
-          { class: 'threshold', title: 'Hide pre-labels below this score (1-9, comma, period)' },
+          { class: 'threshold', title: "Hide pre-labels below this score (1-9, comma, period; T: the project's)" },
           'Threshold',
           slider,
           sliderValue,
         ),
+        thresholdReset,
         h('span', { class: 'group right' }, ui.save, ui.skip, ui.submit, ui.approve, ui.reject, ui.help),
       ),
       h(
         'div',
         { class: 'workspace' },
-        h('div', { class: 'stage' }, svg),
+        h('div', { class: 'stage' }, svg, allHidden),
         h(
           'aside',
           { class: 'side' },
@@ -281,9 +292,52 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     if (store.state === before) say('The rows changed while snapping: press S again', 'warn');
   }
 
+  /** Click-to-row: the next click on the image asks the server for the whole row there. */
+  function pickRow() {
+    const state = store.state;
+    if (state.drag || state.draft || !state.image) return;
+    store.dispatch({ type: 'pickStart' });
+  }
+
+  async function rowAtClick(point) {
+    const image = store.state.image;
+    store.dispatch({ type: 'pickEnd' });
+    say('Finding the row…', 'info');
+    let reply;
+    try {
+      reply = await api.rowAt(image.id, point);
+    } catch (error) {
+      if (error.status === 401) return unauthorized();
+      say(`Could not find a row there: ${error.message}`, 'error');
+      return;
+    }
+    if (closed || store.state.image?.id !== image.id) return;
+    store.dispatch({ type: 'edit', edit: 'addPicked', points: reply.points, score: reply.score });
+  }
+
+  /** Where this user's own threshold for a project is kept (in this browser). */
+  const thresholdPreference = (projectId) => `threshold.${user.name}.${projectId}`;
+
+  /** Set the slider; one other than the project's threshold is remembered for this project. */
   function setThreshold(value) {
     store.dispatch({ type: 'threshold', value: Math.round(value * 100) / 100 });
-    setPreference('threshold', store.state.threshold);
+    const { image, threshold } = store.state;
+    if (!image) return;
+    if (threshold === projectThreshold) clearPreference(thresholdPreference(image.project_id));
+    else setPreference(thresholdPreference(image.project_id), threshold);
+  }
+
+  /** Back to the project's threshold, forgetting this user's own: a later job's threshold then applies. */
+  function resetThreshold() {
+    setThreshold(projectThreshold);
+    say(`Threshold back to this project's ${projectThreshold.toFixed(2)}`);
+  }
+
+  /** Lower the threshold to the best hidden pre-label's score (to the cent below), so that it shows. */
+  function showBestHidden() {
+    const { rows, threshold } = store.state;
+    const scores = rows.filter((r) => isHidden(r, threshold)).map((r) => r.score);
+    if (scores.length) setThreshold(Math.floor(Math.max(...scores) * 100) / 100);
   }
 
   function zoomBy(factor) {
@@ -297,6 +351,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     snap: () => {
       snap();
     },
+    pickRow,
     save: () => {
       save();
     },
@@ -305,6 +360,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     selection: () => store.state.selection,
     threshold: setThreshold,
     thresholdValue: () => store.state.threshold,
+    resetThreshold,
     zoomBy,
     fitView: () => store.dispatch({ type: 'view', view: fitView(svg, store.state.size) }),
     arrow(event) {
@@ -322,6 +378,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       if (state.help) store.dispatch({ type: 'help', open: false });
       else if (state.drag) store.dispatch({ type: 'dragCancel' });
       else if (state.draft) store.dispatch({ type: 'drawCancel' });
+      else if (state.picking) store.dispatch({ type: 'pickEnd', message: 'Click-to-row cancelled' });
       else if (!ui.rejectForm.hidden) ui.rejectForm.hidden = true;
       else store.dispatch({ type: 'select', rowId: null });
       if (document.activeElement instanceof HTMLElement) document.activeElement.blur();
@@ -331,8 +388,14 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   // ---------------------------------------------------------------------------------------------
   // Loading
 
+  /** The image and its project, whose threshold the slider starts from. */
+  async function imageAndProject() {
+    const image = await api.image(imageId);
+    return [image, await api.project(image.project_id)];
+  }
+
   async function load() {
-    const [image, annotation] = await Promise.all([api.image(imageId), api.annotation(imageId)]);
+    const [[image, project], annotation] = await Promise.all([imageAndProject(), api.annotation(imageId)]);
     const size = { width: image.width, height: image.height };
     queueLink.href = `#/p/${image.project_id}`;
     let rows = annotation.rows.map((row) => importRow(row, size));
@@ -372,7 +435,10 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     } else {
       renewHold();
     }
-    store.dispatch({ type: 'threshold', value: preference('threshold', 0.5) });
+    projectThreshold = project.threshold;
+    thresholdReset.title = `Back to this project's threshold ${projectThreshold.toFixed(2)} (T)`;
+    const own = preference(thresholdPreference(image.project_id), null);
+    store.dispatch({ type: 'threshold', value: Number.isFinite(own) ? own : projectThreshold });
     const draft = loadDraft(user.name, imageId);
     if (!draft) {
       store.dispatch({ type: 'loaded', image, annotation, rows, message: message.text });
@@ -428,9 +494,15 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     if (problem) say(`Warning: ${problem}; save soon (Ctrl+S)`, 'error');
   }
 
+  /** Who saved `annotation`, as the conflict texts name them: this user's own save elsewhere is "you". */
+  const savedBy = (annotation) =>
+    annotation.updated_by === user.name ? 'you (in another tab or browser)' : annotation.updated_by || 'someone else';
+
+  /** The server has a newer version: show it beside the rows here; the panel's two buttons resolve it. */
   function conflict(current, detail) {
     const rows = current.rows.map((row) => importRow(row, store.state.size));
-    store.dispatch({ type: 'conflict', annotation: current, rows, text: `Not saved: ${detail}` });
+    const text = `Not saved: ${detail}. Choose "Keep mine" or "Take theirs"; your edits are kept in this browser`;
+    store.dispatch({ type: 'conflict', annotation: current, rows, text });
   }
 
   function failed(error, what) {
@@ -506,7 +578,9 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       clock.giveBack(seconds);
       store.dispatch({ type: 'saving', on: false });
       if (error instanceof ApiError && error.status === 409 && error.body && error.body.current) {
-        conflict(error.body.current, error.message);
+        // Not the server's detail: its advice (reload, edit again) is for API clients, the panel is ours.
+        const current = error.body.current;
+        conflict(current, `version conflict: version ${current.version} was saved by ${savedBy(current)} meanwhile`);
       } else if (error instanceof ApiError && error.status === 409) {
         // no `current`: not a newer version but another user's hold on the image
         offerTakeOver(error.message, retry || (() => save({ status, comment, finishing, takeOver: true })));
@@ -606,11 +680,15 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     if (!state.theirs) return;
     const { annotation, rows } = state.theirs;
     ui.conflict.replaceChildren(
-      h('h3', {}, 'Someone else saved this image'),
+      h(
+        'h3',
+        {},
+        annotation.updated_by === user.name ? 'You saved this image elsewhere' : 'Someone else saved this image',
+      ),
       h(
         'p',
         {},
-        `Version ${annotation.version} by ${annotation.updated_by || 'someone'} ` +
+        `Version ${annotation.version} by ${savedBy(annotation)} ` +
           `(${formatTime(annotation.updated_at)}, ` +
           `${annotation.status.replace('_', ' ')}): ${plural(rows.length, 'row')}, drawn dotted purple. ` +
           `Yours: ${plural(state.rows.length, 'row')}.`,
@@ -656,6 +734,23 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   // ---------------------------------------------------------------------------------------------
   // The toolbar, side panel and status bar, rendered from the state
 
+  /** The banner over the canvas: shown while the image has pre-labels and the threshold hides all of them. */
+  function renderAllHidden(state, model, hidden) {
+    allHidden.hidden = model === 0 || hidden < model;
+    if (allHidden.hidden) return;
+    const scores = state.rows.filter((r) => isHidden(r, state.threshold)).map((r) => r.score);
+    const best = Math.floor(Math.max(...scores) * 100) / 100;
+    fill(
+      allHidden,
+      h(
+        'span',
+        {},
+        `${model === 1 ? 'The one pre-label is' : `All ${model} pre-labels are`} below ${state.threshold.toFixed(2)}`,
+      ),
+      toolButton('Show them', `Lower the threshold to ${best.toFixed(2)}, the best pre-label's score`, showBestHidden),
+    );
+  }
+
   let drawn = null;
   function renderChrome() {
     const state = store.state;
@@ -677,10 +772,12 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       sliderValue.textContent = state.threshold.toFixed(2);
       ui.acceptAll.textContent = `✓ All ≥ ${state.threshold.toFixed(2)}`;
     }
+    thresholdReset.disabled = state.threshold === projectThreshold;
     if (state.rows !== last.rows || state.threshold !== last.threshold) {
       const count = (test) => state.rows.filter(test).length;
       const model = count((r) => r.source === 'model');
       const hidden = count((r) => isHidden(r, state.threshold));
+      renderAllHidden(state, model, hidden);
       const flagged = count((r) => r.error);
       fill(
         ui.counts,
@@ -723,14 +820,19 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       ui.message.textContent = state.message.text;
       ui.message.dataset.kind = state.message.kind;
     }
+    // Version 0 is an image the server holds no annotation of: rows shown there (the model's
+    // pre-labels, predicted on opening) are not saved, though nothing was edited yet.
+    const unstored = !state.dirty && state.annotation?.version === 0 && state.rows.length > 0;
     ui.dirty.textContent = state.saving
       ? 'saving…'
       : state.theirs
         ? '⚠ conflict'
         : state.dirty
           ? '● unsaved changes (kept in this browser)'
-          : '✓ saved';
-    ui.dirty.dataset.dirty = String(state.dirty);
+          : unstored
+            ? '○ pre-labels not saved yet (Ctrl+S saves them)'
+            : '✓ saved';
+    ui.dirty.dataset.dirty = String(state.dirty || unstored);
     if (state.view !== last.view) ui.zoom.textContent = `${Math.round(state.view.zoom * 100)} %`;
     if (state.help !== last.help) ui.overlay.hidden = !state.help;
     drawn = state;
@@ -740,7 +842,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   // Wiring
 
   const view = attachView(canvas, store);
-  const detachPointer = attachPointer(svg, store, () => clock.activity());
+  const detachPointer = attachPointer(svg, store, () => clock.activity(), (point) => rowAtClick(point));
   const unbindKeys = bindKeys(EDITOR_KEYS, actions);
   const onKeyActivity = () => clock.activity();
   window.addEventListener('keydown', onKeyActivity, true);
@@ -767,7 +869,24 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       unauthorized();
       return;
     }
-    say(`Could not open image ${imageId}: ${error.message}`, 'error');
+    if (closed) return; // left already: the root is the next page's
+    // No image, no editor: its keys and buttons would edit and "save" nothing.
+    teardown();
+    const notFound = error instanceof ApiError && error.status === 404;
+    root.replaceChildren(
+      h(
+        'div',
+        { class: 'page' },
+        h(
+          'p',
+          { class: 'message', role: 'alert', dataset: { kind: 'error' } },
+          notFound
+            ? `Image ${imageId} not found: ${error.message}.`
+            : `Could not open image ${imageId}: ${error.message}`,
+        ),
+        h('p', {}, h('a', { href: '#/' }, '← Projects')),
+      ),
+    );
   });
 
   function teardown() {

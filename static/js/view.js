@@ -54,6 +54,25 @@ function scoreText(row) {
   return row.source === 'model' ? row.score.toFixed(2) : `✓ ${row.score.toFixed(2)}`;
 }
 
+/** A fitted row further than this (RMS, px) from the points its labeler placed gets a warning badge. */
+export const MISFIT_PX = 3;
+
+/**
+ * The warning a row's fit earns: its RMS distance and where the worst-fitted point is, or null. A
+ * degree-2 curve cannot follow an S-shaped or kinked row, and the labeler should see where.
+ */
+function misfit(row, size) {
+  if (!row.fit || row.fit.rmsPx <= MISFIT_PX) return null;
+  let worst = 0;
+  let worstDistance = -1;
+  row.points.forEach(([x, y], i) => {
+    const [cx, cy] = curvePoint(row.fit, row.fit.lambdas[i], size.width, size.height);
+    const d = Math.hypot(cx - x, cy - y);
+    if (d > worstDistance) [worst, worstDistance] = [i, d];
+  });
+  return { rmsPx: row.fit.rmsPx, at: row.points[worst] };
+}
+
 /** One row's elements, kept between renders. */
 class RowElement {
   constructor(parent) {
@@ -61,6 +80,7 @@ class RowElement {
     this.hit = el('path', { class: 'hit' }, this.g);
     this.curve = el('path', { class: 'curve' }, this.g);
     this.label = el('text', { class: 'score' }, this.g);
+    this.warning = el('text', { class: 'fit-warning' }, this.g);
     this.handles = el('g', { class: 'handles' }, this.g);
     this.row = null;
     this.flags = '';
@@ -79,7 +99,11 @@ class RowElement {
       const [lx, ly] = labelPosition(row, size);
       this.label.setAttribute('x', lx.toFixed(1));
       this.label.setAttribute('y', ly.toFixed(1));
+      // The label reads from its point toward the image's centre, so a row at an edge keeps it inside.
+      this.label.setAttribute('text-anchor', lx > size.width / 2 ? 'end' : 'start');
+      this.label.setAttribute('dominant-baseline', ly < size.height / 2 ? 'text-before-edge' : 'text-after-edge');
       this.label.textContent = scoreText(row);
+      this.showMisfit(misfit(row, size), size);
       this.updateHandles(row.points, previous ? previous.points : []);
       this.row = row;
     }
@@ -95,6 +119,22 @@ class RowElement {
       if (current) current.classList.add('active');
       this.flags = flags;
     }
+  }
+
+  /** The red RMS badge beside the worst-fitted point, or nothing. */
+  showMisfit(warning, size) {
+    if (!warning) {
+      this.warning.style.display = 'none';
+      delete this.g.dataset.misfitPx;
+      return;
+    }
+    const [x, y] = warning.at;
+    this.warning.style.display = '';
+    this.warning.setAttribute('x', x.toFixed(1));
+    this.warning.setAttribute('y', y.toFixed(1));
+    this.warning.setAttribute('text-anchor', x > size.width / 2 ? 'end' : 'start');
+    this.warning.textContent = `rms ${warning.rmsPx.toFixed(1)} px`;
+    this.g.dataset.misfitPx = warning.rmsPx.toFixed(2);
   }
 
   /** Reuse circles; only the vertices whose point object changed are written (a drag: one). */
@@ -217,6 +257,7 @@ export function attachView(canvas, store) {
     if (state.theirs !== previous.theirs) renderTheirs(state);
     canvas.svg.classList.toggle('drawing', Boolean(state.draft));
     canvas.svg.classList.toggle('dragging', Boolean(state.drag));
+    canvas.svg.classList.toggle('picking', Boolean(state.picking));
     last = state;
   }
 
