@@ -18,6 +18,7 @@ const elements = {
 };
 
 const QUERY_LIST = /^\s*\d+(\s*,\s*\d+)*\s*$/;
+const REDRAW_AFTER_MS = 600; // after the last keystroke in a filter field
 
 function showMessage(text) {
   elements.message.textContent = text;
@@ -103,6 +104,14 @@ async function main() {
     event.preventDefault();
     showRecording(iid);
   });
+  // A changed filter or threshold redraws by itself, once the typing pauses.
+  let pending = 0;
+  const redrawSoon = () => {
+    clearTimeout(pending);
+    pending = setTimeout(() => showRecording(iid), REDRAW_AFTER_MS);
+  };
+  elements.queries.addEventListener("input", redrawSoon);
+  elements.threshold.addEventListener("input", redrawSoon);
   elements.viser.addEventListener("click", () => openViser(iid));
   showRecording(iid);
 }

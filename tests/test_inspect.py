@@ -90,10 +90,15 @@ def test_recording_has_every_entity_with_counts_colors_and_weighted_radii(frame,
     proposals = entities["/encoder/proposals"]
     assert len(proposals["strips"][0]) == M
     assert proposals["class_ids"][0] == list(range(M))
-    ranks = [label.split()[0] for label in proposals["labels"][0]]
-    assert sorted(ranks) == sorted(f"#{r}" for r in range(M))  # labeled with rank (and score)
+    names = [label.split()[0] for label in proposals["labels"][0]]
+    assert names == [f"q{q}" for q in proposals["class_ids"][0]]  # one name per query in every view
+    ranks = [label.split()[1] for label in proposals["labels"][0]]
+    assert sorted(ranks) == sorted(f"#{r}" for r in range(M))  # and the proposal's rank (and score)
     for i in range(frame.num_layers):
         assert len(entities[f"/decoder/layer_{i}/rows"]["strips"][0]) == M
+    for name in [f"/decoder/layer_{i}/rows" for i in range(frame.num_layers)] + ["/decoder/final/rows"]:
+        labeled = entities[name]
+        assert [label.split()[0] for label in labeled["labels"][0]] == [f"q{q}" for q in labeled["class_ids"][0]]
     final = entities["/decoder/final/rows"]
     assert final["class_ids"][0] == [r.query for r in frame.prediction.rows]
     assert len(frame.prediction.rows) >= 1

@@ -165,6 +165,18 @@ def test_inspect_page_shows_the_rerun_viewer_in_headless_chromium(server, image)
         box = viewer.locator("#the_canvas_id").bounding_box()
         assert box is not None and box["width"] > 800 and box["height"] > 500
         assert page.locator("#message").text_content() == ""
+        legend = page.locator("#legend li")
+        assert legend.count() == 5  # curves, ground truth, sampler diamonds, offset arrows, attention discs
+        assert "size ∝ attention weight" in legend.nth(4).text_content()
+        icon = page.locator("link[rel=icon]").get_attribute("href")
+        assert page.request.get(f"{server.url}{icon}").headers["content-type"].startswith("image/svg+xml")
+
+        page.locator("#queries").fill("0,1")  # typing a filter redraws without pressing Show
+        deadline = time.monotonic() + 20
+        while "queries%3D0%252C1" not in (page.locator("#viewer").get_attribute("src") or "") \
+                and time.monotonic() < deadline:
+            page.wait_for_timeout(200)
+        assert "queries%3D0%252C1" in page.locator("#viewer").get_attribute("src")
         if SCREENSHOTS:
             page.wait_for_timeout(4000)
             page.screenshot(path=str(Path(SCREENSHOTS) / "inspect_rerun.png"))

@@ -4,7 +4,7 @@ Entity layout (pixels of the original image, see `rowdetr.inspect.frames` for th
 
     image                      the image (JPEG)
     ground_truth               annotated rows, white (only when the image has them)
-    encoder/proposals          the top-M encoder proposals, labeled "#rank score"
+    encoder/proposals          the top-M encoder proposals, labeled "q<id> #rank score stride"
     decoder/layer_{i}/rows     every query's curve after decoder layer i, labeled "q<id> score"
     decoder/final/rows         the rows above the threshold (duplicates removed), as the API returns them
     sampler/points             the last layer's PolySampler points (S_p per query)
@@ -103,7 +103,7 @@ def log_frame(rec: rr.RecordingStream, frame: InspectFrame, index: int = 0, quer
     rank[np.argsort(-scores, kind="stable")] = np.arange(len(scores))
     rec.log("encoder/proposals", rr.LineStrips2D(
         curve_points(inter.encoder_curves[shown]) * scale, class_ids=shown,
-        labels=[f"#{rank[q]} {scores[q]:.2f} s{LEVEL_STRIDES[int(inter.encoder_level[q])]}" for q in shown]))
+        labels=[f"q{q} #{rank[q]} {scores[q]:.2f} s{LEVEL_STRIDES[int(inter.encoder_level[q])]}" for q in shown]))
 
     for i, (curves, layer_scores) in enumerate(zip(inter.layer_curves, inter.layer_scores, strict=True)):
         rec.log(f"decoder/layer_{i}/rows", rr.LineStrips2D(
