@@ -169,6 +169,11 @@ def empty_spot(page: Page, box: dict) -> list[float]:
     raise AssertionError("no empty spot on the image")
 
 
+def no_autosave(page: Page) -> None:
+    """This user's own autosave delay (a preference in this browser), ten minutes: edits wait for Ctrl+S."""
+    page.evaluate("() => localStorage.setItem('rowdetr.pref.autosave.delayMs', JSON.stringify(600000))")
+
+
 def wait_saved(page: Page) -> None:
     expect(page.locator(".statusbar .dirty")).to_have_text("✓ saved")
 
@@ -251,6 +256,7 @@ def test_login_projects_queue_and_next_image_skips_held_ones(server, admin, proj
 def test_drag_insert_delete_draw_undo_redo_save_reload(admin, project, labeler, open_page):
     image_id = project["images"][0]["id"]
     page = open_image(open_page, labeler, image_id)
+    no_autosave(page)  # the save below is the first: version 1
     row_id = strongest_row(page)
 
     # Drag a vertex: the handle and the curve follow, the pre-label becomes "edited".
@@ -322,6 +328,7 @@ def test_drag_insert_delete_draw_undo_redo_save_reload(admin, project, labeler, 
 def test_unsaved_edit_survives_reload_and_flagged_rows_are_not_sent(admin, project, labeler, open_page):
     image_id = project["images"][1]["id"]
     page = open_image(open_page, labeler, image_id)
+    no_autosave(page)  # the edit stays in the browser only, across the reload
     row_id = strongest_row(page)
     index, center = free_vertex(page, row_id)
     drag(page, center, [center[0] - 25, center[1]])

@@ -11,7 +11,15 @@
  */
 
 import { addRow, batch, removeRow, replaceRow } from './commands.js';
-import { FitError, clampToImage, curvePoint, fitPoints, insertionIndex } from './geometry.js';
+import {
+  FitError,
+  clampToImage,
+  curvePoint,
+  fitPoints,
+  insertionIndex,
+  polylineCrossesBox,
+  samplePath,
+} from './geometry.js';
 
 /** Rows the model scores below this are never shown (the API's MIN_THRESHOLD). */
 export const MIN_THRESHOLD = 0.05;
@@ -75,13 +83,107 @@ export function isHidden(row, threshold) {
   return row.source === 'model' && row.score !== null && row.score < threshold;
 }
 
+/**
+ * A row the canvas does not draw: below the slider, or hidden by its eye in the row list. Either
+ * way it is kept and saved; only the slider's also stays out of a submit.
+ */
+export function isConcealed(state, row) {
+  return state.hiddenRows.has(row.id) || isHidden(row, state.threshold);
+}
+
+/**
+ * The ids of every selected row. `selection.rowId` is the primary one (keys act on it, its vertices
+ * can be selected); `selection.rowIds`, present only while several are selected, holds them all.
+ */
+export function selectedIds(selection) {
+  if (selection.rowIds) return selection.rowIds;
+  return selection.rowId ? [selection.rowId] : [];
+}
+
+const cameraEndX = new WeakMap(); // row value -> x where its curve starts at the camera (bottom) end
+const numbered = new WeakMap(); // rows array -> Map(row id -> number)
+
+/**
+ * The row numbers the list and the canvas show: 1, 2, ... from left to right by where each row's
+ * curve starts at the camera end of the image (its bottom, where rows are far apart), ties by id.
+ * They follow the rows: deleting row 3 renumbers the rows right of it.
+ * @returns {Map<string, number>}
+ */
+export function rowNumbers(rows, size) {
+  let numbers = numbered.get(rows);
+  if (numbers) return numbers;
+  const startX = (row) => {
+    if (!cameraEndX.has(row)) {
+      const lowest = row.points.reduce((best, p) => (!best || p[1] > best[1] ? p : best), null);
+      const x = row.fit ? curvePoint(row.fit, 0, size.width, size.height)[0] : lowest ? lowest[0] : Infinity;
+      cameraEndX.set(row, x);
+    }
+    return cameraEndX.get(row);
+  };
+  const order = [...rows].sort((a, b) => startX(a) - startX(b) || (a.id < b.id ? -1 : a.id > b.id ? 1 : 0));
+  numbers = new Map(order.map((row, i) => [row.id, i + 1]));
+  numbered.set(rows, numbers);
+  return numbers;
+}
+
+const countOf = (n, word) => `${n} ${word}${n === 1 ? '' : 's'}`;
+
+function lockedText(state, rowId) {
+  const number = rowNumbers(state.rows, state.size).get(rowId);
+  return { text: `Row ${number} is locked: unlock it first (L, or its lock in the row list)`, kind: 'warn' };
+}
+
+/** `rows` removed as one undo step; undo puts each back where it was. */
+function removeRows(label, state, rows) {
+  const removals = rows
+    .map((row) => ({ row, index: state.rows.indexOf(row) }))
+    .sort((a, b) => b.index - a.index) // reverted last-first, so each goes back at its own index
+    .map(({ row, index }) => removeRow(label, row, index));
+  return batch(label, removals);
+}
+
+/** "Deleted 5 pre-labels", and the locked rows that were left alone. */
+function deletedLabel(count, what, locked) {
+  const text = `Deleted ${countOf(count, what)}`;
+  return locked ? `${text} (${locked} locked, kept)` : text;
+}
+
+/** The selection with the rows the canvas no longer draws taken out. */
+function withoutConcealed(state, selection) {
+  const ids = selectedIds(selection).filter((id) => {
+    const row = state.rows.find((r) => r.id === id);
+    return row && !isConcealed(state, row);
+  });
+  return selectionOf(ids, selection.rowId, selection.vertex);
+}
+
+/** A selection of `ids` with `primary` among them (several: `rowIds` too). */
+function selectionOf(ids, primary, vertex = null) {
+  if (ids.length === 0) return { rowId: null, vertex: null };
+  const rowId = ids.includes(primary) ? primary : ids[ids.length - 1];
+  const keep = rowId === primary ? vertex : null;
+  return ids.length === 1 ? { rowId, vertex: keep } : { rowId, vertex: keep, rowIds: ids };
+}
+
+/** The visible rows whose curve passes through the image box [x0, y0, x1, y1]. */
+function rowsThroughBox(state, box) {
+  const { width, height } = state.size;
+  return state.rows.filter(
+    (row) => !isConcealed(state, row) && polylineCrossesBox(samplePath(row.fit, row.points, width, height), box),
+  );
+}
+
 export function initialState() {
   return {
     image: null, // the API's Image
     annotation: null, // the API's Annotation this editor is based on (version, status, comment, ...)
     size: { width: 1, height: 1 },
     rows: [],
-    selection: { rowId: null, vertex: null },
+    selection: { rowId: null, vertex: null }, // see selectedIds: several rows when `rowIds` is there
+    // This editor session's view of the rows, not saved (the API's rows have no place for them):
+    hiddenRows: new Set(), // ids hidden by their eye in the row list: not drawn, not hit, still saved
+    lockedRows: new Set(), // ids no edit may change until unlocked
+    box: null, // { from, to } image points of a box-select being dragged
     threshold: 0.5,
     showRows: true,
     draft: null, // points of a row being drawn, or null
@@ -117,7 +219,11 @@ function run(state, command) {
     command.rowId !== undefined && command.rowId !== null
       ? { rowId: command.rowId, vertex: state.selection.rowId === command.rowId ? state.selection.vertex : null }
       : rows.some((r) => r.id === state.selection.rowId)
-        ? state.selection
+        ? selectionOf(
+            selectedIds(state.selection).filter((id) => rows.some((r) => r.id === id)),
+            state.selection.rowId,
+            state.selection.vertex,
+          )
         : { rowId: null, vertex: null };
   return withRows(state, rows, { undo, redo: [], selection, message: { text: command.label, kind: 'info' } });
 }
@@ -172,11 +278,11 @@ const edits = {
     return replaceRow('Accept pre-label', row, Object.freeze({ ...row, source: 'edited' }));
   },
   applySnap(state, { moves }) {
-    // `moves`: [{rowId, before, points}] from the server's snap; a row changed since is left alone.
+    // `moves`: [{rowId, before, points}] from the server's snap; a row changed (or locked) since is left alone.
     const commands = [];
     for (const { rowId, before, points } of moves) {
       const row = state.rows.find((r) => r.id === rowId);
-      if (!row || row !== before) continue;
+      if (!row || row !== before || state.lockedRows.has(rowId)) continue;
       commands.push(replaceRow('Snap', row, withPoints(row, points, state.size)));
     }
     if (commands.length === 0) return null;
@@ -196,7 +302,9 @@ const edits = {
     return row.error ? null : addRow('Add the row at the click', row);
   },
   acceptVisible(state) {
-    const rows = state.rows.filter((r) => r.source === 'model' && !isHidden(r, state.threshold));
+    const rows = state.rows.filter(
+      (r) => r.source === 'model' && !isConcealed(state, r) && !state.lockedRows.has(r.id),
+    );
     if (rows.length === 0) return null;
     const label = `Accept ${rows.length} pre-label${rows.length === 1 ? '' : 's'} ≥ ${state.threshold.toFixed(2)}`;
     return batch(
@@ -204,7 +312,29 @@ const edits = {
       rows.map((row) => replaceRow(label, row, Object.freeze({ ...row, source: 'edited' }))),
     );
   },
+  deleteSelected(state) {
+    const ids = selectedIds(state.selection);
+    const rows = state.rows.filter((r) => ids.includes(r.id) && !state.lockedRows.has(r.id));
+    if (rows.length === 0) return null;
+    if (ids.length === 1) return removeRow('Delete row', rows[0], state.rows.indexOf(rows[0]));
+    return removeRows(deletedLabel(rows.length, 'row', ids.length - rows.length), state, rows);
+  },
+  deletePrelabels(state) {
+    const model = state.rows.filter((r) => r.source === 'model');
+    const rows = model.filter((r) => !state.lockedRows.has(r.id));
+    if (rows.length === 0) return null;
+    return removeRows(deletedLabel(rows.length, 'pre-label', model.length - rows.length), state, rows);
+  },
+  deleteHidden(state) {
+    const hidden = state.rows.filter((r) => isConcealed(state, r));
+    const rows = hidden.filter((r) => !state.lockedRows.has(r.id));
+    if (rows.length === 0) return null;
+    return removeRows(deletedLabel(rows.length, 'hidden row', hidden.length - rows.length), state, rows);
+  },
 };
+
+/** Edits of the one row `action.rowId`: a locked row refuses them. */
+const ROW_EDITS = new Set(['deleteVertex', 'insertVertexAfter', 'nudgeVertex', 'deleteRow', 'accept', 'simplify']);
 
 /**
  * The one function every change goes through.
@@ -223,6 +353,9 @@ export function reduce(state, action) {
           annotation: action.annotation,
           size: { width: action.image.width, height: action.image.height },
           selection: { rowId: null, vertex: null },
+          hiddenRows: new Set(),
+          lockedRows: new Set(),
+          box: null,
           draft: null,
           drag: null,
           picking: false,
@@ -240,9 +373,91 @@ export function reduce(state, action) {
     case 'select':
       if (state.draft) return state;
       return { ...state, selection: { rowId: action.rowId ?? null, vertex: action.vertex ?? null } };
+    case 'selectToggle': {
+      // Ctrl+click (list or canvas): the row joins or leaves the selection.
+      if (state.draft) return state;
+      const ids = selectedIds(state.selection);
+      const next = ids.includes(action.rowId) ? ids.filter((id) => id !== action.rowId) : [...ids, action.rowId];
+      const primary = ids.includes(action.rowId) ? state.selection.rowId : action.rowId;
+      return { ...state, selection: selectionOf(next, primary) };
+    }
+    case 'selectRange': {
+      // Shift+click in the list: every visible row from the primary one to this one, in list order.
+      if (state.draft) return state;
+      const numbers = rowNumbers(state.rows, state.size);
+      const anchor = state.selection.rowId ?? action.rowId;
+      const [from, to] = [numbers.get(anchor), numbers.get(action.rowId)].sort((a, b) => a - b);
+      const ids = state.rows
+        .filter((r) => !isConcealed(state, r) && numbers.get(r.id) >= from && numbers.get(r.id) <= to)
+        .sort((a, b) => numbers.get(a.id) - numbers.get(b.id))
+        .map((r) => r.id);
+      return { ...state, selection: selectionOf(ids, anchor) };
+    }
+    case 'boxStart':
+      if (state.drag || state.draft) return state;
+      return { ...state, box: { from: action.point, to: action.point, add: Boolean(action.add) } };
+    case 'boxMove':
+      if (!state.box) return state;
+      return { ...state, box: { ...state.box, to: action.point } };
+    case 'boxEnd': {
+      // The rows whose curve passes through the box are selected (Shift: added to the selection).
+      if (!state.box) return state;
+      const { from, to, add } = state.box;
+      const box = [Math.min(from[0], to[0]), Math.min(from[1], to[1])];
+      box.push(Math.max(from[0], to[0]), Math.max(from[1], to[1]));
+      const through = rowsThroughBox(state, box).map((r) => r.id);
+      const before = add ? selectedIds(state.selection) : [];
+      const ids = [...before, ...through.filter((id) => !before.includes(id))];
+      const text = `${countOf(through.length, 'row')} in the box` + (add ? `, ${ids.length} selected` : '');
+      const selection = selectionOf(ids, state.selection.rowId);
+      return { ...state, box: null, selection, message: { text, kind: 'info' } };
+    }
+    case 'boxCancel':
+      return state.box ? { ...state, box: null } : state;
+    case 'hideRows': {
+      // The eye in the row list (V): hidden rows leave the canvas and the selection, and stay in the rows.
+      const hiddenRows = new Set(state.hiddenRows);
+      for (const id of action.rowIds) {
+        if (action.hidden) hiddenRows.add(id);
+        else hiddenRows.delete(id);
+      }
+      const next = { ...state, hiddenRows };
+      return { ...next, selection: withoutConcealed(next, state.selection) };
+    }
+    case 'lockRows': {
+      const lockedRows = new Set(state.lockedRows);
+      for (const id of action.rowIds) {
+        if (action.locked) lockedRows.add(id);
+        else lockedRows.delete(id);
+      }
+      return { ...state, lockedRows };
+    }
+    case 'hideSelected': {
+      // V: the selected rows' eyes close; Shift+V (showHidden) opens every eye again.
+      const ids = selectedIds(state.selection);
+      if (!ids.length) return { ...state, message: { text: 'Select a row to hide first', kind: 'warn' } };
+      const next = reduce(state, { type: 'hideRows', rowIds: ids, hidden: true });
+      const text = `Hid ${countOf(ids.length, 'row')} (kept and saved; Shift+V shows them)`;
+      return { ...next, message: { text, kind: 'info' } };
+    }
+    case 'showHidden': {
+      const count = state.hiddenRows.size;
+      if (!count) return { ...state, message: { text: 'No row is hidden by its eye', kind: 'info' } };
+      const text = `Showing ${countOf(count, 'hidden row')} again`;
+      return { ...state, hiddenRows: new Set(), message: { text, kind: 'info' } };
+    }
+    case 'lockSelected': {
+      // L: lock the selected rows, or unlock them when all of them are locked already.
+      const ids = selectedIds(state.selection);
+      if (!ids.length) return { ...state, message: { text: 'Select a row to lock first', kind: 'warn' } };
+      const locked = !ids.every((id) => state.lockedRows.has(id));
+      const next = reduce(state, { type: 'lockRows', rowIds: ids, locked });
+      const text = `${locked ? 'Locked' : 'Unlocked'} ${countOf(ids.length, 'row')}`;
+      return { ...next, message: { text, kind: 'info' } };
+    }
     case 'selectStep': {
       // Tab / Shift+Tab through the rows the labeler can see.
-      const visible = state.rows.filter((r) => !isHidden(r, state.threshold));
+      const visible = state.rows.filter((r) => !isConcealed(state, r));
       if (!visible.length) return state;
       const at = visible.findIndex((r) => r.id === state.selection.rowId);
       const index =
@@ -260,6 +475,11 @@ export function reduce(state, action) {
     }
     case 'edit': {
       if (state.drag || state.draft) return state;
+      const ids = selectedIds(state.selection);
+      const refused =
+        (ROW_EDITS.has(action.edit) && state.lockedRows.has(action.rowId)) ||
+        (action.edit === 'deleteSelected' && ids.length > 0 && ids.every((id) => state.lockedRows.has(id)));
+      if (refused) return { ...state, message: lockedText(state, action.rowId ?? ids[0]) };
       const command = edits[action.edit](state, action);
       if (!command) return state;
       const next = run(state, command);
@@ -287,6 +507,8 @@ export function reduce(state, action) {
       // `row` is given when the drag starts by inserting a vertex on the curve.
       const before = state.rows.find((r) => r.id === action.rowId);
       if (!before || state.draft) return state;
+      if (state.lockedRows.has(before.id))
+        return { ...state, selection: { rowId: before.id, vertex: null }, message: lockedText(state, before.id) };
       const rows = action.row ? state.rows.map((r) => (r.id === before.id ? action.row : r)) : state.rows;
       return {
         ...state,
@@ -299,6 +521,8 @@ export function reduce(state, action) {
       // Shift+drag: the whole row follows the pointer (one undo step, like a vertex drag).
       const before = state.rows.find((r) => r.id === action.rowId);
       if (!before || state.draft) return state;
+      if (state.lockedRows.has(before.id))
+        return { ...state, selection: { rowId: before.id, vertex: null }, message: lockedText(state, before.id) };
       return {
         ...state,
         drag: { rowId: before.id, vertex: null, before, label: 'Move row', origin: action.point },
@@ -367,6 +591,7 @@ export function reduce(state, action) {
     case 'redrawStart': {
       const row = selectedRow(state);
       if (state.drag || state.draft || !row) return state;
+      if (state.lockedRows.has(row.id)) return { ...state, message: lockedText(state, row.id) };
       return {
         ...state,
         draft: [],
@@ -400,9 +625,10 @@ export function reduce(state, action) {
     }
     case 'threshold': {
       const threshold = Math.min(Math.max(action.value, MIN_THRESHOLD), 1);
-      const row = selectedRow(state);
-      const selection = row && isHidden(row, threshold) ? { rowId: null, vertex: null } : state.selection;
-      return { ...state, threshold, selection };
+      const next = { ...state, threshold };
+      const ids = selectedIds(state.selection);
+      const stays = ids.every((id) => state.rows.some((r) => r.id === id && !isConcealed(next, r)));
+      return stays ? next : { ...next, selection: withoutConcealed(next, state.selection) };
     }
     case 'toggleRows':
       return {

@@ -324,3 +324,38 @@ export function clampToImage([x, y], width, height) {
   const round = (value) => Math.round(value * 100) / 100;
   return [round(Math.min(Math.max(x, 0), width)), round(Math.min(Math.max(y, 0), height))];
 }
+
+/** The curve (or, unfitted, the polyline) sampled as pixel points: what a box-select tests. */
+export function samplePath(fit, points, width, height, count = 64) {
+  if (!fit) return points;
+  return Array.from({ length: count + 1 }, (_, i) => curvePoint(fit, i / count, width, height));
+}
+
+/** Whether a polyline passes through the box [x0, y0, x1, y1] (x0 <= x1, y0 <= y1): Liang-Barsky per segment. */
+export function polylineCrossesBox(points, [x0, y0, x1, y1]) {
+  const inside = ([x, y]) => x >= x0 && x <= x1 && y >= y0 && y <= y1;
+  if (points.length === 1) return inside(points[0]);
+  for (let i = 1; i < points.length; i++) {
+    const [ax, ay] = points[i - 1];
+    const [dx, dy] = [points[i][0] - ax, points[i][1] - ay];
+    let [t0, t1] = [0, 1];
+    const clips = [
+      [-dx, ax - x0],
+      [dx, x1 - ax],
+      [-dy, ay - y0],
+      [dy, y1 - ay],
+    ];
+    let crosses = true;
+    for (const [p, q] of clips) {
+      if (p === 0) {
+        if (q < 0) crosses = false;
+      } else if (p < 0) {
+        t0 = Math.max(t0, q / p);
+      } else {
+        t1 = Math.min(t1, q / p);
+      }
+    }
+    if (crosses && t0 <= t1) return true;
+  }
+  return false;
+}

@@ -18,7 +18,18 @@
 
 /** @type {Binding[]} */
 export const EDITOR_KEYS = [
-  { group: 'File', keys: ['Ctrl+S'], help: 'Save now (also saved when you change image)', run: (a) => a.save() },
+  {
+    group: 'File',
+    keys: ['Ctrl+S'],
+    help: 'Save now (edits are also saved by themselves once you pause, and when you change image)',
+    run: (a) => a.save(),
+  },
+  {
+    group: 'File',
+    keys: ['D'],
+    help: "Discard the unsaved edits and load the server's version (asks first)",
+    run: (a) => a.discard(),
+  },
   {
     group: 'File',
     keys: ['Ctrl+Enter'],
@@ -92,11 +103,29 @@ export const EDITOR_KEYS = [
     group: 'Rows',
     keys: ['Delete', 'Backspace'],
     aliases: ['Shift+Delete', 'Shift+Backspace'],
-    help: 'Delete the selected row, whichever of its vertices is selected (drawing: remove the last point)',
+    help: 'Delete the selected rows, whichever of their vertices is selected (drawing: remove the last point)',
     run: (a) => {
       if (a.drawing()) a.dispatch({ type: 'drawBack' });
-      else a.edit('deleteRow');
+      else a.edit('deleteSelected');
     },
+  },
+  {
+    group: 'Rows',
+    keys: ['X', 'Shift+X'],
+    help: 'Delete the hidden rows (below the threshold or hidden by their eye) / every pre-label: one undo step',
+    run: (a, e) => a.edit(e.shiftKey ? 'deletePrelabels' : 'deleteHidden'),
+  },
+  {
+    group: 'Rows',
+    keys: ['V', 'Shift+V'],
+    help: 'Hide the selected rows (kept and saved) / show every row hidden so',
+    run: (a, e) => a.dispatch({ type: e.shiftKey ? 'showHidden' : 'hideSelected' }),
+  },
+  {
+    group: 'Rows',
+    keys: ['L'],
+    help: 'Lock / unlock the selected rows: a locked row cannot be moved, changed or deleted',
+    run: (a) => a.dispatch({ type: 'lockSelected' }),
   },
   {
     group: 'Rows',
@@ -143,6 +172,12 @@ export const EDITOR_KEYS = [
     help: 'Select the row; on the selected row: insert a vertex there',
   },
   { group: 'Mouse', keys: ['Shift+drag row'], help: 'Move the whole row' },
+  { group: 'Mouse', keys: ['Ctrl+click row'], help: 'Add the row to the selection, or take it out' },
+  {
+    group: 'Mouse',
+    keys: ['Ctrl+drag'],
+    help: 'On empty space: select the rows through the box (Ctrl+Shift: add them)',
+  },
   { group: 'Mouse', keys: ['Alt+click vertex'], help: 'Delete the vertex' },
   { group: 'Mouse', keys: ['Wheel', 'Space+drag'], help: 'Zoom at the cursor; pan (or drag empty space)' },
 

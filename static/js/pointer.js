@@ -3,6 +3,8 @@
  *
  * - wheel: zoom around the cursor; drag on empty space, middle-drag or Space+drag: pan;
  * - click a row: select it; drag a vertex: move it; Alt+click a vertex: delete it;
+ * - Ctrl+click a row: add it to the selection or take it out; Ctrl+drag on empty space: select the
+ *   rows whose curve passes through the box (Ctrl+Shift: add them to the selection);
  * - Shift+drag any part of a row: move the whole row (one undo step);
  * - click the selected row's curve: insert a vertex there, and keep dragging to place it (one undo step);
  * - while drawing a new row: every click adds a point;
@@ -74,6 +76,12 @@ export function attachPointer(svg, store, onActivity = () => {}, onPick = () => 
     }
     const rowElement = event.target.closest('[data-row-id]');
     const handle = event.target.closest('[data-vertex-index]');
+    if (event.ctrlKey || event.metaKey) {
+      if (rowElement) store.dispatch({ type: 'selectToggle', rowId: rowElement.dataset.rowId });
+      else store.dispatch({ type: 'boxStart', point: imagePoint(event), add: event.shiftKey });
+      capture(event);
+      return;
+    }
     if (rowElement && event.shiftKey) {
       store.dispatch({ type: 'moveRowStart', rowId: rowElement.dataset.rowId, point: imagePoint(event) });
       capture(event);
@@ -111,6 +119,8 @@ export function attachPointer(svg, store, onActivity = () => {}, onPick = () => 
   function onPointerMove(event) {
     if (store.state.drag) {
       store.dispatch({ type: 'dragMove', point: imagePoint(event) });
+    } else if (store.state.box) {
+      store.dispatch({ type: 'boxMove', point: imagePoint(event) });
     } else if (pan) {
       const { view } = pan;
       store.dispatch({ type: 'view', view: { x: view.x + event.clientX - pan.x, y: view.y + event.clientY - pan.y } });
@@ -119,6 +129,7 @@ export function attachPointer(svg, store, onActivity = () => {}, onPick = () => 
 
   function onPointerUp(event) {
     if (store.state.drag) store.dispatch({ type: 'dragEnd' });
+    if (store.state.box) store.dispatch({ type: event.type === 'pointercancel' ? 'boxCancel' : 'boxEnd' });
     if (pan) {
       pan = null;
       svg.classList.remove('panning');

@@ -4,12 +4,16 @@
  * time-spent clock and "next image" live; the modules it wires know nothing of each other.
  *
  * Saving rules, in one place:
- * - Ctrl+S and leaving the image save the rows as they are (pre-labels hidden by the slider too),
- *   keeping the image's status (a labeler's edit of a rejected image stays rejected until submitted);
+ * - Ctrl+S, leaving the image and the autosave save the rows as they are (pre-labels hidden by the
+ *   slider too), keeping the image's status (a labeler's edit of a rejected image stays rejected until
+ *   submitted). The autosave runs once the labeler has paused (AUTOSAVE_DELAY_MS without an edit, not
+ *   while dragging or drawing), through the same version check: a 409 opens the conflict panel;
+ * - Skip and Discard never save: with unsaved edits they ask first;
  * - submit / approve also leave out the pre-labels hidden below the slider: what is submitted is
  *   what the labeler saw; they refuse while a row is flagged (fewer than 2 points);
  * - a row that cannot be fitted is flagged in red and never sent; it stays in the local draft;
- * - until the server has an edit, it is kept in localStorage (drafts.js).
+ * - until the server has an edit, it is kept in localStorage (drafts.js); offline, the autosave
+ *   leaves it there and tries again when the browser is back online.
  */
 
 import { ApiError, api } from './api.js';
@@ -17,14 +21,35 @@ import { setRows } from './commands.js';
 import { createClock } from './clock.js';
 import { clearDraft, clearPreference, loadDraft, preference, saveDraft, setPreference } from './drafts.js';
 import { fill, formatSeconds, formatTime, h, toolButton } from './dom.js';
-import { MIN_THRESHOLD, createStore, importRow, isHidden, makeRow, plainRow, rowsKey, rowsToSend } from './editor.js';
+import {
+  MIN_THRESHOLD,
+  createStore,
+  importRow,
+  isConcealed,
+  isHidden,
+  makeRow,
+  plainRow,
+  rowsKey,
+  rowsToSend,
+  selectedIds,
+} from './editor.js';
 import { verticesAlong } from './geometry.js';
 import { EDITOR_KEYS, bindKeys, helpTable } from './keys.js';
 import { attachPointer, zoomedView } from './pointer.js';
+import { attachRowList } from './rowlist.js';
+import { showToast } from './toast.js';
 import { attachView, buildCanvas, fitView } from './view.js';
 
 /** How often an open editor renews its hold on the image (the server's hold lasts 10 minutes). */
 const HOLD_RENEW_MS = 4 * 60 * 1000;
+/**
+ * How long the labeler pauses before an edit is saved to the server by itself. A user may set their
+ * own in this browser: localStorage `rowdetr.pref.autosave.delayMs` (milliseconds).
+ */
+export const AUTOSAVE_DELAY_MS = 2000;
+const AUTOSAVE_PREFERENCE = 'autosave.delayMs';
+/** While the server cannot be reached, how often the autosave tries again (besides the browser's "online"). */
+const OFFLINE_RETRY_MS = 15 * 1000;
 
 const SETTABLE = ['in_progress', 'submitted', 'reviewed', 'rejected'];
 const REVIEWER = new Set(['reviewer', 'admin']);
@@ -32,6 +57,9 @@ const HINTS = {
   accept: 'Select a pre-label first (Tab, or click it)',
   acceptVisible: 'No pre-label at or above the threshold to accept',
   deleteRow: 'Select a row first (Tab, or click it)',
+  deleteSelected: 'Select a row first (Tab, or click it; Ctrl+click adds one)',
+  deletePrelabels: 'No pre-label to delete',
+  deleteHidden: 'No hidden row to delete',
   deleteVertex: 'Select a vertex first ([ and ], or click it)',
   insertVertexAfter: 'Select a row and a vertex first (Tab, then ] )',
   nudgeVertex: 'Select a vertex first',
@@ -62,6 +90,9 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   const review = mode === 'review' && reviewer;
   let saveChain = Promise.resolve(true);
   let closed = false;
+  let autosaveTimer = 0;
+  let offlineRetry = 0;
+  let offline = false; // the last save could not reach the server
 
   // ---------------------------------------------------------------------------------------------
   // The page
@@ -103,7 +134,12 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     snap: toolButton('⌖ Snap', 'Snap the selected row, or every visible row, onto the plants (S)', () => snap()),
     pick: toolButton('⊕ Row at click', 'Then click a row of plants: the whole row is added (C)', () => pickRow()),
     save: toolButton('Save', 'Save (Ctrl+S)', () => save()),
-    skip: toolButton('Skip', 'Save, give this image back and open the next one', () => skip()),
+    discard: toolButton('Discard', "Throw away the unsaved edits and load the server's version (D)", () => discard()),
+    skip: toolButton(
+      'Skip',
+      'Give this image back without saving and open the next one (asks first if you have unsaved edits)',
+      () => skip(),
+    ),
     submit: toolButton('Submit & next', 'Submit and open the next image (Ctrl+Enter)', () => finish('submitted'), {
       class: review ? '' : 'primary',
     }),
@@ -126,9 +162,11 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     ),
     counts: h('p', { class: 'counts' }),
     selected: h('p', { class: 'selected-row' }),
+    rowList: h('section', { class: 'row-list-panel', 'aria-label': 'row list' }),
     comment: h('div', { class: 'previous-comment', hidden: true }),
     conflict: h('section', { class: 'conflict', hidden: true, role: 'alert' }),
     held: h('section', { class: 'take-over', hidden: true, role: 'alert' }),
+    confirm: h('section', { class: 'confirm', hidden: true, role: 'alertdialog' }),
     rejectForm: h('form', { class: 'reject-form', hidden: true }),
     message: h('span', { class: 'message', role: 'status', 'aria-live': 'polite' }),
     dirty: h('span', { class: 'dirty' }),
@@ -219,7 +257,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
           sliderValue,
         ),
         thresholdReset,
-        h('span', { class: 'group right' }, ui.save, ui.skip, ui.submit, ui.approve, ui.reject, ui.help),
+        h('span', { class: 'group right' }, ui.discard, ui.save, ui.skip, ui.submit, ui.approve, ui.reject, ui.help),
       ),
       h(
         'div',
@@ -232,10 +270,12 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
           ui.inspect,
           ui.conflict,
           ui.held,
+          ui.confirm,
           ui.rejectForm,
           ui.comment,
           ui.counts,
           ui.selected,
+          ui.rowList,
         ),
       ),
       h('div', { class: 'statusbar' }, ui.message, ui.dirty, ui.clock, ui.zoom),
@@ -260,9 +300,16 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     const state = store.state;
     if (state.drag || state.draft || !state.image) return;
     const bounds = state.rows.filter((r) => r.fit && !isHidden(r, state.threshold));
-    const chosen = bounds.filter((r) => (state.selection.rowId ? r.id === state.selection.rowId : true));
+    const ids = selectedIds(state.selection);
+    const chosen = bounds.filter(
+      (r) => (ids.length ? ids.includes(r.id) : !isConcealed(state, r)) && !state.lockedRows.has(r.id),
+    );
     if (chosen.length === 0) {
-      const why = state.selection.rowId ? 'The selected row cannot be snapped: fix its points first' : 'No visible row to snap';
+      const why = ids.some((id) => state.lockedRows.has(id))
+        ? 'A locked row is not snapped: unlock it first (L)'
+        : ids.length
+          ? 'The selected row cannot be snapped: fix its points first'
+          : 'No visible row to snap';
       say(why, 'warn');
       return;
     }
@@ -355,6 +402,9 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     save: () => {
       save();
     },
+    discard: () => {
+      discard();
+    },
     finish: () => finish(review ? 'reviewed' : 'submitted'),
     drawing: () => Boolean(store.state.draft),
     selection: () => store.state.selection,
@@ -377,9 +427,14 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       const state = store.state;
       if (state.help) store.dispatch({ type: 'help', open: false });
       else if (state.drag) store.dispatch({ type: 'dragCancel' });
+      else if (state.box) store.dispatch({ type: 'boxCancel' });
       else if (state.draft) store.dispatch({ type: 'drawCancel' });
       else if (state.picking) store.dispatch({ type: 'pickEnd', message: 'Click-to-row cancelled' });
       else if (!ui.rejectForm.hidden) ui.rejectForm.hidden = true;
+      else if (!ui.confirm.hidden) {
+        ui.confirm.hidden = true;
+        scheduleAutosave();
+      }
       else store.dispatch({ type: 'select', rowId: null });
       if (document.activeElement instanceof HTMLElement) document.activeElement.blur();
     },
@@ -525,10 +580,51 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   }
 
   /**
+   * Whether the autosave has something to send now: rows the server lacks, and nothing the labeler
+   * must finish or decide first (a drag, a row being drawn, the conflict panel, a question: "discard
+   * your edits?" must not find them saved meanwhile).
+   */
+  function autosaveDue(state) {
+    if (closed || !state.image || state.theirs || state.drag || state.draft || !ui.confirm.hidden) return false;
+    return rowsKey(rowsToSend(state, false).rows) !== state.savedKey;
+  }
+
+  /** The labeler's own delay, if they set one in this browser, else AUTOSAVE_DELAY_MS. */
+  function autosaveDelay() {
+    const own = preference(AUTOSAVE_PREFERENCE, null);
+    return Number.isFinite(own) && own >= 0 ? own : AUTOSAVE_DELAY_MS;
+  }
+
+  /** (Re)start the pause after an edit; when it ends the rows are saved, unless a drag or a draw goes on. */
+  function scheduleAutosave(delay = autosaveDelay()) {
+    clearTimeout(autosaveTimer);
+    autosaveTimer = 0;
+    if (closed || !store.state.dirty) return;
+    autosaveTimer = setTimeout(() => {
+      autosaveTimer = 0;
+      const state = store.state;
+      if (state.drag || state.draft) scheduleAutosave();
+      else if (autosaveDue(state)) save({ auto: true }); // chained: never two saves in flight
+    }, delay);
+  }
+
+  /** The server could not be reached (or is reached again): the status bar says so; the autosave retries. */
+  function setOffline(on) {
+    clearInterval(offlineRetry);
+    offlineRetry = 0;
+    if (on && !closed) offlineRetry = setInterval(() => scheduleAutosave(0), OFFLINE_RETRY_MS);
+    if (on !== offline) {
+      offline = on;
+      renderChrome();
+    }
+  }
+
+  /**
    * `takeOver` saves although another user holds the image (the hold passes to this user); `retry`
    * is what "Take over and save" runs when the server refuses because of such a hold.
    */
-  async function saveNow({ status, comment, finishing = false, takeOver = false, retry = null } = {}) {
+  async function saveNow({ status, comment, finishing = false, takeOver = false, retry = null, auto = false } = {}) {
+    if (auto && !autosaveDue(store.state)) return false; // it asks nothing: whatever stops it, it waits
     if (store.state.drag) store.dispatch({ type: 'dragEnd' });
     const state = store.state;
     if (!state.image) return false;
@@ -567,7 +663,9 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       if (invalid.length) notes.push(`${plural(invalid.length, 'flagged row')} not sent`);
       if (hidden.length)
         notes.push(`${plural(hidden.length, 'pre-label')} below ${state.threshold.toFixed(2)} left out`);
-      const text = [`Saved version ${saved.version} (${saved.status.replace('_', ' ')})`, ...notes].join(' · ');
+      const saidVersion = `${auto ? 'Autosaved' : 'Saved'} version ${saved.version}`;
+      const text = [`${saidVersion} (${saved.status.replace('_', ' ')})`, ...notes].join(' · ');
+      setOffline(false);
       store.dispatch({ type: 'saved', annotation: saved, sentKey: rowsKey(rows), text });
       ui.held.hidden = true;
       if (finishing)
@@ -577,6 +675,11 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     } catch (error) {
       clock.giveBack(seconds);
       store.dispatch({ type: 'saving', on: false });
+      persistDraft(store.state); // edits made while the request was out were not kept yet
+      if (error instanceof ApiError && error.status === 0) {
+        setOffline(true);
+        if (auto) return false; // quietly: the status bar says so, and the browser keeps the edits
+      }
       if (error instanceof ApiError && error.status === 409 && error.body && error.body.current) {
         // Not the server's detail: its advice (reload, edit again) is for API clients, the panel is ours.
         const current = error.body.current;
@@ -597,20 +700,123 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     const options = { status, comment, finishing: status !== 'rejected', takeOver };
     if (!(await save({ ...options, retry: () => finish(status, comment, true) }))) return;
     const toReview = review || status !== 'submitted';
-    await openNext(toReview, null, `${status === 'submitted' ? 'Submitted' : 'Saved'} ${store.state.image.filename}.`);
+    const done = { submitted: 'Submitted', reviewed: 'Approved', rejected: 'Rejected' }[status];
+    await openNext(toReview, null, `${done} ${store.state.image.filename} (image ${imageId}).`);
   }
 
-  /** Save what is there, give the image back, and open the next one after it in the same queue. */
-  async function skip() {
-    if (store.state.dirty && !(await save())) return;
-    await openNext(review, imageId, `Skipped ${store.state.image.filename}.`);
+  /**
+   * Give the image back without saving and open the next one after it in the same queue; the server
+   * keeps its version. Unsaved edits are asked about first: discard them, save them, or stay.
+   */
+  function skip() {
+    if (!store.state.dirty) {
+      openNext(review, imageId, `Skipped ${store.state.image.filename}.`);
+      return;
+    }
+    ask('Discard your edits to this image?', [
+      { label: 'Discard & skip', kind: 'danger', run: discardAndSkip },
+      {
+        label: 'Save & skip',
+        kind: 'primary',
+        run: async () => {
+          if (await save()) await openNext(review, imageId, `Saved and skipped ${store.state.image.filename}.`);
+        },
+      },
+      { label: 'Cancel' },
+    ]);
   }
 
+  async function discardAndSkip() {
+    closed = true; // from here nothing of this image is saved or kept, the autosave included
+    clearTimeout(autosaveTimer);
+    await saveChain.then(
+      () => {},
+      () => {},
+    );
+    clearDraft(user.name, imageId);
+    await openNext(review, imageId, `Skipped ${store.state.image.filename}: your edits were discarded.`);
+  }
+
+  /** Throw away the unsaved edits and this browser's draft, and show the server's version again. */
+  function discard() {
+    const state = store.state;
+    if (!state.image || closed) return;
+    if (!state.dirty && !state.theirs) {
+      discardNow();
+      return;
+    }
+    ask("Discard your unsaved edits and load the server's version?", [
+      { label: 'Discard', kind: 'danger', run: discardNow },
+      { label: 'Cancel' },
+    ]);
+  }
+
+  async function discardNow() {
+    clearTimeout(autosaveTimer);
+    await saveChain.then(
+      () => {},
+      () => {},
+    );
+    let annotation;
+    try {
+      annotation = await api.annotation(imageId);
+    } catch (error) {
+      failed(error, 'Not discarded');
+      return;
+    }
+    if (closed) return;
+    const mine = store.state;
+    // Version 0: the server has no rows; what it "has" is the model's pre-labels shown at opening.
+    const rows =
+      annotation.version === 0
+        ? JSON.parse(mine.savedKey).map((row) => importRow(row, mine.size))
+        : annotation.rows.map((row) => importRow(row, mine.size));
+    const kept = new Map(mine.rows.map((row) => [row.id, JSON.stringify(plainRow(row))]));
+    const server = new Map(rows.map((row) => [row.id, JSON.stringify(plainRow(row))]));
+    const changed = [...new Set([...kept.keys(), ...server.keys()])].filter((id) => kept.get(id) !== server.get(id));
+    clearDraft(user.name, imageId);
+    ui.held.hidden = true;
+    const text = changed.length
+      ? `Discarded your edits to ${plural(changed.length, 'row')}: back to version ${annotation.version}`
+      : `Nothing to discard: version ${annotation.version} as the server has it`;
+    store.dispatch({ type: 'loaded', image: mine.image, annotation, rows });
+    say(text, 'ok');
+  }
+
+  /** A question in the side panel, answered by one of `choices` (one without `run` only closes it). */
+  function ask(question, choices) {
+    ui.confirm.hidden = false;
+    ui.confirm.replaceChildren(
+      h('p', {}, question),
+      h(
+        'div',
+        { class: 'buttons' },
+        choices.map(({ label, kind, run }) =>
+          h(
+            'button',
+            {
+              type: 'button',
+              class: kind,
+              onclick: () => {
+                ui.confirm.hidden = true;
+                if (run) run();
+                else scheduleAutosave(); // cancelled: the edits wait for the autosave again
+              },
+            },
+            label,
+          ),
+        ),
+      ),
+    );
+  }
+
+  /** The next image opens (a toast says what was done with this one), or the queue when none is left. */
   async function openNext(toReview, skipId, doneText) {
     closed = true; // the next image opens; nothing left to save here
     const { image } = store.state;
     try {
       const next = await api.next(image.project_id, toReview ? ['submitted'] : [], skipId);
+      showToast(doneText);
       navigate(`#/i/${next.id}${toReview ? '?mode=review' : ''}`);
     } catch (error) {
       if (!(error instanceof ApiError)) throw error;
@@ -827,11 +1033,13 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       ? 'saving…'
       : state.theirs
         ? '⚠ conflict'
-        : state.dirty
-          ? '● unsaved changes (kept in this browser)'
-          : unstored
-            ? '○ pre-labels not saved yet (Ctrl+S saves them)'
-            : '✓ saved';
+        : state.dirty && offline
+          ? '● offline — kept in this browser'
+          : state.dirty
+            ? '● unsaved changes (kept in this browser)'
+            : unstored
+              ? '○ pre-labels not saved yet (Ctrl+S saves them)'
+              : '✓ saved';
     ui.dirty.dataset.dirty = String(state.dirty || unstored);
     if (state.view !== last.view) ui.zoom.textContent = `${Math.round(state.view.zoom * 100)} %`;
     if (state.help !== last.help) ui.overlay.hidden = !state.help;
@@ -844,6 +1052,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   const view = attachView(canvas, store);
   const detachPointer = attachPointer(svg, store, () => clock.activity(), (point) => rowAtClick(point));
   const unbindKeys = bindKeys(EDITOR_KEYS, actions);
+  const detachRowList = attachRowList(ui.rowList, store, edit);
   const onKeyActivity = () => clock.activity();
   window.addEventListener('keydown', onKeyActivity, true);
   let chromeFrame = 0;
@@ -857,7 +1066,11 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     const changed =
       state.rows !== previous.rows || state.savedKey !== previous.savedKey || (previous.drag && !state.drag);
     if (changed && !state.drag && !state.saving) persistDraft(state);
+    // Every edit restarts the pause; so do the ends of what holds the autosave back (a draw, a conflict).
+    if (changed || (previous.draft && !state.draft) || (previous.theirs && !state.theirs)) scheduleAutosave();
   });
+  const onOnline = () => offline && scheduleAutosave(0);
+  window.addEventListener('online', onOnline);
   const holding = setInterval(renewHold, HOLD_RENEW_MS);
   const tick = setInterval(() => {
     ui.clock.textContent = `${formatSeconds(clock.pending)} on this image`;
@@ -894,8 +1107,12 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     view.destroy();
     detachPointer();
     unbindKeys();
+    detachRowList();
     unsubscribe();
     window.removeEventListener('keydown', onKeyActivity, true);
+    window.removeEventListener('online', onOnline);
+    clearTimeout(autosaveTimer);
+    clearInterval(offlineRetry);
     clearInterval(tick);
     clearInterval(holding);
     clock.stop();

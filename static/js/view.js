@@ -9,12 +9,13 @@
  * frame with thousands of them, so during a wheel zoom it follows only once the zoom rests for
  * ZOOM_SETTLE_MS (meanwhile the handles scale with the image).
  *
- * Every row is a <g data-row-id data-source>, every vertex handle a <circle data-vertex-index>.
+ * Every row is a <g data-row-id data-source data-number>, every vertex handle a <circle data-vertex-index>;
+ * a locked row has data-locked, a row not drawn data-hidden.
  */
 
 import { api } from './api.js';
 import { FitError, curvePath, curvePoint, fitPoints, polylinePath } from './geometry.js';
-import { isHidden } from './editor.js';
+import { isConcealed, rowNumbers, selectedIds } from './editor.js';
 
 const SVG = 'http://www.w3.org/2000/svg';
 const ZOOM_SETTLE_MS = 150;
@@ -36,7 +37,8 @@ export function buildCanvas(svg) {
   const draftLine = el('path', { class: 'draft-line' }, draft);
   const draftCurve = el('path', { class: 'draft-curve' }, draft);
   const draftPoints = el('g', {}, draft);
-  return { svg, viewport, photo, theirs, rows, draft, draftLine, draftCurve, draftPoints };
+  const box = el('rect', { class: 'select-box' }, viewport);
+  return { svg, viewport, photo, theirs, rows, draft, draftLine, draftCurve, draftPoints, box };
 }
 
 /**
@@ -81,12 +83,13 @@ class RowElement {
     this.curve = el('path', { class: 'curve' }, this.g);
     this.label = el('text', { class: 'score' }, this.g);
     this.warning = el('text', { class: 'fit-warning' }, this.g);
+    this.number = el('text', { class: 'row-number' }, this.g);
     this.handles = el('g', { class: 'handles' }, this.g);
     this.row = null;
     this.flags = '';
   }
 
-  update(row, size, { selected, vertex, hidden }) {
+  update(row, size, { selected, vertex, hidden, locked, number }) {
     if (row !== this.row) {
       const previous = this.row;
       this.g.dataset.rowId = row.id;
@@ -104,12 +107,20 @@ class RowElement {
       this.label.setAttribute('dominant-baseline', ly < size.height / 2 ? 'text-before-edge' : 'text-after-edge');
       this.label.textContent = scoreText(row);
       this.showMisfit(misfit(row, size), size);
+      // The list's number at the camera end of the curve, where the list's order is taken.
+      const [nx, ny] = row.fit ? curvePoint(row.fit, 0, size.width, size.height) : row.points[0] || [0, 0];
+      this.number.setAttribute('x', nx.toFixed(1));
+      this.number.setAttribute('y', ny.toFixed(1));
       this.updateHandles(row.points, previous ? previous.points : []);
       this.row = row;
     }
-    const flags = `${row.source}|${row.error ? 1 : 0}|${selected}|${vertex}|${hidden}`;
+    const flags = `${row.source}|${row.error ? 1 : 0}|${selected}|${vertex}|${hidden}|${locked}|${number}`;
     if (flags !== this.flags) {
       this.g.setAttribute('class', `row src-${row.source}${row.error ? ' invalid' : ''}${selected ? ' selected' : ''}`);
+      this.g.dataset.number = String(number);
+      this.number.textContent = String(number);
+      if (locked) this.g.dataset.locked = 'true';
+      else delete this.g.dataset.locked;
       this.g.style.display = hidden ? 'none' : '';
       if (hidden) this.g.dataset.hidden = 'true';
       else delete this.g.dataset.hidden;
@@ -177,6 +188,8 @@ export function attachView(canvas, store) {
   function renderRows(state) {
     const seen = new Set();
     const { rowId, vertex } = state.selection;
+    const selected = new Set(selectedIds(state.selection));
+    const numbers = rowNumbers(state.rows, state.size);
     for (const row of state.rows) {
       seen.add(row.id);
       let element = elements.get(row.id);
@@ -185,9 +198,11 @@ export function attachView(canvas, store) {
         elements.set(row.id, element);
       }
       element.update(row, state.size, {
-        selected: row.id === rowId,
+        selected: selected.has(row.id),
         vertex: row.id === rowId ? vertex : null,
-        hidden: isHidden(row, state.threshold),
+        hidden: isConcealed(state, row),
+        locked: state.lockedRows.has(row.id),
+        number: numbers.get(row.id),
       });
     }
     for (const [id, element] of elements) {
@@ -214,6 +229,17 @@ export function attachView(canvas, store) {
       if (!(error instanceof FitError)) throw error;
     }
     canvas.draftCurve.setAttribute('d', curve);
+  }
+
+  function renderBox(box) {
+    canvas.box.style.display = box ? '' : 'none';
+    if (!box) return;
+    const [x0, y0] = box.from;
+    const [x1, y1] = box.to;
+    canvas.box.setAttribute('x', String(Math.min(x0, x1)));
+    canvas.box.setAttribute('y', String(Math.min(y0, y1)));
+    canvas.box.setAttribute('width', String(Math.abs(x1 - x0)));
+    canvas.box.setAttribute('height', String(Math.abs(y1 - y0)));
   }
 
   function renderTheirs(state) {
@@ -248,10 +274,13 @@ export function attachView(canvas, store) {
     if (
       state.rows !== previous.rows ||
       state.selection !== previous.selection ||
-      state.threshold !== previous.threshold
+      state.threshold !== previous.threshold ||
+      state.hiddenRows !== previous.hiddenRows ||
+      state.lockedRows !== previous.lockedRows
     ) {
       renderRows(state);
     }
+    if (state.box !== previous.box) renderBox(state.box);
     if (state.showRows !== previous.showRows) canvas.rows.style.display = state.showRows ? '' : 'none';
     if (state.draft !== previous.draft) renderDraft(state);
     if (state.theirs !== previous.theirs) renderTheirs(state);
