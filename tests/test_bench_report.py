@@ -34,11 +34,18 @@ def split_sections(text: str) -> tuple[str, dict[str, str]]:
 
 
 def notes_of(section: str) -> str:
-    """What follows the section's first table: the notes people wrote."""
+    """What follows the section's tables (each after blank lines, from the first one on): the notes people wrote."""
     lines = section.splitlines(keepends=True)
-    first = next(i for i, line in enumerate(lines) if line.startswith("|"))
-    end = next((i for i in range(first, len(lines)) if not lines[i].startswith("|")), len(lines))
-    return "".join(lines[end:])
+    end = next(i for i, line in enumerate(lines) if line.startswith("|"))
+    while True:
+        while end < len(lines) and lines[end].startswith("|"):
+            end += 1
+        after = end
+        while after < len(lines) and not lines[after].strip():
+            after += 1
+        if after == len(lines) or not lines[after].startswith("|"):
+            return "".join(lines[end:])
+        end = after
 
 
 @pytest.fixture
