@@ -98,6 +98,14 @@ def test_a_banner_on_the_canvas_says_when_every_pre_label_is_hidden_and_shows_th
     expect(page.locator(VISIBLE_MODEL_ROWS)).to_have_count(sum(s >= 0.9 for s in scores))
     expect(banner).to_be_hidden()
 
+    # A person's row on the canvas: it is not empty, so no banner, even with every pre-label hidden.
+    page.keyboard.press("Tab")
+    page.keyboard.press("a")  # accept one pre-label: it is the labeler's now, and never hidden
+    set_slider(page, 1.0)
+    expect(page.locator(VISIBLE_MODEL_ROWS)).to_have_count(0)
+    expect(page.locator("svg.canvas [data-row-id][data-source=edited]")).to_have_count(1)
+    expect(banner).to_be_hidden()
+
 
 # ------------------------------------------------------------------------------------------------
 # 2. The threshold is the project's, remembered per project, and resettable

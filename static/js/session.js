@@ -942,7 +942,8 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
 
   /** The banner over the canvas: shown while the image has pre-labels and the threshold hides all of them. */
   function renderAllHidden(state, model, hidden) {
-    allHidden.hidden = model === 0 || hidden < model;
+    // Only an empty canvas needs it: with a person's row on it, the labeler sees where the rows went.
+    allHidden.hidden = model === 0 || hidden < model || state.rows.some((r) => !isHidden(r, state.threshold));
     if (allHidden.hidden) return;
     const scores = state.rows.filter((r) => isHidden(r, state.threshold)).map((r) => r.score);
     const best = Math.floor(Math.max(...scores) * 100) / 100;
