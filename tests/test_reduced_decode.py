@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from annotations.schemas import JobStatus, PrelabelRequest, ProjectCreate
+from annotations.schemas import MIN_THRESHOLD, JobStatus, PrelabelRequest, ProjectCreate
 from annotations.store import Store
 from app.jobs import PrelabelRunner
 from rowdetr.data.synthetic import generate
@@ -151,11 +151,14 @@ def test_a_prelabel_job_on_a_12_mp_jpeg_stores_rows_in_its_pixels(tmp_path, jpeg
             assert time.monotonic() < deadline, store.get_job(job.id)
             time.sleep(0.02)
         assert store.get_job(job.id).status == JobStatus.done
-        stored = [np.array(row.points) for row in store.get_annotation(iid).rows]  # the vertices a labeler drags
-        expected = polylines(predictor.predict(decode_image(jpeg), threshold=PrelabelRequest().threshold))
+        rows = store.get_annotation(iid).rows
+        stored = [np.array(row.points) for row in rows]  # the vertices a labeler drags
+        # A job stores every candidate down to MIN_THRESHOLD; the editor shows those at the project's threshold.
+        expected = polylines(predictor.predict(decode_image(jpeg), threshold=MIN_THRESHOLD))
         assert len(stored) == len(expected)
         assert row_gaps(stored, expected).max() < WIDTH / predictor.input_size[0]
-        assert_near_truth(stored, field.rows, WIDTH)
+        shown = [points for points, row in zip(stored, rows, strict=True) if row.score >= PrelabelRequest().threshold]
+        assert_near_truth(shown, field.rows, WIDTH)
     finally:
         runner.stop()
         model.close()
