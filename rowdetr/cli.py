@@ -60,7 +60,8 @@ def run_train(args: argparse.Namespace) -> None:
         config = load_train_config(args.preset, args.config)
     except (ValueError, OSError) as error:
         raise CliError(f"{args.config or args.preset}: {error}") from error
-    overrides = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "workers": args.workers}
+    overrides = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "workers": args.workers,
+                 "checkpoint_minutes": args.checkpoint_minutes}
     for key, value in overrides.items():
         if value is not None:
             setattr(config, key, value)
@@ -195,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--batch-size", type=int)
     trainer.add_argument("--lr", type=float)
     trainer.add_argument("--workers", type=int)
+    trainer.add_argument("--checkpoint-minutes", type=float,
+                         help="also write OUT/last.pt this often within an epoch, so --resume loses at most this "
+                              "much (default 10; 0: only at the end of each epoch)")
     trainer.add_argument("--skip-bad", action="store_true", help="skip bad samples (counted in the log)")
     trainer.add_argument("--backbone-weights", help="ImageNet state_dict file (torchvision/timm names)")
     trainer.set_defaults(handler=run_train)

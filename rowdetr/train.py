@@ -7,7 +7,8 @@ build the model and AdamW with a lower backbone learning rate and no weight deca
 biases; warm-up then cosine schedule; per step the set criterion, gradient clipping, an EMA of
 the weights; mixed precision on a GPU; after every epoch validation metrics with the EMA
 weights, `last.pt`, `best.pt` (by TuSimple F1, then LPD), `history.json` and `training.png`.
-`--resume OUT/last.pt` continues with the same optimizer, schedule, EMA and RNG state.
+`--resume OUT/last.pt` continues with the same optimizer, schedule, EMA and RNG state; `last.pt` is
+also written within an epoch every `checkpoint_minutes`, so an interrupted run resumes mid-epoch.
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ class TrainConfig:
     ema_warmup_steps: int = 500
     amp: bool = True  # only on CUDA
     workers: int = 2
+    checkpoint_minutes: float = 10.0  # last.pt within an epoch this often (0: at epoch ends only)
     seed: int = 0
     threshold: float = 0.5  # for validation metrics
     augment: dict[str, Any] = field(default_factory=dict)  # AugmentConfig overrides
@@ -285,7 +287,8 @@ def train(
 
     steps_per_epoch = len(loader)
     total_steps = steps_per_epoch * config.epochs
-    start_epoch, step = 0, 0
+    start_epoch, step, resumed_batches = 0, 0, 0
+    epoch_shuffle = None  # the loader's RNG state at the start of an epoch cut short by a checkpoint
     history: list[dict[str, Any]] = []
     best: dict[str, float] | None = None
     initialized_from = initial.model_version if initial is not None else None
@@ -302,16 +305,51 @@ def train(
         initialized_from = state.get("initialized_from")
         torch.set_rng_state(state["torch_rng"])
         generator.set_state(state["loader_rng"])
-        log(f"resumed from {resume} at epoch {start_epoch}, step {step}")
+        resumed_batches = state.get("batches_done", 0)
+        if resumed_batches:
+            epoch_shuffle, resumed_torch_rng = state["epoch_loader_rng"], state["torch_rng"]
+        log(f"resumed from {resume} at epoch {start_epoch + 1}, batch {resumed_batches}, step {step}")
 
     best_path, last_path = out_dir / "best.pt", out_dir / "last.pt"
+
+    def training_state(epochs_done: int, batches_done: int, loader_rng: torch.Tensor,
+                       epoch_loader_rng: torch.Tensor | None) -> dict[str, Any]:
+        """Everything `resume` needs; `batches_done` > 0 for a checkpoint within an epoch."""
+        return {
+            "model": model.state_dict(),
+            "ema_updates": ema.updates,
+            "optimizer": optimizer.state_dict(),
+            "scaler": scaler.state_dict(),
+            "epoch": epochs_done,
+            "step": step,
+            "batches_done": batches_done,
+            "epoch_loader_rng": epoch_loader_rng,
+            "history": history,
+            "best": best,
+            "train_config": dataclasses.asdict(config),
+            "initialized_from": initialized_from,
+            "torch_rng": torch.get_rng_state(),
+            "loader_rng": loader_rng,
+        }
+
     for epoch in range(start_epoch, config.epochs):
         model.train()
         dataset.set_epoch(epoch)
         losses: list[float] = []
         began = time.perf_counter()
-        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch", dynamic_ncols=True)
-        for images, targets in bar:
+        skip = resumed_batches if epoch == start_epoch else 0
+        if skip:  # the epoch a checkpoint cut short: the same shuffle, its first batches already trained on
+            generator.set_state(epoch_shuffle)
+        at_start = generator.get_state()  # the loader's iterator draws this epoch's shuffle from it
+        batches = iter(loader)
+        for _ in range(skip):
+            next(batches)
+        if skip:
+            torch.set_rng_state(resumed_torch_rng)  # as it was when the checkpoint was written
+        last_saved = time.monotonic()
+        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch", dynamic_ncols=True,
+                   total=steps_per_epoch, initial=skip)
+        for batch_index, (images, targets) in enumerate(bar, start=skip):
             factor = lr_factor(step, total_steps, config)
             for group, base_lr in zip(optimizer.param_groups, base_lrs, strict=True):
                 group["lr"] = base_lr * factor
@@ -330,6 +368,11 @@ def train(
             step += 1
             losses.append(loss.terms["total"])
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}", lr=f"{optimizer.param_groups[0]['lr']:.1e}")
+            due = config.checkpoint_minutes > 0 and time.monotonic() - last_saved >= 60 * config.checkpoint_minutes
+            if due and batch_index + 1 < steps_per_epoch:
+                save_checkpoint(last_path, ema.module, model_config, config.name,
+                                training_state(epoch, batch_index + 1, generator.get_state(), at_start))
+                last_saved = time.monotonic()
         record: dict[str, Any] = {
             "epoch": epoch + 1,
             "step": step,
@@ -345,23 +388,10 @@ def train(
         improved = "val" in record and is_better(record["val"], best)
         if improved:
             best = record["val"]
-        training_state = {
-            "model": model.state_dict(),
-            "ema_updates": ema.updates,
-            "optimizer": optimizer.state_dict(),
-            "scaler": scaler.state_dict(),
-            "epoch": epoch + 1,
-            "step": step,
-            "history": history,
-            "best": best,
-            "train_config": dataclasses.asdict(config),
-            "initialized_from": initialized_from,
-            "torch_rng": torch.get_rng_state(),
-            "loader_rng": generator.get_state(),
-        }
-        version = save_checkpoint(last_path, ema.module, model_config, config.name, training_state)
+        state = training_state(epoch + 1, 0, generator.get_state(), None)
+        version = save_checkpoint(last_path, ema.module, model_config, config.name, state)
         if improved or not val_samples:
-            save_checkpoint(best_path, ema.module, model_config, config.name, training_state)
+            save_checkpoint(best_path, ema.module, model_config, config.name, state)
             log(f"saved {best_path} ({version})")
         (out_dir / "history.json").write_text(json.dumps(history, indent=1))
         plot_history(history, out_dir / "training.png")

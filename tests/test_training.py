@@ -82,6 +82,43 @@ def test_train_writes_checkpoints_history_and_plot_and_resumes(small_set, tmp_pa
     assert Predictor.from_checkpoint(out / "last.pt").model_version.startswith("tiny-")
 
 
+def test_a_run_killed_within_an_epoch_resumes_there_and_ends_as_if_never_stopped(tmp_path, monkeypatch):
+    import rowdetr.train as training
+
+    write_dataset("easy", 8, 11, (160, 96), tmp_path / "data", progress=False)
+
+    def args(out: Path, *extra: str) -> list[str]:
+        return ["train", "--preset", "tiny", "--data", str(tmp_path / "data"), "--out", str(out), "--epochs", "2",
+                "--batch-size", "2", "--checkpoint-minutes", "1e-9", *extra]  # a checkpoint after every batch
+
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert main(args(whole)) == 0
+    save = training.save_checkpoint
+    written = []
+
+    def save_then_die(path, *rest, **named):  # the machine goes down right after the third checkpoint
+        version = save(path, *rest, **named)
+        written.append(path)
+        if len(written) == 3:
+            raise KeyboardInterrupt
+        return version
+
+    monkeypatch.setattr(training, "save_checkpoint", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        main(args(cut))
+    monkeypatch.undo()
+    state = read_checkpoint(cut / "last.pt")["training"]
+    assert (state["epoch"], state["batches_done"], state["step"]) == (0, 3, 3), "in the first epoch, after 3 batches"
+
+    assert main(args(cut, "--resume", str(cut / "last.pt"))) == 0
+    finished = load_checkpoint(cut / "last.pt").model.state_dict()
+    expected = load_checkpoint(whole / "last.pt").model.state_dict()
+    differing = [name for name, tensor in expected.items() if not torch.equal(tensor, finished[name])]
+    assert differing == [], "the same weights as the run that was never stopped"
+    steps = [h["step"] for h in json.loads((cut / "history.json").read_text())]
+    assert steps == [h["step"] for h in json.loads((whole / "history.json").read_text())] == [4, 8]
+
+
 def test_init_fine_tunes_a_checkpoint_with_a_fresh_schedule_and_its_own_model(small_set, tmp_path, capsys):
     """--init takes the checkpoint's model config and weights whatever the preset says, and starts at step 0."""
     base = tmp_path / "base"
