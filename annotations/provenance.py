@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rowdetr.geometry import polyline_gaps
+
 from .schemas import PredictResponse, Row, RowSource
 
 
@@ -24,17 +26,9 @@ SCORE_TOLERANCE = 1e-6
 
 def _near(points: list[list[float]], polyline: list[list[float]]) -> bool:
     """Whether every point lies within PROVENANCE_PX of the polyline (of its segments, or of its one point)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 1, 2)
-    line = np.asarray(polyline, dtype=np.float64).reshape(-1, 2)
-    if len(line) == 0:
+    if len(polyline) == 0:
         return False
-    a, ab = line[:-1], np.diff(line, axis=0)
-    if len(line) == 1:
-        a, ab = line, np.zeros((1, 2))
-    length2 = (ab**2).sum(axis=1)
-    t = np.clip(((p - a) * ab).sum(axis=2) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    gaps = np.linalg.norm(p - (a + t[..., None] * ab), axis=2)  # (point, segment)
-    return bool((gaps.min(axis=1) <= PROVENANCE_PX).all())
+    return bool((polyline_gaps(np.asarray(points), np.asarray(polyline))[0] <= PROVENANCE_PX).all())
 
 
 def _same_score(a: float | None, b: float | None) -> bool:

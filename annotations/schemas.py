@@ -341,7 +341,7 @@ class RowAtResponse(StrictModel):
 
 
 class PredictRequest(StrictModel):
-    threshold: float = Field(default=0.5, ge=MIN_THRESHOLD, le=1.0)
+    threshold: float = Field(default=DEFAULT_THRESHOLD, ge=MIN_THRESHOLD, le=1.0)
 
 
 class PredictedRow(StrictModel):

@@ -14,25 +14,23 @@ from __future__ import annotations
 import numpy as np
 
 from annotations.schemas import PredictResponse, RowAtResponse
-from rowdetr.geometry import RowCurve, RowGeometryError, clip_polyline, fit_row
-from rowdetr.inference import DEFAULT_THRESHOLD, POLYLINE_STEP_PX
+from rowdetr.geometry import RowGeometryError, fit_row, polyline_gaps
+from rowdetr.inference import DEFAULT_THRESHOLD
 from rowdetr.refine import refine_curves
 from rowdetr.vegetation import PlantEvidence
 
 from .jobs import vertices_along
+from .snap import curve_polyline
 
 REACH_SHARE = 0.04  # of the image width: how far from the click a candidate may pass
 FADE_SHARE = 0.3  # of the row's length: over how much of it the pull towards the click fades
 
 
 def distance_px(point: np.ndarray, polyline: np.ndarray) -> tuple[float, np.ndarray]:
-    """The distance from `point` to the polyline's nearest segment, and the polyline's unit direction there."""
-    a, ab = polyline[:-1], np.diff(polyline, axis=0)
-    length2 = np.maximum((ab**2).sum(axis=1), 1e-12)
-    t = np.clip(((point - a) * ab).sum(axis=1) / length2, 0.0, 1.0)
-    gaps = np.linalg.norm(point - (a + t[:, None] * ab), axis=1)
-    nearest = int(np.argmin(gaps))
-    return float(gaps[nearest]), ab[nearest] / np.sqrt(length2[nearest])
+    """The distance from `point` to the polyline, and the polyline's unit direction where it is nearest."""
+    gaps, segment = polyline_gaps(point, polyline)
+    direction = polyline[segment[0] + 1] - polyline[segment[0]]
+    return float(gaps[0]), direction / max(float(np.linalg.norm(direction)), 1e-12)
 
 
 def _straight_row(click: np.ndarray, direction: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -86,12 +84,7 @@ def row_at(prediction: PredictResponse, point: list[float], evidence: PlantEvide
     neighbours = [np.array([row.u, row.v], dtype=np.float64) for row in prediction.rows
                   if row is not best and row.score >= DEFAULT_THRESHOLD and len(row.u) == prior.shape[1]]
     refined = refine_curves(evidence, [prior, *neighbours], (width, height))[0]
-    polyline = _polyline(refined.coeffs, width, height)
+    polyline = curve_polyline(refined.coeffs, width, height)
     return RowAtResponse(points=vertices_along(polyline), score=score, polyline=np.round(polyline, 2).tolist(),
                          evidence=round(refined.evidence, 4))
 
-
-def _polyline(coeffs: np.ndarray, width: int, height: int) -> np.ndarray:
-    curve = RowCurve(coeffs=coeffs, width=width, height=height)
-    polyline = clip_polyline(curve.resample_px(POLYLINE_STEP_PX), width, height)
-    return polyline if polyline is not None and len(polyline) >= 2 else curve.sample_px(8)

@@ -31,6 +31,13 @@ def photo_evidence_of(path: Path, sha256: str) -> PlantEvidence:
     return photo_evidence(path)[0]
 
 
+def curve_polyline(coeffs: np.ndarray, width: int, height: int) -> np.ndarray:
+    """A row's curve resampled in the image's pixels, clipped to the image (sampled whole if it never enters it)."""
+    curve = RowCurve(coeffs=coeffs, width=width, height=height)
+    polyline = clip_polyline(curve.resample_px(POLYLINE_STEP_PX), width, height)
+    return polyline if polyline is not None and len(polyline) >= 2 else curve.sample_px(8)
+
+
 def snap_rows(body: SnapRequest, path: Path, sha256: str, width: int, height: int) -> SnapResponse:
     """The requested rows moved onto the plants; 422 naming the row for points that are not a row."""
     chosen = list(range(len(body.rows))) if body.snap is None else body.snap
@@ -48,10 +55,7 @@ def snap_rows(body: SnapRequest, path: Path, sha256: str, width: int, height: in
     answered = []
     for index in dict.fromkeys(chosen):
         result = refined[index]
-        curve = RowCurve(coeffs=result.coeffs, width=width, height=height)
-        polyline = clip_polyline(curve.resample_px(POLYLINE_STEP_PX), width, height)
-        if polyline is None or len(polyline) < 2:
-            polyline = curve.sample_px(8)
+        polyline = curve_polyline(result.coeffs, width, height)
         answered.append(SnappedRow(index=index, points=vertices_along(polyline), u=result.coeffs[0].tolist(),
                                    v=result.coeffs[1].tolist(), polyline=np.round(polyline, 2).tolist(),
                                    evidence=round(result.evidence, 4), moved=result.moved,

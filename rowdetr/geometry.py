@@ -257,6 +257,20 @@ def polyline_x_at_y(points_px: np.ndarray, ys_px: np.ndarray) -> np.ndarray:
     return result
 
 
+def polyline_gaps(points: np.ndarray, polyline: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's distance (n,) to a polyline (m, 2) in pixels, and the index of its nearest segment.
+
+    A one-point polyline is a point: its distance, segment 0.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 1, 2)
+    line = np.asarray(polyline, dtype=np.float64).reshape(-1, 2)
+    a, ab = (line[:-1], np.diff(line, axis=0)) if len(line) > 1 else (line, np.zeros((1, 2)))
+    length2 = (ab**2).sum(axis=1)
+    t = np.clip(((p - a) * ab).sum(axis=2) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    gaps = np.linalg.norm(p - (a + t[..., None] * ab), axis=2)  # (point, segment)
+    return gaps.min(axis=1), gaps.argmin(axis=1)
+
+
 def _segment_in_box(a: np.ndarray, b: np.ndarray, box: tuple[float, float, float, float]) -> tuple[float, float]:
     """Liang–Barsky: parameters [t0, t1] of the part of segment a→b inside box (x0, y0, x1, y1)."""
     xmin, ymin, xmax, ymax = box
