@@ -128,6 +128,10 @@ class ImageRecord(Base):
     held_by: Mapped[str | None] = mapped_column(String(100))
     held_until: Mapped[datetime | None]
     created_at: Mapped[datetime]
+    # What a reviewer is shown: who last submitted it, and the active seconds its saves brought while it
+    # was with its labelers (kept here, summed once per save, so the review needs no pass over the history).
+    submitted_by: Mapped[str | None] = mapped_column(String(100))
+    active_seconds: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
 
 
 class RevisionRecord(Base):
@@ -146,6 +150,7 @@ class RevisionRecord(Base):
     seconds_spent: Mapped[float | None] = mapped_column(Float)
     job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"))
     model_version: Mapped[str | None] = mapped_column(String(200))
+    pins: Mapped[list | None] = mapped_column(JSON)  # [Pin.model_dump(mode="json"), ...]; None: none
 
 
 class PredictionRecord(Base):

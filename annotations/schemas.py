@@ -19,6 +19,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 MAX_ROWS_PER_IMAGE = 200
 MAX_POINTS_PER_ROW = 500
 MAX_LABEL_LENGTH = 64
+MAX_PINS_PER_IMAGE = 100
+MAX_PIN_TEXT_LENGTH = 500
 #: The lowest score threshold the API takes. Rows under it are noise; leaving them out keeps cached
 #: predictions small (the model makes M rows per image, most of them near zero).
 MIN_THRESHOLD = 0.05
@@ -133,6 +135,34 @@ class RowInput(StrictModel):
         return points
 
 
+class Pin(StrictModel):
+    """A reviewer's comment pinned to a point of the image, in its pixels."""
+
+    x: float
+    y: float
+    text: str
+    author: str
+
+
+class PinInput(StrictModel):
+    """A pin as a client sends it. The server names the author: a pin the revision saved on already had
+    keeps its author, any other is the saver's (so no one can pin a comment in someone else's name)."""
+
+    x: float = Field(allow_inf_nan=False)
+    y: float = Field(allow_inf_nan=False)
+    text: str = Field(min_length=1, max_length=MAX_PIN_TEXT_LENGTH)
+    author: str | None = Field(default=None, max_length=100)
+
+    _exportable = field_validator("text")(_free_text)
+
+    @field_validator("text")
+    @classmethod
+    def not_blank(cls, text: str) -> str:
+        if not text.strip():
+            raise ValueError("must not be blank")
+        return text
+
+
 class Annotation(StrictModel):
     """The current annotation of an image. version 0 means none has been saved yet."""
 
@@ -145,6 +175,7 @@ class Annotation(StrictModel):
     comment: str | None = None
     seconds_spent: float | None = None  # time the labeler spent on this revision
     model_version: str | None = None  # for pre-labels: the model that made them
+    pins: list[Pin] = Field(default_factory=list)  # reviewers' comments on points of the image
 
 
 class AnnotationUpdate(StrictModel):
@@ -157,6 +188,8 @@ class AnnotationUpdate(StrictModel):
     seconds_spent: float | None = Field(default=None, ge=0.0, le=86400.0)
     # Save although another user holds the image (their hold passes to the saver); without it, a 409.
     take_over: bool = False
+    # The pins from now on (reviewers only); left out, the pins of base_version are kept as they are.
+    pins: list[PinInput] | None = Field(default=None, max_length=MAX_PINS_PER_IMAGE)
 
     _exportable = field_validator("comment")(_free_text)
 
@@ -212,6 +245,20 @@ class Project(StrictModel):
     threshold: float = DEFAULT_THRESHOLD
 
 
+class ModelChanges(StrictModel):
+    """How much people changed one model version's rows on a project's submitted and reviewed images."""
+
+    model_version: str | None  # None: images labeled without any pre-label
+    images: int
+    offered: int  # pre-labels shown (from the project's threshold on)
+    accepted: int  # kept unchanged
+    moved: int  # edited
+    deleted: int
+    added: int  # drawn by people
+    mean_displacement_px: float | None  # of a moved row's vertices from the model's curve
+    active_seconds_per_image: float
+
+
 class Image(StrictModel):
     id: int
     project_id: int
@@ -224,6 +271,8 @@ class Image(StrictModel):
     version: int  # current annotation version (0: none)
     created_at: datetime
     held_by: str | None = None  # the labeler working on it, while the hold lasts
+    submitted_by: str | None = None  # who submitted it last
+    active_seconds: float = 0.0  # the labelers' active time on it, over all their saves
 
 
 class ImagePage(StrictModel):
@@ -255,6 +304,14 @@ class UserCreate(StrictModel):
     name: str = Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.@-]+$")
     role: Role = Role.labeler
     projects: list[int] = Field(default_factory=list, max_length=1000)  # member of these, with `role`
+
+    @field_validator("name")
+    @classmethod
+    def not_only_dots(cls, name: str) -> str:
+        # "." and ".." would be path segments in /api/users/{name}/...: no client could reach that user
+        if set(name) == {"."}:
+            raise ValueError("a name of dots only cannot be used in URLs")
+        return name
 
 
 class NewUser(StrictModel):

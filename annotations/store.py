@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import secrets
+from collections import defaultdict
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
+from .changes import best_offer, image_changes, job_offer, prediction_offer, summarize
 from .db import (
     ACTIVE_JOB_STATUSES,
     AUTOCOMMIT_OPTION,
@@ -53,7 +55,9 @@ from .schemas import (
     Job,
     JobStatus,
     Member,
+    ModelChanges,
     NewUser,
+    Pin,
     PredictedRow,
     PredictResponse,
     PrelabelRequest,
@@ -107,15 +111,24 @@ JOB_CANDIDATES = (  # a pre-label job's next images: after its cursor, up to its
 # WHERE is every check a save must pass (the base version, the review lock, another user's hold), so that
 # a review or a hold landing between a route's checks and the write cannot be overtaken; when it matches
 # nothing, a locked read of the image says which check failed. A status that hands the image back also
-# releases its hold, a take-over moves the hold to the saver.
+# releases its hold, a take-over moves the hold to the saver. The bump also keeps what a reviewer is
+# shown: a submission names its submitter, and a save's seconds count as labeling time while the image
+# is with its labelers (not yet submitted or reviewed: the SET reads the status as it was before).
 REVISIONS = RevisionRecord.__table__
+WITH_LABELERS = IMAGES.c.status.notin_([Status.submitted.value, Status.reviewed.value])
+LABELING_SECONDS = case((WITH_LABELERS, bindparam("seconds", type_=sa.Float)), else_=0.0)
+SUBMITTER = case((bindparam("new_status") == Status.submitted.value, bindparam("user")),
+                 else_=IMAGES.c.submitted_by)
+BASE_PINS = select(REVISIONS.c.pins).where(REVISIONS.c.image_id == bindparam("image_id"),
+                                           REVISIONS.c.version == bindparam("base"))
 UNLOCKED = or_(IMAGES.c.status != Status.reviewed.value, bindparam("may_change_reviewed", type_=sa.Boolean))
 NOT_HELD_BY_OTHER = or_(bindparam("ignore_holds", type_=sa.Boolean), IMAGES.c.held_by.is_(None),
                         IMAGES.c.held_by == bindparam("user"), IMAGES.c.held_until.is_(None),
                         IMAGES.c.held_until <= bindparam("now"))
 BUMP_VERSION = (update(IMAGES).where(IMAGES.c.id == bindparam("image_id"), IMAGES.c.version == bindparam("base"),
                                      UNLOCKED, NOT_HELD_BY_OTHER)
-                .values(version=IMAGES.c.version + 1, status=bindparam("new_status")))
+                .values(version=IMAGES.c.version + 1, status=bindparam("new_status"), submitted_by=SUBMITTER,
+                        active_seconds=IMAGES.c.active_seconds + LABELING_SECONDS))
 BUMP_VERSION_AND_RELEASE = BUMP_VERSION.values(held_by=None, held_until=None)
 BUMP_VERSION_AND_HOLD = BUMP_VERSION.values(held_by=bindparam("user"), held_until=bindparam("held_until"))
 INSERT_REVISION = insert(REVISIONS)
@@ -250,7 +263,7 @@ class Store:
                 s.flush()
                 user = _user(record)
         except IntegrityError:
-            raise Duplicate(f"user {name!r} already exists") from None
+            raise Duplicate(f"name: user {name!r} already exists") from None
         return NewUser(user=user, token=token)
 
     def set_user_token(self, name: str, role: Role, token: str) -> User:
@@ -433,7 +446,7 @@ class Store:
                     s.add(MembershipRecord(project_id=record.id, user_id=creator.id, role=Role.reviewer.value))
                 return _project(record, {})
         except IntegrityError:
-            raise Duplicate(f"project {data.name!r} already exists") from None
+            raise Duplicate(f"name: project {data.name!r} already exists") from None
 
     def list_projects(self, visible_to: User | None = None) -> list[Project]:
         """The projects `visible_to` may see (all for an admin or None), with progress, oldest first."""
@@ -643,20 +656,21 @@ class Store:
                         comment: str | None = None, seconds_spent: float | None = None,
                         job_id: int | None = None, model_version: str | None = None, *,
                         role: Role | None = None, respect_holds: bool = False, take_over: bool = False,
-                        hold_seconds: float = 600) -> Annotation:
+                        hold_seconds: float = 600, pins: list[Pin] | None = None) -> Annotation:
         """Save a new revision on top of `base_version`, the version the client edited.
 
         VersionConflict (carrying what is stored now) if someone saved since: nothing is written then.
         `role` is the saver's: below reviewer, a reviewed image is refused (ReviewLocked). With
         `respect_holds`, another user's unexpired hold is refused (HeldByOther) unless `take_over`, which
         moves the hold to `user` for `hold_seconds`. The server's own writes (imports) pass neither.
+        `pins` replace the reviewers' pins; None keeps those of `base_version`.
         """
         now = _now()
         with self._write.begin() as s:
             saved = self._compare_and_swap(s, iid, base_version, rows, Status(status), user, now, comment=comment,
                                            seconds_spent=seconds_spent, job_id=job_id, model_version=model_version,
                                            role=role, respect_holds=respect_holds, take_over=take_over,
-                                           hold_seconds=hold_seconds)
+                                           hold_seconds=hold_seconds, pins=pins)
         if saved is None:
             raise VersionConflict(self.get_annotation(iid))
         return saved
@@ -680,6 +694,38 @@ class Store:
                 raise NotFound(f"image {iid} has no version {version}")
             return _annotation(record)
 
+    def model_changes(self, pid: int) -> list[ModelChanges]:
+        """Per model version, how much people changed its rows on the project's submitted and reviewed images.
+
+        Read from what the store keeps anyway: every revision with its rows, the cached predictions,
+        and each image's active seconds while it was with its labelers.
+        """
+        with self._read() as s:
+            project = self._project_record(s, pid)
+            threshold = DEFAULT_THRESHOLD if project.prelabel_threshold is None else project.prelabel_threshold
+            labeled_statuses = [Status.submitted.value, Status.reviewed.value]
+            images = dict(s.execute(select(ImageRecord.id, ImageRecord.active_seconds).where(
+                ImageRecord.project_id == pid, ImageRecord.status.in_(labeled_statuses))).all())
+            revisions = defaultdict(list)
+            for revision in s.scalars(select(RevisionRecord).where(RevisionRecord.image_id.in_(list(images)))
+                                      .order_by(RevisionRecord.version)):
+                revisions[revision.image_id].append(revision)
+            predictions = defaultdict(list)
+            for record in s.scalars(select(PredictionRecord).where(PredictionRecord.image_id.in_(list(images)))
+                                    .order_by(PredictionRecord.created_at.desc())):
+                predictions[record.image_id].append(_prediction(record))
+        per_image = []
+        for iid, active_seconds in images.items():
+            history = revisions[iid]
+            labeled = [Row.model_validate(row) for row in history[-1].rows] if history else []
+            by_job = [r for r in history if r.job_id is not None and r.model_version is not None]
+            if by_job:
+                offer = job_offer(by_job[-1].model_version, [Row.model_validate(row) for row in by_job[-1].rows])
+            else:
+                offer = best_offer(labeled, [prediction_offer(p) for p in predictions[iid]])
+            per_image.append(image_changes(labeled, offer, threshold, active_seconds))
+        return summarize(per_image)
+
     def _current_annotation(self, s: Session, image: ImageRecord) -> Annotation:
         if image.version == 0:
             return Annotation(image_id=image.id, version=0, status=Status(image.status), rows=[])
@@ -693,7 +739,7 @@ class Store:
                           user: str | None, now: datetime, comment: str | None, seconds_spent: float | None,
                           job_id: int | None, model_version: str | None, role: Role | None = None,
                           respect_holds: bool = False, take_over: bool = False,
-                          hold_seconds: float = 600) -> Annotation | None:
+                          hold_seconds: float = 600, pins: list[Pin] | None = None) -> Annotation | None:
         """Bump the image's version from `base_version` and insert that revision; None if the version moved.
 
         The UPDATE's WHERE is the check (version, review lock, holds): on PostgreSQL a concurrent save,
@@ -705,7 +751,8 @@ class Store:
         """
         connection = s.connection()
         params = {"image_id": iid, "base": base_version, "new_status": status.value, "user": user, "now": now,
-                  "may_change_reviewed": may_change_reviewed(role), "ignore_holds": take_over or not respect_holds}
+                  "may_change_reviewed": may_change_reviewed(role), "ignore_holds": take_over or not respect_holds,
+                  "seconds": seconds_spent or 0.0}
         if status in RELEASING_STATUSES:
             bump = BUMP_VERSION_AND_RELEASE
         elif take_over:
@@ -730,12 +777,16 @@ class Store:
             if connection.execute(bump, params).rowcount != 1:
                 return None
         version = base_version + 1
+        if pins is None:
+            kept = connection.execute(BASE_PINS, {"image_id": iid, "base": base_version}).scalar()
+            pins = [Pin.model_validate(pin) for pin in kept or []]
         connection.execute(INSERT_REVISION, {
             "image_id": iid, "version": version, "status": status.value, "row_count": len(rows),
             "rows": [row.model_dump(mode="json") for row in rows], "updated_by": user, "updated_at": now,
-            "comment": comment, "seconds_spent": seconds_spent, "job_id": job_id, "model_version": model_version})
+            "comment": comment, "seconds_spent": seconds_spent, "job_id": job_id, "model_version": model_version,
+            "pins": [pin.model_dump(mode="json") for pin in pins] or None})
         return Annotation(image_id=iid, version=version, status=status, rows=rows, updated_by=user, updated_at=now,
-                          comment=comment, seconds_spent=seconds_spent, model_version=model_version)
+                          comment=comment, seconds_spent=seconds_spent, model_version=model_version, pins=pins)
 
     # --------------------------------------------------------------------------------------------
     # Predictions (a cache: one per image and model version)
@@ -960,7 +1011,8 @@ class Store:
                 revisions.append({"image_id": iid, "version": annotation.version + 1, "status": status.value,
                                   "rows": [row.model_dump(mode="json") for row in rows], "row_count": len(rows),
                                   "updated_by": f"model:{model_version}", "updated_at": now, "comment": None,
-                                  "seconds_spent": None, "job_id": jid, "model_version": model_version})
+                                  "seconds_spent": None, "job_id": jid, "model_version": model_version,
+                                  "pins": [pin.model_dump(mode="json") for pin in annotation.pins] or None})
             if updates:  # the images are locked (or, on SQLite, this is the only writer): versions cannot move
                 connection = s.connection()
                 table = ImageRecord.__table__
@@ -1039,14 +1091,15 @@ def _image(record: ImageRecord | sa.Row, now: datetime) -> Image:
     return Image(id=record.id, project_id=record.project_id, filename=record.filename, width=record.width,
                  height=record.height, sha256=record.sha256, size_bytes=record.size_bytes,
                  status=Status(record.status), version=record.version, created_at=record.created_at,
-                 held_by=record.held_by if held else None)
+                 held_by=record.held_by if held else None, submitted_by=record.submitted_by,
+                 active_seconds=record.active_seconds)
 
 
 def _annotation(record: RevisionRecord) -> Annotation:
     return Annotation(image_id=record.image_id, version=record.version, status=Status(record.status),
                       rows=[Row.model_validate(row) for row in record.rows], updated_by=record.updated_by,
                       updated_at=record.updated_at, comment=record.comment, seconds_spent=record.seconds_spent,
-                      model_version=record.model_version)
+                      model_version=record.model_version, pins=[Pin.model_validate(pin) for pin in record.pins or []])
 
 
 def _job(record: JobRecord | sa.Row) -> Job:

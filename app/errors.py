@@ -17,6 +17,7 @@ from sqlalchemy.exc import DBAPIError
 
 from annotations.formats import FormatError
 from annotations.images import ImageRejected
+from annotations.pins import PinError
 from annotations.provenance import ProvenanceError
 from annotations.rows import RowError
 from annotations.store import Duplicate, HeldByOther, JobBusy, NotFound, ReviewLocked, VersionConflict
@@ -54,6 +55,7 @@ PLAIN_ERRORS: dict[type[Exception], tuple[int, str]] = {
     ImageRejected: (422, ""),  # its message already names the field: "files[1] (x.png): truncated PNG"
     RowError: (422, ""),  # "rows[3]: needs at least 2 distinct points, got 1"
     ProvenanceError: (422, ""),  # "rows[2].source: the server made no such prediction for this image; ..."
+    PinError: (422, ""),  # "pins[0].x: 900 lies outside the 640x480 image (0 to 640)"
     FormatError: (422, "file: "),
 }
 

@@ -28,7 +28,7 @@ from .errors import install_error_handlers
 from .guard import RequestGuard
 from .jobs import PrelabelRunner
 from .model_service import ModelService
-from .routes import fit, images, inspect, jobs, projects, system, transfer, users, viser
+from .routes import fit, images, inspect, jobs, projects, system, transfer, transfer_rules, users, viser
 
 log = logging.getLogger("rowdetr.server")
 
@@ -83,7 +83,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     # Routes are matched in order, one regular expression after another: the ones called many times a
     # second (fits, the image's own routes) go first.
-    for module in (fit, images, system, projects, jobs, users, transfer, inspect, viser):
+    for module in (fit, images, system, projects, jobs, users, transfer, transfer_rules, inspect, viser):
         app.include_router(module.router)
 
     if STATIC_DIR.is_dir():

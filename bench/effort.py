@@ -279,7 +279,9 @@ class Labeler:
             self.page.mouse.click(*point)
             if self.selected(row_id):
                 return
-        for _ in range(len(self.rows()) + 1):
+        for _ in range(len(self.rows()) + 2):
+            if not self.page.evaluate("document.activeElement.matches('svg.canvas')"):
+                self.page.locator("svg.canvas").focus()  # Tab past the last row went on to the side panel
             self.press("Tab", "select")
             if self.selected(row_id):
                 return

@@ -1,7 +1,8 @@
 """Frame time of the labeling editor with many rows, in headless Chromium against a real server.
 
 An image gets 60 rows of 40 vertices through the API (a third each model pre-labels, confirmed and
-drawn rows, so every stroke style is on screen), the editor opens it, and Playwright drives the mouse:
+drawn rows, so every stroke style is on screen, and every row is in the row list beside the image),
+the editor opens it, and Playwright drives the mouse:
 a vertex is dragged for --frames frames, the view is panned (Space+drag) and zoomed (wheel).
 
 What one frame costs is measured in the page, on the main thread: from the start of the input event's
@@ -63,21 +64,33 @@ MEASURE_JS = """() => {
 NEXT_FRAME_JS = "() => new Promise((done) => requestAnimationFrame(() => setTimeout(done, 0)))"
 
 
-def many_rows(count: int, vertices: int, width: int, height: int, seed: int = 0) -> list[dict]:
-    """`count` gently curved rows across the image, bottom to top, `vertices` points each."""
+def resampled(polyline: list[list[float]], vertices: int) -> list[list[float]]:
+    """`vertices` points spread along a polyline by index (they stay on it)."""
+    line = np.asarray(polyline, dtype=float)
+    at = np.linspace(0, len(line) - 1, vertices)
+    return np.stack([np.interp(at, np.arange(len(line)), line[:, i]) for i in (0, 1)], axis=1).round(2).tolist()
+
+
+def many_rows(count: int, vertices: int, width: int, height: int, predicted: list[dict], seed: int = 0
+              ) -> list[dict]:
+    """`count` rows, `vertices` points each: a third the model's own rows (the server refuses a model row
+    it did not predict), a third edited ones carrying its scores, a third gently curved drawn ones."""
     rng = np.random.default_rng(seed)
     rows = []
     for r in range(count):
+        source = ("model", "edited", "human")[r % 3]
+        prediction = predicted[(r // 3) % len(predicted)]
+        if source == "model":
+            rows.append({"points": resampled(prediction["polyline"], vertices), "source": source,
+                         "score": prediction["score"]})
+            continue
         base = width * (r + 0.5) / count
         t = np.linspace(0.0, 1.0, vertices)
         xs = base + (width / 2 - base) * 0.35 * t + 12 * np.sin(3 * t + r) + rng.normal(0, 0.5, vertices)
         ys = (height - 1) * (1 - t)
         points = np.clip(np.stack([xs, ys], axis=1), 0, [width, height]).round(2).tolist()
-        source = ("model", "edited", "human")[r % 3]
-        row = {"points": points, "source": source}
-        if source != "human":
-            row["score"] = round(float(rng.uniform(0.55, 0.99)), 4)
-        rows.append(row)
+        rows.append({"points": points, "source": source,
+                     **({"score": prediction["score"]} if source == "edited" else {})})
     return rows
 
 
@@ -138,8 +151,9 @@ def run(rows: int, vertices: int, frames: int) -> tuple[list[dict], dict]:
                 png = encode_image(generate("mixed", 3, IMAGE_SIZE).image)
                 image = admin.post(f"/api/projects/{pid}/images",
                                    files=[("files", ("many.png", png, "image/png"))]).json()[0]
-                saved = admin.put(f"/api/images/{image['id']}/annotation",
-                                  json={"base_version": 0, "rows": many_rows(rows, vertices, *IMAGE_SIZE)})
+                predicted = admin.post(f"/api/images/{image['id']}/predict", json={"threshold": 0.05}).json()["rows"]
+                saved = admin.put(f"/api/images/{image['id']}/annotation", json={
+                    "base_version": 0, "rows": many_rows(rows, vertices, *IMAGE_SIZE, predicted)})
                 saved.raise_for_status()
                 middle_row = saved.json()["rows"][rows // 2]["id"]
             with sync_playwright() as playwright:

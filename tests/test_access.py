@@ -569,3 +569,23 @@ def test_a_refused_token_is_answered_from_memory_and_a_good_one_is_always_checke
         assert auth.user(good) is None  # checked again: no memory of a good answer
     finally:
         store.close()
+
+
+@pytest.mark.parametrize("name", [".", ".."])
+def test_a_user_name_of_dots_only_is_refused_by_name(server, admin, name):
+    before = admin.get("/api/users").json()
+    answer = admin.post("/api/users", json={"name": name, "role": "labeler"})
+    assert answer.status_code == 422
+    assert "name" in str(answer.json()["detail"]) and "dots only" in str(answer.json()["detail"])
+    assert admin.get("/api/users").json() == before
+
+
+def test_a_taken_user_or_project_name_is_a_409_naming_the_field(server, admin):
+    taken = admin.post("/api/users", json={"name": f"taken{time.monotonic_ns()}"}).json()["user"]["name"]
+    again = admin.post("/api/users", json={"name": taken})
+    assert again.status_code == 409
+    assert again.json()["detail"] == f"name: user {taken!r} already exists"
+    project = admin.post("/api/projects", json={"name": f"taken{time.monotonic_ns()}"}).json()["name"]
+    twice = admin.post("/api/projects", json={"name": project})
+    assert twice.status_code == 409
+    assert twice.json()["detail"] == f"name: project {project!r} already exists"

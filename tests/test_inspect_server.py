@@ -151,7 +151,8 @@ def test_inspect_page_shows_the_rerun_viewer_in_headless_chromium(server, image)
         # The viewer is WebAssembly drawing through software GL: on this 2-core VM it can hold the
         # renderer so long that a plain protocol call (a bounding box) waited past the 30 s default.
         page.set_default_timeout(90_000)
-        recordings = []
+        recordings, debug_lines = [], []
+        page.on("console", lambda message: debug_lines.append(message.text) if message.type == "debug" else None)
         page.on("response", lambda r: recordings.append(r.status) if "/inspect.rrd" in r.url else None)
         page.goto(f"{server.url}/static/inspect.html?image={image[0]}&threshold=0.5")
         viewer = page.frame_locator("#viewer")
@@ -177,6 +178,7 @@ def test_inspect_page_shows_the_rerun_viewer_in_headless_chromium(server, image)
                 and time.monotonic() < deadline:
             page.wait_for_timeout(200)
         assert "queries%3D0%252C1" in page.locator("#viewer").get_attribute("src")
+        assert not debug_lines, f"the viewer logs {len(debug_lines)} debug lines, first: {debug_lines[:3]}"
         if SCREENSHOTS:
             page.wait_for_timeout(4000)
             page.screenshot(path=str(Path(SCREENSHOTS) / "inspect_rerun.png"))

@@ -192,7 +192,7 @@ def test_stale_base_version_is_a_conflict_and_stores_nothing(store):
     iid = add_images(store, store.create_project(ProjectCreate(name="field")).id, 1)[0]
     assert store.get_annotation(iid).model_dump(exclude={"image_id"}) == {
         "version": 0, "status": Status.unlabeled, "rows": [], "updated_by": None, "updated_at": None,
-        "comment": None, "seconds_spent": None, "model_version": None}
+        "comment": None, "seconds_spent": None, "model_version": None, "pins": []}
     alice = [row("a1"), row("a2", EDITED, x=30)]
     saved = store.save_annotation(iid, 0, alice, Status.in_progress, "alice", comment="first pass", seconds_spent=12.5)
     assert saved.version == 1

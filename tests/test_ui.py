@@ -144,10 +144,12 @@ def free_curve_point(page: Page, row_id: str) -> list[float]:
 
 
 def select_row(page: Page, row_id: str) -> None:
-    """Tab through the rows until `row_id` is selected (keyboard selection works for any row)."""
-    for _ in range(len(row_ids(page)) + 1):
+    """Tab through the rows on the canvas until `row_id` is selected (keyboard selection works for any row)."""
+    for _ in range(len(row_ids(page)) + 2):
         if page.locator(f"{ROWS}.selected").count() and row_ids(page, f"{ROWS}.selected") == [row_id]:
             return
+        if not page.evaluate("document.activeElement.matches('svg.canvas')"):
+            page.locator("svg.canvas").focus()  # Tab past the last row went on to the side panel
         page.keyboard.press("Tab")
     raise AssertionError(f"could not select row {row_id}")
 

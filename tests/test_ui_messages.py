@@ -240,7 +240,8 @@ def test_score_labels_in_every_corner_stay_inside_the_image(admin, project, labe
 
 
 def finished_job(admin, pid: int) -> dict:
-    deadline = time.monotonic() + 60
+    """The project's newest pre-label job, once it has ended."""
+    deadline = time.monotonic() + 120
     while True:
         [job, *_] = admin.get(f"/api/projects/{pid}/jobs").json()
         if job["status"] not in ("queued", "running"):

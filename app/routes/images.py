@@ -7,6 +7,7 @@ import asyncio
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from fastapi.responses import FileResponse
 
+from annotations.pins import make_pins
 from annotations.provenance import check_provenance
 from annotations.rows import make_rows
 from annotations.schemas import (
@@ -14,6 +15,7 @@ from annotations.schemas import (
     Annotation,
     AnnotationUpdate,
     Image,
+    Pin,
     PredictRequest,
     PredictResponse,
     RestoreRequest,
@@ -134,14 +136,31 @@ def get_annotation(iid: Id, store: StoreDep) -> Annotation:
     return store.get_annotation(iid)
 
 
-def base_rows(store: Store, iid: int, version: int) -> list[Row]:
-    """The rows of the revision a save was made from (none for a version never saved: that save conflicts)."""
+def base_revision(store: Store, iid: int, version: int) -> Annotation | None:
+    """The revision a save was made from (None for a version never saved: that save conflicts)."""
     if version == 0:
-        return []
+        return None
     try:
-        return store.get_revision(iid, version).rows
+        return store.get_revision(iid, version)
     except NotFound:
-        return []
+        return None
+
+
+def base_rows(store: Store, iid: int, version: int) -> list[Row]:
+    base = base_revision(store, iid, version)
+    return [] if base is None else base.rows
+
+
+def base_pins(store: Store, iid: int, version: int) -> list[Pin]:
+    base = base_revision(store, iid, version)
+    return [] if base is None else base.pins
+
+
+def check_may_pin(access: ImageAccess) -> None:
+    """Pins are the reviewers' comments to the labeler: only reviewers set or remove them."""
+    if access.role.rank < Role.reviewer.rank:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, f"pins: only reviewers may pin comments; "
+                            f"{access.user.name} is a {access.role.value} in project {access.project_id}")
 
 
 @router.put("/{iid}/annotation", response_model=Annotation)
@@ -160,11 +179,16 @@ def save_annotation(iid: Id, body: AnnotationUpdate, store: StoreDep, model: Mod
                             "what to fix")
     rows = make_rows(body.rows, image.width, image.height)
     check_may_set(access, new_status)
+    pins = None  # kept as they are
+    if body.pins is not None:
+        check_may_pin(access)
+        pins = make_pins(body.pins, base_pins(store, iid, body.base_version), user.name, image.width, image.height)
     if any(row.source != RowSource.human for row in rows):
         check_provenance(rows, model.known_predictions(iid), base_rows(store, iid, body.base_version))
     return store.save_annotation(iid, body.base_version, rows, new_status, user.name,
                                  comment=body.comment, seconds_spent=body.seconds_spent, role=access.role,
-                                 respect_holds=True, take_over=body.take_over, hold_seconds=settings.hold_seconds)
+                                 respect_holds=True, take_over=body.take_over, hold_seconds=settings.hold_seconds,
+                                 pins=pins)
 
 
 @router.get("/{iid}/history", response_model=list[Revision])

@@ -12,6 +12,7 @@ from annotations.schemas import (
     ImagePage,
     Member,
     MemberUpdate,
+    ModelChanges,
     Project,
     ProjectCreate,
     Role,
@@ -111,6 +112,12 @@ def next_image(pid: Id, store: StoreDep, settings: SettingsDep, access: ProjectL
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"status: no image left with status {wanted} "
                             f"that another labeler does not hold")
     return image
+
+
+@router.get("/{pid}/changes", response_model=list[ModelChanges])
+def model_changes(pid: Id, store: StoreDep, _: ProjectReviewer) -> list[ModelChanges]:
+    """Per model version, how much labelers changed its rows on the submitted and reviewed images."""
+    return store.model_changes(pid)
 
 
 @router.get("/{pid}/members", response_model=list[Member])

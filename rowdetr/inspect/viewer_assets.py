@@ -6,8 +6,10 @@ The rerun-sdk wheel carries the web viewer inside its binaries, not as loose fil
 files in a cache folder; our server then serves them itself. Nothing is downloaded: the files are
 the installed package's, and the only listener lives for a few seconds on loopback.
 
-index.html gets two edits: the analytics switch is turned off, and the Google Fonts links are
-dropped (the page then uses a local font; nothing leaves the machine).
+index.html gets three edits: the analytics switch is turned off, the Google Fonts links are
+dropped (the page then uses a local font; nothing leaves the machine), and its debug logging is
+silenced: the Wasm's log level is built in, and its shader compiler writes tens of thousands of
+debug lines to the console a minute, which slows the page and buries real messages.
 """
 
 from __future__ import annotations
@@ -77,8 +79,15 @@ def _get(url: str, timeout: float = 60.0) -> bytes:
         return response.read()
 
 
+#: The first script of the viewer's page: console.debug does nothing (warnings and errors still show).
+QUIET_DEBUG = "<script>console.debug = function () {};</script>"
+#: Bumped when patch_index changes, so a viewer extracted with an earlier patch is extracted again.
+PATCH_LEVEL = 2
+
+
 def patch_index(html: str) -> str:
-    """Analytics off; no fonts from the network."""
+    """Analytics off; no fonts from the network; no debug logging."""
+    html = re.sub(r"<head>", lambda head: head.group(0) + QUIET_DEBUG, html, count=1)
     off = '<meta name="rerun-analytics" content="off" />'
     html = re.sub(r'<meta name="rerun-analytics" content="[^"]*"\s*/?>', off, html)
     html = re.sub(r'<link[^>]*rel="preconnect"[^>]*>\s*', "", html)
@@ -135,7 +144,7 @@ def _extract(target: Path) -> None:
 
 def viewer_dir(root: Path | None = None) -> Path:
     """The folder holding this rerun version's web viewer files, extracting them on first use (seconds)."""
-    target = (root or cache_root()) / f"rerun-web-viewer-{rerun_version()}"
+    target = (root or cache_root()) / f"rerun-web-viewer-{rerun_version()}-p{PATCH_LEVEL}"
     if all((target / name).is_file() for name in VIEWER_FILES):
         return target
     with _lock:

@@ -42,6 +42,35 @@ async function request(method, path, body) {
   return data;
 }
 
+/**
+ * POST a form (files) with XMLHttpRequest, whose upload events tell how many bytes have gone, which
+ * fetch cannot. `onProgress(sentBytes, totalBytes)`; resolves to the JSON answer, rejects with an ApiError.
+ */
+function sendForm(path, form, onProgress = () => {}) {
+  return new Promise((resolve, reject) => {
+    const xhr = new XMLHttpRequest();
+    xhr.open('POST', path);
+    xhr.withCredentials = true;
+    xhr.setRequestHeader('Accept', 'application/json');
+    xhr.upload.addEventListener('progress', (event) => onProgress(event.loaded, event.total));
+    xhr.addEventListener('error', () => reject(new ApiError(0, 'the server did not answer (network error)')));
+    xhr.addEventListener('load', () => {
+      let data = null;
+      try {
+        data = xhr.responseText ? JSON.parse(xhr.responseText) : null;
+      } catch {
+        data = null;
+      }
+      if (xhr.status >= 200 && xhr.status < 300) resolve(data);
+      else {
+        const detail = data && typeof data.detail === 'string' ? data.detail : `${xhr.status} ${xhr.statusText}`;
+        reject(new ApiError(xhr.status, detail, data));
+      }
+    });
+    xhr.send(form);
+  });
+}
+
 const query = (params) => {
   const search = new URLSearchParams();
   for (const [key, value] of Object.entries(params)) {
@@ -76,12 +105,43 @@ export const api = {
    */
   save: (iid, body) => request('PUT', `/api/images/${iid}/annotation`, body),
   history: (iid) => request('GET', `/api/images/${iid}/history`),
+  /** Save version `version`'s rows as a new version on top of `baseVersion` (409 if that moved). */
+  restore: (iid, version, baseVersion) =>
+    request('POST', `/api/images/${iid}/history/${version}/restore`, { base_version: baseVersion }),
   fit: (points, width, height, degree = 2) => request('POST', '/api/fit', { points, width, height, degree }),
   /** Move rows `snap` (indices into `rows`, each {points}) onto the plants of the image; nothing is stored. */
   snap: (iid, rows, snap) => request('POST', `/api/images/${iid}/snap`, { rows, snap }),
   /** The whole row through a click at `point` [x, y]: the model's candidate there, on the plants. */
   rowAt: (iid, point) => request('POST', `/api/images/${iid}/row_at`, { point }),
+  createProject: (body) => request('POST', '/api/projects', body),
+  /** The upload and import limits and the export formats, which the upload form checks before sending. */
+  transferRules: () => request('GET', '/api/transfer-rules'),
+  /** Store `files` (File objects) in the project: all or none; a refused file's index is in the 4xx detail. */
+  uploadImages: (pid, files, onProgress) => {
+    const form = new FormData();
+    for (const file of files) form.append('files', file, file.name);
+    return sendForm(`/api/projects/${pid}/images`, form, onProgress);
+  },
+  /** Where the browser downloads an export from (a plain link: the session cookie authenticates it). */
+  exportUrl: (pid, format) => `/api/projects/${pid}/export${query({ format })}`,
+  importAnnotations: (pid, file, format) => {
+    const form = new FormData();
+    form.append('file', file, file.name);
+    return sendForm(`/api/projects/${pid}/import${query({ format })}`, form);
+  },
   prelabel: (pid, params = {}) => request('POST', `/api/projects/${pid}/prelabel`, params),
   job: (jid) => request('GET', `/api/jobs/${jid}`),
   jobs: (pid) => request('GET', `/api/projects/${pid}/jobs`),
+  /** Per model version, how much labelers changed its rows (reviewers). */
+  changes: (pid) => request('GET', `/api/projects/${pid}/changes`),
+  users: () => request('GET', '/api/users'),
+  /** A new user, a member with their role of each project in `projects`; the answer's token is shown this once. */
+  addUser: (name, role, projects = []) => request('POST', '/api/users', { name, role, projects }),
+  revokeToken: (name) => request('POST', `/api/users/${encodeURIComponent(name)}/revoke`),
+  /** A fresh token for the user (shown this once): the old one stops working and their sessions end. */
+  newToken: (name) => request('POST', `/api/users/${encodeURIComponent(name)}/token`),
+  members: (pid) => request('GET', `/api/projects/${pid}/members`),
+  /** Add the user to the project with `role`, or change their role there. */
+  setMember: (pid, name, role) => request('PUT', `/api/projects/${pid}/members/${encodeURIComponent(name)}`, { role }),
+  removeMember: (pid, name) => request('DELETE', `/api/projects/${pid}/members/${encodeURIComponent(name)}`),
 };

@@ -3,12 +3,14 @@
  *
  *   #/            projects            #/p/3?status=submitted   a project's image queue
  *   #/i/12        the editor          #/i/12?mode=review       the editor in review mode
+ *   #/users       users and their project memberships (admins)
  *
  * A page may have `leave()`: the editor saves there before the next page opens, and what it answers
  * (a notice when work could not reach the server) is shown on the next page; `destroy()` tears a
  * page down without saving (the session has expired).
  */
 
+import { renderUsers } from './admin.js';
 import { ApiError, api } from './api.js';
 import { fill, h } from './dom.js';
 import { renderLogin, renderProjects, renderQueue } from './pages.js';
@@ -32,6 +34,7 @@ function renderHeader() {
   fill(
     header,
     h('a', { class: 'brand', href: '#/' }, 'RowDetr'),
+    user && user.role === 'admin' ? h('a', { class: 'users-link', href: '#/users' }, 'Users') : null,
     user ? h('span', { class: 'user' }, `${user.name} (${user.role})`) : null,
     user ? h('button', { type: 'button', class: 'link', onclick: logout }, 'Log out') : null,
   );
@@ -93,8 +96,10 @@ async function show() {
   } else if (parts[0] === 'i' && parts[1]) {
     const mode = params.get('mode') === 'review' ? 'review' : 'label';
     page = openEditor(root, { imageId: Number(parts[1]), mode, user, navigate, unauthorized, notice });
+  } else if (parts[0] === 'users') {
+    page = renderUsers(root, { user, notice }); // a non-admin is told that only an admin manages users
   } else {
-    page = renderProjects(root, { notice });
+    page = renderProjects(root, { notice, user, navigate });
   }
 }
 

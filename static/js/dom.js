@@ -46,3 +46,30 @@ export function formatSeconds(seconds) {
     ? `${Math.floor(m / 60)}:${String(m % 60).padStart(2, '0')}:${String(s % 60).padStart(2, '0')}`
     : `${m}:${String(s % 60).padStart(2, '0')}`;
 }
+
+const FOCUSABLE = 'a[href], button, input, select, textarea, summary, [tabindex]:not([tabindex="-1"])';
+
+/** The first (step > 0) or last (step < 0) control in `region` the keyboard can reach now; null if none. */
+export function focusableIn(region, step = 1) {
+  const found = [...region.querySelectorAll(FOCUSABLE)].filter(
+    (el) => !el.disabled && !el.closest('[hidden]') && el.getClientRects().length > 0,
+  );
+  return (step > 0 ? found[0] : found[found.length - 1]) || null;
+}
+
+/**
+ * A page's status line (announced to screen readers) and `say(text, kind)`, which replaces what it says.
+ * It starts with `notice` (a warning carried over from the page before), else with `initial`.
+ */
+export function statusLine(notice, initial = '') {
+  const message = h(
+    'p',
+    { class: 'message', role: 'status', 'aria-live': 'polite', dataset: { kind: notice ? 'warn' : 'info' } },
+    notice || initial,
+  );
+  const say = (text, kind = 'info') => {
+    message.textContent = text;
+    message.dataset.kind = kind;
+  };
+  return { message, say };
+}

@@ -100,6 +100,12 @@ export function selectedIds(selection) {
   return selection.rowId ? [selection.rowId] : [];
 }
 
+/** The rows the labeler can see, ordered by their numbers: the order Tab selects them in. */
+export function visibleInNumberOrder(state) {
+  const numbers = rowNumbers(state.rows, state.size);
+  return state.rows.filter((r) => !isConcealed(state, r)).sort((a, b) => numbers.get(a.id) - numbers.get(b.id));
+}
+
 const cameraEndX = new WeakMap(); // row value -> x where its curve starts at the camera (bottom) end
 const numbered = new WeakMap(); // rows array -> Map(row id -> number)
 
@@ -456,8 +462,8 @@ export function reduce(state, action) {
       return { ...next, message: { text, kind: 'info' } };
     }
     case 'selectStep': {
-      // Tab / Shift+Tab through the rows the labeler can see.
-      const visible = state.rows.filter((r) => !isConcealed(state, r));
+      // Tab / Shift+Tab through the rows the labeler can see, in the order of their numbers.
+      const visible = visibleInNumberOrder(state);
       if (!visible.length) return state;
       const at = visible.findIndex((r) => r.id === state.selection.rowId);
       const index =

@@ -44,12 +44,31 @@ export const EDITOR_KEYS = [
   },
   { group: 'File', keys: ['Ctrl+Shift+Z', 'Ctrl+Y'], help: 'Redo', run: (a) => a.dispatch({ type: 'redo' }) },
   { group: 'File', keys: ['?'], help: 'Show or hide this help', run: (a) => a.dispatch({ type: 'help' }) },
+  {
+    group: 'File',
+    keys: ['F6', 'Shift+F6'],
+    help: 'Move the focus to the next / previous part of the page: toolbar, image, side panel',
+    run: (a, e) => a.focusRegion(e.shiftKey ? -1 : 1),
+  },
+
+  {
+    group: 'Review',
+    keys: ['Shift+R'],
+    help: 'Reject: open the reject form (write what to fix, then Ctrl+Enter rejects and opens the next image)',
+    run: (a) => a.reject(),
+  },
+  {
+    group: 'Review',
+    keys: ['P'],
+    help: 'Pin a comment to a point (review mode): then click the point and write the comment',
+    run: (a) => a.pin(),
+  },
 
   {
     group: 'Rows',
     keys: ['Tab', 'Shift+Tab'],
-    help: 'Select the next / previous visible row',
-    run: (a, e) => a.dispatch({ type: 'selectStep', step: e.shiftKey ? -1 : 1 }),
+    help: 'Select the next / previous visible row, by number; past the last one, on to the side panel',
+    run: (a, e) => a.tabRows(e.shiftKey ? -1 : 1),
   },
   {
     group: 'Rows',
@@ -243,7 +262,7 @@ function control(target) {
 
 /**
  * Handle `bindings` on window for as long as the returned function is not called.
- * Keys typed into a text field are the field's, except Escape and Ctrl+S / Ctrl+Enter.
+ * Keys typed into a text field are the field's, except Escape, Ctrl+S / Ctrl+Enter and F6.
  */
 export function bindKeys(bindings, actions) {
   const table = new Map();
@@ -254,7 +273,7 @@ export function bindKeys(bindings, actions) {
     const name = keyName(event);
     const binding = table.get(name);
     if (!binding) return;
-    if (typing(event.target) && !['Escape', 'Ctrl+S', 'Ctrl+Enter'].includes(name)) return;
+    if (typing(event.target) && !['Escape', 'Ctrl+S', 'Ctrl+Enter', 'F6', 'Shift+F6'].includes(name)) return;
     if (control(event.target) && NAVIGATION.has(name)) return;
     if (binding.run(actions, event) === false) return;
     event.preventDefault();

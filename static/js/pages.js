@@ -1,12 +1,15 @@
 /**
  * The pages around the editor: log in, the project list (images per status), and a project's image
- * queue (status filter, "next image", review queue, pre-label job with progress).
+ * queue (status filter, "next image", review queue, pre-label job with progress). What a reviewer adds
+ * there (a new project, uploads, export and import) is in lead.js.
  */
 
 import { ApiError, api } from './api.js';
 import { draftImageIds } from './drafts.js';
-import { h } from './dom.js';
+import { h, statusLine } from './dom.js';
 import { bindKeys } from './keys.js';
+import { modelChanges } from './changes.js';
+import { PRELABEL_SCOPES, newProjectForm, prelabelScopeSelect, projectTools } from './lead.js';
 
 export const STATUSES = ['unlabeled', 'prelabeled', 'in_progress', 'submitted', 'reviewed', 'rejected'];
 const PAGE_SIZE = 50;
@@ -84,21 +87,21 @@ export function renderLogin(root, { onLogin, notice, token = null }) {
 }
 
 /** Every project with its image counts per status. */
-export function renderProjects(root, { notice }) {
-  const message = h(
-    'p',
-    { class: 'message', role: 'status', 'aria-live': 'polite', dataset: { kind: notice ? 'warn' : 'info' } },
-    notice || 'Loading projects…',
-  );
+export function renderProjects(root, { notice, user, navigate }) {
+  const reviewer = REVIEWER.has(user.role);
+  const { message } = statusLine(notice, 'Loading projects…');
   const table = h('table', { class: 'projects' });
-  root.replaceChildren(h('div', { class: 'page' }, h('h1', {}, 'Projects'), message, table));
+  const create = reviewer ? newProjectForm({ onCreated: (project) => navigate(`#/p/${project.id}`) }) : null;
+  root.replaceChildren(h('div', { class: 'page' }, h('h1', {}, 'Projects'), message, table, create));
   api
     .projects()
     .then((projects) => {
       if (!notice)
         message.textContent = projects.length
           ? ''
-          : 'No projects yet: an admin or reviewer creates them through the API (POST /api/projects).';
+          : reviewer
+            ? 'No projects yet: create one below.'
+            : 'No projects yet: an admin or reviewer creates them.';
       table.replaceChildren(
         h(
           'thead',
@@ -150,15 +153,7 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
   const offset = Number(params.get('offset') || 0);
   const reviewer = REVIEWER.has(user.role);
   let active = true; // false once the page is left: a job's progress stops being followed
-  const message = h(
-    'p',
-    { class: 'message', role: 'status', 'aria-live': 'polite', dataset: { kind: notice ? 'warn' : 'info' } },
-    notice || '',
-  );
-  const say = (text, kind = 'info') => {
-    message.textContent = text;
-    message.dataset.kind = kind;
-  };
+  const { message, say } = statusLine(notice);
   const title = h('h1', {}, `Project ${pid}`);
   const counts = h('p', { class: 'counts' });
   const filter = h(
@@ -236,13 +231,26 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
     try {
       // An empty or unreadable field goes as null: the server's answer names the field and the reason.
       const threshold = Number.isFinite(jobThreshold.valueAsNumber) ? jobThreshold.valueAsNumber : null;
-      await followJob(await api.prelabel(pid, { only_unlabeled: true, threshold }));
+      await followJob(await api.prelabel(pid, { ...prelabelScope.scope().params, threshold }));
     } catch (error) {
       if (error instanceof ApiError && error.status === 409 && error.body && error.body.job)
         await followJob(error.body.job);
       else say(`Pre-label: ${errorText(error)}`, 'error');
     }
   }
+
+  // Which images the job visits; the button says it, so "Pre-label unlabeled" is the default's name.
+  const prelabelButton = h(
+    'button',
+    { type: 'button', onclick: prelabel, title: PRELABEL_SCOPES[0].title },
+    PRELABEL_SCOPES[0].button,
+  );
+  const prelabelScope = prelabelScopeSelect((scope) => {
+    prelabelButton.textContent = scope.button;
+    prelabelButton.title = scope.title;
+  });
+  const tools = reviewer ? projectTools({ pid, onChanged: reloadQueue }) : null;
+  const changes = reviewer ? modelChanges(pid) : null;
 
   root.replaceChildren(
     h(
@@ -262,13 +270,8 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
         reviewer
           ? h('button', { type: 'button', onclick: reviewNext, title: 'The next submitted image (R)' }, 'Review queue')
           : null,
-        reviewer
-          ? h(
-              'button',
-              { type: 'button', onclick: prelabel, title: 'Run the model on the unlabeled images' },
-              'Pre-label unlabeled',
-            )
-          : null,
+        reviewer ? prelabelButton : null,
+        reviewer ? h('label', { class: 'prelabel-scope-field' }, 'images ', prelabelScope.select) : null,
         reviewer ? h('label', { class: 'prelabel-threshold-field' }, 'threshold ', jobThreshold) : null,
         h('label', {}, 'Show ', filter),
       ),
@@ -277,10 +280,13 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
       message,
       table,
       pager,
+      tools && tools.node,
+      changes && changes.node,
     ),
   );
 
   function loadProject() {
+    if (changes) changes.load();
     api
       .project(pid)
       .then((project) => {
@@ -365,7 +371,9 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
           say(
             status
               ? `No ${statusLabel(status)} images.`
-              : 'No images yet: upload them with POST /api/projects/{id}/images.',
+              : reviewer
+                ? 'No images yet: add them below.'
+                : 'No images yet: a reviewer adds them.',
           );
         const link = (to, text) =>
           h('a', { href: `#/p/${pid}?${new URLSearchParams({ ...(status ? { status } : {}), offset: to })}` }, text);
@@ -379,6 +387,13 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
   }
 
   loadImages();
+
+  /** After images or rows came in (an upload, an import): the counts, the page of images, no stale message. */
+  function reloadQueue() {
+    say('');
+    loadProject();
+    loadImages();
+  }
 
   const unbind = bindKeys(
     [
@@ -418,6 +433,7 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
   const leave = async () => {
     active = false;
     unbind();
+    if (tools) tools.leave();
     window.removeEventListener('offline', onOffline);
     window.removeEventListener('online', onOnline);
     return null;

@@ -20,7 +20,7 @@ import { ApiError, api } from './api.js';
 import { setRows } from './commands.js';
 import { createClock } from './clock.js';
 import { clearDraft, clearPreference, loadDraft, preference, saveDraft, setPreference } from './drafts.js';
-import { fill, formatSeconds, formatTime, h, toolButton } from './dom.js';
+import { fill, focusableIn, formatSeconds, formatTime, h, toolButton } from './dom.js';
 import {
   MIN_THRESHOLD,
   createStore,
@@ -32,11 +32,15 @@ import {
   rowsKey,
   rowsToSend,
   selectedIds,
+  visibleInNumberOrder,
 } from './editor.js';
 import { verticesAlong } from './geometry.js';
+import { attachHistory } from './history.js';
 import { EDITOR_KEYS, bindKeys, helpTable } from './keys.js';
+import { attachPins } from './pins.js';
 import { attachPointer, zoomedView } from './pointer.js';
 import { attachRowList } from './rowlist.js';
+import { renderReviewInfo } from './review.js';
 import { showToast } from './toast.js';
 import { attachView, buildCanvas, fitView } from './view.js';
 
@@ -99,7 +103,10 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
 
   const svg = document.createElementNS('http://www.w3.org/2000/svg', 'svg');
   svg.classList.add('canvas');
-  svg.setAttribute('aria-label', 'image and rows');
+  svg.setAttribute('aria-label', 'image and rows: Tab selects the rows in turn, F6 moves to the toolbar and panels');
+  // A stop in the page's Tab order: the editor's keys act while it has focus, and Tab past its last row
+  // goes on to the side panel.
+  svg.setAttribute('tabindex', '0');
   const canvas = buildCanvas(svg);
   const slider = h('input', {
     type: 'range',
@@ -109,6 +116,16 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     class: 'threshold-slider',
     'aria-label': 'confidence threshold',
     oninput: (e) => setThreshold(Number(e.target.value)),
+  });
+  // Dragged with the pointer, the slider hands the keys back to the canvas when let go (the arrows
+  // would otherwise go on moving it); reached with Tab, it keeps them.
+  slider.addEventListener('pointerdown', () => {
+    slider.dataset.dragged = 'true';
+  });
+  slider.addEventListener('change', () => {
+    if (slider.dataset.dragged !== 'true') return;
+    delete slider.dataset.dragged;
+    svg.focus({ preventScroll: true });
   });
   const sliderValue = h('output', { class: 'threshold-value' });
   const thresholdReset = toolButton('↺', "Back to this project's threshold (T)", () => resetThreshold(), {
@@ -152,8 +169,14 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
         )
       : null,
     reject: reviewer
-      ? toolButton('Reject…', 'Reject with a comment, then open the next submitted image', () => openReject())
+      ? toolButton('Reject…', 'Reject with a comment, then open the next submitted image (Shift+R)', () =>
+          openReject(),
+        )
       : null,
+    pin: review
+      ? toolButton('📍 Pin', 'Pin a comment to a point of the image for the labeler (P)', () => pinTool.start())
+      : null,
+    history: toolButton('History', 'Every saved version of this image; restore one', () => historyPanel.toggle()),
     help: toolButton('?', 'Keyboard shortcuts (?)', () => store.dispatch({ type: 'help' }), { class: 'help-button' }),
     inspect: h(
       'a',
@@ -164,6 +187,9 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     selected: h('p', { class: 'selected-row' }),
     rowList: h('section', { class: 'row-list-panel', 'aria-label': 'row list' }),
     comment: h('div', { class: 'previous-comment', hidden: true }),
+    reviewInfo: h('section', { class: 'review-info', hidden: true, 'aria-label': 'review information' }),
+    pins: h('section', { class: 'pins-panel', hidden: true, 'aria-label': 'pinned comments' }),
+    historyList: h('section', { class: 'history-panel', hidden: true, 'aria-label': 'history' }),
     conflict: h('section', { class: 'conflict', hidden: true, role: 'alert' }),
     held: h('section', { class: 'take-over', hidden: true, role: 'alert' }),
     confirm: h('section', { class: 'confirm', hidden: true, role: 'alertdialog' }),
@@ -248,7 +274,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
         { class: 'toolbar' },
         queueLink,
         h('span', { class: 'group' }, ui.undo, ui.redo),
-        h('span', { class: 'group' }, ui.draw, ui.pick, ui.accept, ui.acceptAll, ui.snap),
+        h('span', { class: 'group' }, ui.draw, ui.pick, ui.accept, ui.acceptAll, ui.snap, ui.pin),
         h(
           'label',
           { class: 'threshold', title: "Hide pre-labels below this score (1-9, comma, period; T: the project's)" },
@@ -257,7 +283,18 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
           sliderValue,
         ),
         thresholdReset,
-        h('span', { class: 'group right' }, ui.discard, ui.save, ui.skip, ui.submit, ui.approve, ui.reject, ui.help),
+        h(
+          'span',
+          { class: 'group right' },
+          ui.history,
+          ui.discard,
+          ui.save,
+          ui.skip,
+          ui.submit,
+          ui.approve,
+          ui.reject,
+          ui.help,
+        ),
       ),
       h(
         'div',
@@ -272,7 +309,10 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
           ui.held,
           ui.confirm,
           ui.rejectForm,
+          ui.reviewInfo,
           ui.comment,
+          ui.pins,
+          ui.historyList,
           ui.counts,
           ui.selected,
           ui.rowList,
@@ -392,6 +432,37 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     store.dispatch({ type: 'view', view: zoomedView(store.state.view, factor, box.width / 2, box.height / 2) });
   }
 
+  /**
+   * Tab on the canvas: the next visible row by number; past the last one (Shift+Tab: before the first)
+   * the focus leaves the canvas to the side panel (the toolbar), with no row selected.
+   */
+  function tabRows(step) {
+    const visible = visibleInNumberOrder(store.state);
+    const at = visible.findIndex((row) => row.id === store.state.selection.rowId);
+    const past = step > 0 ? at === visible.length - 1 : at === 0;
+    if (visible.length && !past) {
+      store.dispatch({ type: 'selectStep', step });
+      return;
+    }
+    store.dispatch({ type: 'select', rowId: null });
+    focusRegion(step > 0 ? 1 : -1);
+  }
+
+  /** F6 / Shift+F6: the focus goes round the toolbar, the canvas and the side panel. */
+  function focusRegion(step) {
+    const regions = [root.querySelector('.toolbar'), svg, root.querySelector('.side')];
+    const inRegion = regions.findIndex((region) => region.contains(document.activeElement));
+    const from = inRegion < 0 ? 1 : inRegion;
+    for (let i = 1; i <= regions.length; i++) {
+      const region = regions[(from + step * i + regions.length * 2) % regions.length];
+      const target = region === svg ? svg : focusableIn(region, step);
+      if (target) {
+        target.focus({ preventScroll: true });
+        return;
+      }
+    }
+  }
+
   const actions = {
     dispatch: (action) => store.dispatch(action),
     edit,
@@ -406,6 +477,10 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       discard();
     },
     finish: () => finish(review ? 'reviewed' : 'submitted'),
+    reject: () => (ui.reject ? openReject() : say('Only reviewers reject images', 'warn')),
+    pin: () => (review ? pinTool.start() : say('Pins are placed in review mode, by reviewers', 'warn')),
+    tabRows,
+    focusRegion,
     drawing: () => Boolean(store.state.draft),
     selection: () => store.state.selection,
     threshold: setThreshold,
@@ -430,6 +505,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       else if (state.box) store.dispatch({ type: 'boxCancel' });
       else if (state.draft) store.dispatch({ type: 'drawCancel' });
       else if (state.picking) store.dispatch({ type: 'pickEnd', message: 'Click-to-row cancelled' });
+      else if (pinTool.cancel()) say('Pin cancelled');
       else if (!ui.rejectForm.hidden) ui.rejectForm.hidden = true;
       else if (!ui.confirm.hidden) {
         ui.confirm.hidden = true;
@@ -530,6 +606,19 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
         h('p', {}, annotation.comment),
       );
     }
+    await showReviewInfo(image, ui.comment.hidden ? null : annotation.version);
+  }
+
+  /** Who submitted the image and the labelers' time (review mode), and the earlier rejections (both modes). */
+  async function showReviewInfo(image, shownVersion) {
+    let history;
+    try {
+      history = await api.history(imageId);
+    } catch (error) {
+      if (!(error instanceof ApiError)) throw error;
+      history = []; // the editor works without it; the History button says why
+    }
+    if (!closed) renderReviewInfo(ui.reviewInfo, { image, history, shownVersion, review });
   }
 
   // ---------------------------------------------------------------------------------------------
@@ -568,6 +657,15 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       return;
     }
     say(`${what}: ${error.message}. Your edits are kept in this browser.`, 'error');
+  }
+
+  /** No autosave from here on, and the save in flight (if any) has ended, however it went. */
+  async function stopSaving() {
+    clearTimeout(autosaveTimer);
+    await saveChain.then(
+      () => {},
+      () => {},
+    );
   }
 
   /** Save now, after any save in flight; resolves true when the server has the rows. */
@@ -653,6 +751,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       rows: rows.map(plainRow),
       status: target,
       seconds_spent: seconds,
+      ...(review ? { pins: pinTool.toSend() } : {}), // only reviewers set pins: a labeler's save keeps them
       ...(comment ? { comment } : {}),
       ...(takeOver ? { take_over: true } : {}),
     };
@@ -728,11 +827,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
 
   async function discardAndSkip() {
     closed = true; // from here nothing of this image is saved or kept, the autosave included
-    clearTimeout(autosaveTimer);
-    await saveChain.then(
-      () => {},
-      () => {},
-    );
+    await stopSaving();
     clearDraft(user.name, imageId);
     await openNext(review, imageId, `Skipped ${store.state.image.filename}: your edits were discarded.`);
   }
@@ -752,11 +847,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   }
 
   async function discardNow() {
-    clearTimeout(autosaveTimer);
-    await saveChain.then(
-      () => {},
-      () => {},
-    );
+    await stopSaving();
     let annotation;
     try {
       annotation = await api.annotation(imageId);
@@ -781,6 +872,33 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       : `Nothing to discard: version ${annotation.version} as the server has it`;
     store.dispatch({ type: 'loaded', image: mine.image, annotation, rows });
     say(text, 'ok');
+  }
+
+  /** Restore an old version (asks first): the server saves its rows as a new version, which the editor shows. */
+  function restore(version) {
+    const state = store.state;
+    if (!state.image || closed) return;
+    const lost = state.dirty ? ' Your unsaved edits are discarded.' : '';
+    ask(`Restore version ${version}? Its rows are saved as a new version.${lost}`, [
+      { label: `Restore version ${version}`, kind: 'primary', run: () => restoreNow(version) },
+      { label: 'Cancel' },
+    ]);
+  }
+
+  async function restoreNow(version) {
+    await stopSaving();
+    let annotation;
+    try {
+      annotation = await api.restore(imageId, version, store.state.annotation.version);
+    } catch (error) {
+      failed(error, 'Not restored');
+      return;
+    }
+    if (closed) return;
+    clearDraft(user.name, imageId);
+    const rows = annotation.rows.map((row) => importRow(row, store.state.size));
+    store.dispatch({ type: 'loaded', image: store.state.image, annotation, rows });
+    say(`Restored version ${version} as version ${annotation.version} (${plural(rows.length, 'row')})`, 'ok');
   }
 
   /** A question in the side panel, answered by one of `choices` (one without `run` only closes it). */
@@ -1054,6 +1172,12 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
   const detachPointer = attachPointer(svg, store, () => clock.activity(), (point) => rowAtClick(point));
   const unbindKeys = bindKeys(EDITOR_KEYS, actions);
   const detachRowList = attachRowList(ui.rowList, store, edit);
+  const pinTool = attachPins(canvas, ui.pins, store, { review, onChange: () => save(), say });
+  const historyPanel = attachHistory(ui.historyList, store, {
+    imageId,
+    onRestore: restore,
+    onError: (error) => failed(error, 'No history'),
+  });
   const onKeyActivity = () => clock.activity();
   window.addEventListener('keydown', onKeyActivity, true);
   let chromeFrame = 0;
@@ -1109,6 +1233,8 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     detachPointer();
     unbindKeys();
     detachRowList();
+    pinTool.destroy();
+    historyPanel.destroy();
     unsubscribe();
     window.removeEventListener('keydown', onKeyActivity, true);
     window.removeEventListener('online', onOnline);

@@ -38,7 +38,8 @@ export function buildCanvas(svg) {
   const draftCurve = el('path', { class: 'draft-curve' }, draft);
   const draftPoints = el('g', {}, draft);
   const box = el('rect', { class: 'select-box' }, viewport);
-  return { svg, viewport, photo, theirs, rows, draft, draftLine, draftCurve, draftPoints, box };
+  const pins = el('g', { class: 'pins' }, viewport); // reviewers' comments on points (pins.js draws them)
+  return { svg, viewport, photo, theirs, rows, draft, draftLine, draftCurve, draftPoints, box, pins };
 }
 
 /**
