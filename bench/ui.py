@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from browser import VERTEX_CENTER_JS, launch_chromium  # noqa: E402
+from browser import VERTEX_CENTER_JS, launch_chromium, log_in  # noqa: E402
 from live_server import ADMIN_TOKEN, LiveServer  # noqa: E402
 from playwright.sync_api import sync_playwright  # noqa: E402
 from report import add_docs_arguments, markdown_table, write_section  # noqa: E402  (bench/report.py)
@@ -151,18 +151,20 @@ def run(rows: int, vertices: int, frames: int) -> tuple[list[dict], dict]:
                 png = encode_image(generate("mixed", 3, IMAGE_SIZE).image)
                 image = admin.post(f"/api/projects/{pid}/images",
                                    files=[("files", ("many.png", png, "image/png"))]).json()[0]
-                predicted = admin.post(f"/api/images/{image['id']}/predict", json={"threshold": 0.05}).json()["rows"]
+                predicted = admin.post(f"/api/images/{image['id']}/predict", json={"threshold": 0.5}).json()["rows"]
                 saved = admin.put(f"/api/images/{image['id']}/annotation", json={
                     "base_version": 0, "rows": many_rows(rows, vertices, *IMAGE_SIZE, predicted)})
                 saved.raise_for_status()
                 middle_row = saved.json()["rows"][rows // 2]["id"]
             with sync_playwright() as playwright:
                 browser = launch_chromium(playwright)
-                page = browser.new_page(viewport=VIEWPORT)
-                page.goto(f"{server.url}/login?token={ADMIN_TOKEN}")
+                browser_context = browser.new_context(viewport=VIEWPORT)
+                log_in(browser_context, server.url, ADMIN_TOKEN)
+                page = browser_context.new_page()
                 began = time.perf_counter()
                 page.goto(f"{server.url}/#/i/{image['id']}")
-                page.wait_for_function(f"document.querySelectorAll('[data-vertex-index]').length >= {rows * vertices}")
+                page.wait_for_function("(n) => document.querySelectorAll('[data-vertex-index]').length >= n",
+                                       arg=rows * vertices)
                 page.wait_for_load_state("networkidle")
                 open_ms = (time.perf_counter() - began) * 1000
                 page.evaluate(MEASURE_JS)

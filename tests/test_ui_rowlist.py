@@ -118,6 +118,23 @@ def test_ctrl_click_two_entries_and_delete_selected_removes_exactly_them_in_one_
     expect(message(page)).to_have_text("Undid: Deleted 2 rows")
 
 
+def test_the_side_panel_names_every_selected_row_by_its_number_and_the_one_keys_act_on(
+        admin, project, labeler, open_page):
+    page = open_image(open_page, labeler, project["images"][2]["id"])
+    shown = visible_rows(page)
+    assert len(shown) >= 3
+    number = {rid: entry(page, rid).get_attribute("data-number") for rid in shown}
+    a, b = shown[0], shown[2]
+    entry(page, a).click()
+    panel = page.locator(".selected-row")
+    expect(panel).to_contain_text(f"Row #{number[a]}")
+    expect(panel.locator(".several")).to_have_count(0)
+    entry(page, b).click(modifiers=["Control"])
+    listed = ", ".join(f"#{n}" for n in sorted(int(number[r]) for r in (a, b)))
+    expect(panel.locator(".several")).to_have_text(f"2 rows selected ({listed}); keys act on")
+    expect(panel.locator("strong")).to_have_text(f"Row #{number[b]}")
+
+
 def test_ctrl_drag_on_the_image_selects_the_rows_whose_curve_passes_through_the_box(
         admin, project, labeler, open_page):
     page = open_image(open_page, labeler, project["images"][2]["id"])

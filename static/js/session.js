@@ -29,6 +29,7 @@ import {
   isHidden,
   makeRow,
   plainRow,
+  rowNumbers,
   rowsKey,
   rowsToSend,
   selectedIds,
@@ -1120,11 +1121,22 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     if (state.rows !== last.rows || state.selection !== last.selection) {
       const row = state.rows.find((r) => r.id === state.selection.rowId);
       ui.accept.disabled = !row || row.source !== 'model';
+      const numbers = rowNumbers(state.rows, state.size);
+      const others = selectedIds(state.selection).filter((id) => id !== state.selection.rowId);
+      // Several selected: the panel names them all, and which one the row keys (A, R, E, arrows) act on.
+      const several = others.length
+        ? `${others.length + 1} rows selected (${[row.id, ...others]
+            .map((id) => numbers.get(id))
+            .sort((a, b) => a - b)
+            .map((n) => `#${n}`)
+            .join(', ')}); keys act on`
+        : null;
       fill(
         ui.selected,
         ...(row
           ? [
-              h('strong', {}, `Row ${row.id}`),
+              several ? h('span', { class: 'several' }, several) : null,
+              h('strong', {}, `Row #${numbers.get(row.id)}`),
               h('span', {}, { model: 'pre-label', edited: 'confirmed pre-label', human: 'drawn' }[row.source]),
               row.score !== null ? h('span', {}, `score ${row.score.toFixed(2)}`) : null,
               h(
