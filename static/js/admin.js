@@ -6,16 +6,11 @@
  * Each change is sent, then the table is read back from the server, so it always shows what is stored.
  */
 
-import { ApiError, api } from './api.js';
+import { api, errorText } from './api.js';
 import { fill, formatTime, h, statusLine } from './dom.js';
 
 const ROLES = ['labeler', 'reviewer', 'admin'];
 const MEMBER_ROLES = ['labeler', 'reviewer']; // an admin sees every project and is no member of one
-
-function errorText(error) {
-  if (!(error instanceof ApiError)) throw error;
-  return error.message;
-}
 
 /** The address that offers `token` in the login form (app.js takeLinkToken reads it). */
 export const loginLink = (token) => `${location.origin}/#token=${encodeURIComponent(token)}`;

@@ -145,3 +145,9 @@ export const api = {
   setMember: (pid, name, role) => request('PUT', `/api/projects/${pid}/members/${encodeURIComponent(name)}`, { role }),
   removeMember: (pid, name) => request('DELETE', `/api/projects/${pid}/members/${encodeURIComponent(name)}`),
 };
+
+/** What went wrong, for the page to say: an API error's message; anything else is a bug and is thrown on. */
+export function errorText(error) {
+  if (!(error instanceof ApiError)) throw error;
+  return error.message;
+}

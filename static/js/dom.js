@@ -73,3 +73,6 @@ export function statusLine(notice, initial = '') {
   };
   return { message, say };
 }
+
+/** "1 row", "3 rows". */
+export const plural = (n, word) => `${n} ${word}${n === 1 ? '' : 's'}`;

@@ -10,6 +10,7 @@
  * replaces (the store keeps every non-model row), and the UI draws it as confirmed.
  */
 
+import { plural } from './dom.js';
 import { addRow, batch, removeRow, replaceRow } from './commands.js';
 import {
   FitError,
@@ -132,7 +133,6 @@ export function rowNumbers(rows, size) {
   return numbers;
 }
 
-const countOf = (n, word) => `${n} ${word}${n === 1 ? '' : 's'}`;
 
 function lockedText(state, rowId) {
   const number = rowNumbers(state.rows, state.size).get(rowId);
@@ -150,7 +150,7 @@ function removeRows(label, state, rows) {
 
 /** "Deleted 5 pre-labels", and the locked rows that were left alone. */
 function deletedLabel(count, what, locked) {
-  const text = `Deleted ${countOf(count, what)}`;
+  const text = `Deleted ${plural(count, what)}`;
   return locked ? `${text} (${locked} locked, kept)` : text;
 }
 
@@ -414,7 +414,7 @@ export function reduce(state, action) {
       const through = rowsThroughBox(state, box).map((r) => r.id);
       const before = add ? selectedIds(state.selection) : [];
       const ids = [...before, ...through.filter((id) => !before.includes(id))];
-      const text = `${countOf(through.length, 'row')} in the box` + (add ? `, ${ids.length} selected` : '');
+      const text = `${plural(through.length, 'row')} in the box` + (add ? `, ${ids.length} selected` : '');
       const selection = selectionOf(ids, state.selection.rowId);
       return { ...state, box: null, selection, message: { text, kind: 'info' } };
     }
@@ -443,13 +443,13 @@ export function reduce(state, action) {
       const ids = selectedIds(state.selection);
       if (!ids.length) return { ...state, message: { text: 'Select a row to hide first', kind: 'warn' } };
       const next = reduce(state, { type: 'hideRows', rowIds: ids, hidden: true });
-      const text = `Hid ${countOf(ids.length, 'row')} (kept and saved; Shift+V shows them)`;
+      const text = `Hid ${plural(ids.length, 'row')} (kept and saved; Shift+V shows them)`;
       return { ...next, message: { text, kind: 'info' } };
     }
     case 'showHidden': {
       const count = state.hiddenRows.size;
       if (!count) return { ...state, message: { text: 'No row is hidden by its eye', kind: 'info' } };
-      const text = `Showing ${countOf(count, 'hidden row')} again`;
+      const text = `Showing ${plural(count, 'hidden row')} again`;
       return { ...state, hiddenRows: new Set(), message: { text, kind: 'info' } };
     }
     case 'lockSelected': {
@@ -458,7 +458,7 @@ export function reduce(state, action) {
       if (!ids.length) return { ...state, message: { text: 'Select a row to lock first', kind: 'warn' } };
       const locked = !ids.every((id) => state.lockedRows.has(id));
       const next = reduce(state, { type: 'lockRows', rowIds: ids, locked });
-      const text = `${locked ? 'Locked' : 'Unlocked'} ${countOf(ids.length, 'row')}`;
+      const text = `${locked ? 'Locked' : 'Unlocked'} ${plural(ids.length, 'row')}`;
       return { ...next, message: { text, kind: 'info' } };
     }
     case 'selectStep': {

@@ -6,9 +6,8 @@
  */
 
 import { api } from './api.js';
-import { fill, formatTime, h } from './dom.js';
+import { fill, formatTime, h, plural } from './dom.js';
 
-const plural = (n, word) => `${n} ${word}${n === 1 ? '' : 's'}`;
 
 /**
  * @param {HTMLElement} panel  shown while the history is open

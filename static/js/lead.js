@@ -7,8 +7,8 @@
  * stored and every refused one is listed with the server's reason.
  */
 
-import { ApiError, api } from './api.js';
-import { fill, h } from './dom.js';
+import { ApiError, api, errorText } from './api.js';
+import { fill, h, plural } from './dom.js';
 
 /** Files per upload request: small enough that the progress moves and a refused batch costs little to resend. */
 const BATCH_FILES = 20;
@@ -22,6 +22,7 @@ const FORMAT_LABELS = {
   rowdetr: 'RowDetr (zip of JSON)',
   labelme: 'LabelMe (zip of JSON)',
   cvat: 'CVAT for images 1.1 (XML)',
+  'label-studio': 'Label Studio (JSON tasks)',
 };
 
 /** Which images a pre-label job visits, as the job's parameters; the first is the queue's default. */
@@ -49,13 +50,7 @@ export const PRELABEL_SCOPES = [
   },
 ];
 
-const plural = (n, word) => `${n} ${word}${n === 1 ? '' : 's'}`;
 const megabytes = (bytes) => `${(bytes / 2 ** 20).toFixed(bytes < 10 * 2 ** 20 ? 1 : 0)} MB`;
-
-function errorText(error) {
-  if (!(error instanceof ApiError)) throw error;
-  return error.message;
-}
 
 /** A line saying what an action did; not the page's `.message`, which says what the page itself is doing. */
 function statusLine(className) {

@@ -4,9 +4,9 @@
  * there (a new project, uploads, export and import) is in lead.js.
  */
 
-import { ApiError, api } from './api.js';
+import { ApiError, api, errorText } from './api.js';
 import { draftImageIds } from './drafts.js';
-import { h, statusLine } from './dom.js';
+import { h, plural, statusLine } from './dom.js';
 import { bindKeys } from './keys.js';
 import { modelChanges } from './changes.js';
 import { PRELABEL_SCOPES, newProjectForm, prelabelScopeSelect, projectTools } from './lead.js';
@@ -15,12 +15,6 @@ export const STATUSES = ['unlabeled', 'prelabeled', 'in_progress', 'submitted', 
 const PAGE_SIZE = 50;
 const REVIEWER = new Set(['reviewer', 'admin']);
 const statusLabel = (status) => status.replace('_', ' ');
-const plural = (n, word) => `${n} ${word}${n === 1 ? '' : 's'}`;
-
-function errorText(error) {
-  if (!(error instanceof ApiError)) throw error;
-  return error.message;
-}
 
 /** What a finished pre-label job did, in one line. */
 function jobResult(job) {

@@ -20,7 +20,7 @@ import { ApiError, api } from './api.js';
 import { setRows } from './commands.js';
 import { createClock } from './clock.js';
 import { clearDraft, clearPreference, loadDraft, preference, saveDraft, setPreference } from './drafts.js';
-import { fill, focusableIn, formatSeconds, formatTime, h, toolButton } from './dom.js';
+import { fill, focusableIn, formatSeconds, formatTime, h, plural, toolButton } from './dom.js';
 import {
   MIN_THRESHOLD,
   createStore,
@@ -71,7 +71,6 @@ const HINTS = {
   simplify: 'Select a row with more than 4 vertices first (Tab, or click it)',
 };
 
-const plural = (n, word) => `${n} ${word}${n === 1 ? '' : 's'}`;
 
 /** The status a plain save keeps: the current one when this user may set it, else in_progress. */
 function keptStatus(status, role) {
