@@ -105,6 +105,7 @@ class ProjectRecord(Base):
     description: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[datetime]
     prelabel_threshold: Mapped[float | None] = mapped_column(Float)  # the last pre-label job's; None: the default
+    model_version: Mapped[str | None] = mapped_column(String(200))  # the active model (registry); None: the server's
 
 
 class ImageRecord(Base):
@@ -193,6 +194,50 @@ class JobRecord(Base):
     created_by: Mapped[str | None] = mapped_column(String(100))
     cursor_image_id: Mapped[int] = mapped_column(default=0)  # every image up to this id has been handled
     last_image_id: Mapped[int] = mapped_column(default=0)  # the newest image when the job was made
+    created_at: Mapped[datetime]
+    updated_at: Mapped[datetime]
+
+
+class ModelRecord(Base):
+    """A model the server can predict with (annotations.registry): its file, where it came from, how it did."""
+
+    __tablename__ = "models"
+    __table_args__ = NEVER_REUSE_IDS
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    model_version: Mapped[str] = mapped_column(String(200), unique=True)
+    parent_version: Mapped[str | None] = mapped_column(String(200))  # the model it was trained from
+    source: Mapped[str] = mapped_column(String(16))  # shipped, imported or trained
+    path: Mapped[str] = mapped_column(Text)  # the checkpoint file
+    sha256: Mapped[str] = mapped_column(String(64))  # of the file
+    snapshot: Mapped[dict | None] = mapped_column(JSON)  # what it was trained on: image ids and annotation versions
+    metrics: Mapped[dict | None] = mapped_column(JSON)  # on the held-out labeled images: before and after
+    created_by: Mapped[str | None] = mapped_column(String(100))
+    created_at: Mapped[datetime]
+
+
+class TrainJobRecord(Base):
+    """A training run on a project's labeled images (app.training runs it in a child process)."""
+
+    __tablename__ = "train_jobs"
+    __table_args__ = (
+        Index("uq_train_jobs_one_active_per_project", "project_id", unique=True,
+              sqlite_where=sa.text("status IN ('queued', 'running')"),
+              postgresql_where=sa.text("status IN ('queued', 'running')")),
+        NEVER_REUSE_IDS,
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    project_id: Mapped[int] = mapped_column(ForeignKey("projects.id", ondelete="CASCADE"), index=True)
+    status: Mapped[str] = mapped_column(String(16))
+    params: Mapped[dict] = mapped_column(JSON)  # TrainRequest.model_dump(mode="json")
+    snapshot: Mapped[dict] = mapped_column(JSON)  # the images and annotation versions it trains on
+    epoch: Mapped[int] = mapped_column(default=0)  # epochs finished
+    loss: Mapped[float | None] = mapped_column(Float)  # the last finished epoch's training loss
+    history: Mapped[list] = mapped_column(JSON, default=list)  # per epoch: loss and validation metrics
+    error: Mapped[str | None] = mapped_column(Text)
+    model_version: Mapped[str | None] = mapped_column(String(200))  # the model it made, once done
+    created_by: Mapped[str | None] = mapped_column(String(100))
     created_at: Mapped[datetime]
     updated_at: Mapped[datetime]
 

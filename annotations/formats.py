@@ -1,4 +1,5 @@
-"""Export and import a project's annotations: the RowDetr reference format, LabelMe and CVAT for images 1.1.
+"""Export and import a project's annotations: the RowDetr reference format, LabelMe, CVAT for images 1.1
+and Label Studio's JSON.
 
 Each format carries what the others' tools understand plus our extras (row id, source, score, image status)
 in places those tools tolerate, so that export then import gives back the same rows, bit for bit:
@@ -12,6 +13,8 @@ in places those tools tolerate, so that export then import gives back the same r
   in the shape's "score" (where X-AnyLabeling puts it too) and id/source in a "rowdetr" object.
 - cvat: one "CVAT for images 1.1" XML file, a <polyline> per row; score, id and our source are <attribute>
   children (declared in <meta> so CVAT can map them), the image status an attribute of <image>.
+- label-studio: one JSON list of Label Studio tasks, a `vectorlabels` region per row (annotations.label_studio
+  says what it keeps where and how other Label Studio exports are read).
 
 Floats are written with repr (JSON does too), never rounded. Imports fit every row again with
 `annotations.rows.make_rows` (the fit is deterministic, so u and v come out identical). Files written by
@@ -43,11 +46,12 @@ from xml.parsers import expat
 
 from pydantic import ValidationError
 
+from annotations import label_studio
 from annotations.rows import RowError, make_rows
 from annotations.schemas import MAX_POINTS_PER_ROW, MAX_ROWS_PER_IMAGE, Row, RowInput, RowSource, Status
 from rowdetr.data.labels import LabelFileError, parse_labels
 
-FORMATS = ("rowdetr", "labelme", "cvat")
+FORMATS = ("rowdetr", "labelme", "cvat", "label-studio")
 
 E = TypeVar("E", bound=StrEnum)
 
@@ -89,6 +93,8 @@ class ImageAnnotation:
     height: int
     rows: list[Row]
     status: Status | None = None
+    url: str | None = None  # where our server serves the image (Label Studio tasks link to it)
+    model_version: str | None = None  # the model that made its pre-labels, if any
 
 
 class FormatError(ValueError):
@@ -123,6 +129,10 @@ def export_annotations(fmt: str, images: list[ImageAnnotation]) -> tuple[bytes, 
         members = _member_names(images, "")
         files = [(name, _json_bytes(_labelme_document(image))) for name, image in zip(members, images, strict=True)]
         return _zip(files), "application/zip", "labelme.zip"
+    if fmt == "label-studio":
+        tasks = [label_studio.TaskImage(image.filename, image.width, image.height, image.rows, image.status,
+                                        image.url, image.model_version) for image in images]
+        return label_studio.tasks_json(tasks), "application/json", "label-studio-tasks.json"
     return _cvat_xml(images), "application/xml", "annotations.xml"
 
 
@@ -267,6 +277,8 @@ def import_annotations(fmt: str, data: bytes) -> list[ImageAnnotation]:
     _check_format(fmt)
     if fmt == "cvat":
         return _import_cvat_upload(data)
+    if fmt == "label-studio":
+        return _import_label_studio(data)
     parse, shape = (_import_rowdetr, _ROWDETR_SHAPE) if fmt == "rowdetr" else (_import_labelme, _LABELME_SHAPE)
     found = _ImageSet()
     with _open_zip(data) as archive:
@@ -714,6 +726,28 @@ def _import_labelme(name: str, content: bytes | bytearray) -> ImageAnnotation:
         rows.append((where, None, fields))
     return ImageAnnotation(filename=filename, width=width, height=height, rows=_fit_rows(name, rows, width, height),
                            status=status)
+
+
+# --- label-studio
+
+
+def _import_label_studio(data: bytes) -> list[ImageAnnotation]:
+    """Label Studio's JSON export (one file, all tasks); errors name the task and its region."""
+    name = "tasks.json"
+    if len(data) > MAX_MEMBER_BYTES:
+        raise FormatError(name, f"{len(data)} bytes, the limit is {MAX_MEMBER_BYTES}")
+    try:
+        tasks = label_studio.read_tasks(_load_json(name, data))
+    except label_studio.LabelStudioError as error:
+        raise FormatError(name, str(error)) from error
+    found = _ImageSet()
+    for task in tasks:
+        if len(task.rows) > MAX_ROWS_PER_IMAGE:
+            raise FormatError(name, _rows_error(task.where, str(len(task.rows))))
+        rows = [(where, None, fields) for where, fields in task.rows]
+        fitted = _fit_rows(name, rows, task.width, task.height) if rows else []
+        found.add(name, ImageAnnotation(task.filename, task.width, task.height, fitted, task.status))
+    return found.images
 
 
 # --- cvat

@@ -243,6 +243,8 @@ class Project(StrictModel):
     # The last pre-label job's threshold: the editor shows pre-labels from it (until a labeler sets their
     # own) and an export leaves out untouched pre-labels below it on images nobody has submitted.
     threshold: float = DEFAULT_THRESHOLD
+    # The model its predicts and pre-label jobs use (a registry model_version); None: the server's own.
+    model_version: str | None = None
 
 
 class ModelChanges(StrictModel):
@@ -476,3 +478,4 @@ class Health(StrictModel):
     model_version: str
     database: str  # "sqlite" or "postgresql"
     torch_threads: int  # the model's torch thread count (`rowdetr serve --threads`)
+    runtime: str | None = None  # what runs the network: "torch" or "onnx" (`--runtime`); None: the classical detector

@@ -1083,7 +1083,8 @@ def _project(record: ProjectRecord, counts: dict[Status, int]) -> Project:
     counts = {status: counts.get(status, 0) for status in Status}
     threshold = DEFAULT_THRESHOLD if record.prelabel_threshold is None else record.prelabel_threshold
     return Project(id=record.id, name=record.name, description=record.description, created_at=record.created_at,
-                   image_count=sum(counts.values()), counts=counts, threshold=threshold)
+                   image_count=sum(counts.values()), counts=counts, threshold=threshold,
+                   model_version=record.model_version)
 
 
 def _image(record: ImageRecord | sa.Row, now: datetime) -> Image:

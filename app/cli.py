@@ -57,10 +57,11 @@ def run_serve(args: argparse.Namespace) -> None:
     if args.model not in (None, CLASSICAL) and not Path(args.model).is_file():
         raise CliError(f"--model {args.model}: no such checkpoint file (or {CLASSICAL!r} for the training-free "
                        "detector)")
+    library_cli.check_runtime(args)
     settings = Settings(data_dir=Path(args.data), db_url=args.db, model_path=args.model,
                         seed_demo=not args.no_demo, public_url=f"http://{args.host}:{args.port}",
                         torch_threads=args.threads, prelabel_batch=args.prelabel_batch, refine=args.refine,
-                        field_prior=args.field_prior)
+                        field_prior=args.field_prior, runtime=args.runtime)
     settings.host, settings.allow_remote = args.host, args.allow_remote
     settings.allowed_hosts = tuple(args.allowed_host)
     settings.session_idle_seconds = args.session_idle_hours * HOURS
@@ -104,6 +105,34 @@ def tune_process(app: ASGIApp) -> ASGIApp:
         await app(scope, receive, started)
 
     return tuned
+
+
+def run_ls_backend(args: argparse.Namespace) -> None:
+    """The Label Studio ML backend alone, on its own port (Label Studio is given http://HOST:PORT)."""
+    import uvicorn
+    from starlette.middleware.trustedhost import TrustedHostMiddleware
+
+    from .ls_backend import LOOPBACK_NAMES, Options, create_ls_app
+
+    options = Options.from_environment(remote=args.host not in LOOPBACK_NAMES)
+    if options.remote and options.basic_auth is None:
+        raise CliError(f"--host {args.host}: beyond loopback the backend needs basic auth; set ROWDETR_LS_USER and "
+                       "ROWDETR_LS_PASSWORD (and the same in Label Studio's model settings)")
+    if args.model not in (None, CLASSICAL) and not Path(args.model).is_file():
+        raise CliError(f"--model {args.model}: no such checkpoint file (or {CLASSICAL!r})")
+    library_cli.check_runtime(args)
+    settings = Settings(data_dir=Path(args.data), db_url=args.db, model_path=args.model, torch_threads=args.threads,
+                        refine=args.refine, field_prior=args.field_prior, runtime=args.runtime)
+    # A page whose DNS name was rebound to this machine must not reach the backend: Host is checked.
+    hosts = [*LOOPBACK_NAMES, args.host, *args.allowed_host]
+    app = TrustedHostMiddleware(create_ls_app(settings, options), allowed_hosts=hosts)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
+
+
+def run_ls_config(args: argparse.Namespace) -> None:
+    from annotations.label_studio import CONFIG_TEMPLATE
+
+    print(CONFIG_TEMPLATE.read_text(encoding="utf-8"), end="")
 
 
 def _log_config() -> dict:
@@ -203,9 +232,10 @@ def add_server_commands(commands: argparse._SubParsersAction) -> None:
                                        "(default: the shipped demo model)")
     serve.add_argument("--no-demo", action="store_true", help="do not seed a demo project on first start")
     library_cli.add_postprocess_arguments(serve)
+    library_cli.add_runtime_argument(serve)
     serve.add_argument("--threads", type=int, default=default_torch_threads(),
-                       help="torch threads for the model (default: half the cores, at least 1: %(default)s "
-                            "here); a smaller team stays fast beside other busy processes")
+                       help="torch (or ONNX Runtime) threads for the model (default: half the cores, at least 1: "
+                            "%(default)s here); a smaller team stays fast beside other busy processes")
     serve.add_argument("--prelabel-batch", type=int, default=8, help="images per model batch in pre-label jobs")
     serve.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --host")
     serve.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
@@ -216,6 +246,22 @@ def add_server_commands(commands: argparse._SubParsersAction) -> None:
                        help="... and this long after its login, whatever the activity (default 7)")
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(handler=run_serve)
+
+    backend = commands.add_parser("ls-backend", help="run the Label Studio ML backend alone (serve has it at /ls)")
+    data_options(backend)
+    backend.add_argument("--host", default="127.0.0.1",
+                         help="beyond loopback it needs ROWDETR_LS_USER and ROWDETR_LS_PASSWORD (basic auth)")
+    backend.add_argument("--port", type=int, default=9090)
+    backend.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
+                         help="a further host name Label Studio reaches the backend by (repeatable)")
+    backend.add_argument("--model", help="checkpoint, or 'classical' (default: the shipped demo model)")
+    library_cli.add_postprocess_arguments(backend)
+    library_cli.add_runtime_argument(backend)
+    backend.add_argument("--threads", type=int, default=default_torch_threads(), help="torch threads for the model")
+    backend.add_argument("--log-level", default="info")
+    backend.set_defaults(handler=run_ls_backend)
+    config = commands.add_parser("ls-config", help="print the Label Studio labeling config for crop rows")
+    config.set_defaults(handler=run_ls_config)
 
     users = commands.add_parser("users", help="manage users")
     users_commands = users.add_subparsers(dest="users_command", required=True)

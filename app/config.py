@@ -38,6 +38,7 @@ class Settings:
     model_path: Path | str | None = None  # a checkpoint or "classical"; default: the shipped demo checkpoint
     refine: bool = True  # pre-labels moved onto the plants of each photo (`rowdetr.refine`)
     field_prior: bool = False  # ... and filled, extended and dropped by the field's spacing law
+    runtime: str = "torch"  # what runs the network: "torch", "onnx" or "onnx-int8" (`rowdetr serve --runtime`)
     admin_token: str | None = None  # default: $ROWDETR_ADMIN_TOKEN, else generated on first start
     seed_demo: bool = True  # a "demo" project of synthetic images on first start
     demo_images: int = 12

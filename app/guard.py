@@ -50,7 +50,8 @@ MULTIPART_OVERHEAD = 1 * MB  # part headers and boundaries around an import file
 #: Answered without a credential (the UI's own files, the health check, logging in and out).
 PUBLIC_EXACT = frozenset({("GET", "/"), ("HEAD", "/"), ("GET", "/api/health"), ("HEAD", "/api/health"),
                           ("GET", "/login"), ("POST", "/api/login"), ("POST", "/api/logout")})
-PUBLIC_PREFIXES = ("/static/", "/inspect/viewer/")
+#: Label Studio's ML-backend calls (/ls/...) carry no token of ours: the backend checks its own basic auth.
+PUBLIC_PREFIXES = ("/static/", "/inspect/viewer/", "/ls/")
 #: The API description: public on loopback, behind a login when the server is remote.
 DOCS_PATHS = ("/docs", "/redoc", "/openapi.json", "/static-offline-docs/")
 
@@ -89,11 +90,14 @@ def body_limits(settings: Settings) -> list[BodyLimit]:
     """Every route that takes more than a few fields, with the most its body may weigh."""
     return [
         BodyLimit("POST", re.compile(r"/api/fit"), 256 * KB, "a fit"),
+        BodyLimit("POST", re.compile(r"/ls/(predict|webhook)"), 16 * MB, "a Label Studio call"),
         BodyLimit("POST", re.compile(r"/api/images/\d+/snap"), 2 * MB, "a snap"),
         BodyLimit("PUT", re.compile(r"/api/images/\d+/annotation"), 8 * MB, "an annotation"),
         BodyLimit("POST", re.compile(r"/api/projects/\d+/images"), settings.max_upload_total_bytes, "an upload"),
         BodyLimit("POST", re.compile(r"/api/projects/\d+/import"), settings.max_import_bytes + MULTIPART_OVERHEAD,
                   "an import"),
+        BodyLimit("POST", re.compile(r"/api/models"), settings.max_import_bytes + MULTIPART_OVERHEAD,
+                  "a checkpoint upload"),
     ]
 
 

@@ -29,6 +29,7 @@ import threading
 import uuid
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from annotations.store import NotFound, Store
 from rowdetr.inference import ImageDecodeError, ModelImage, Prediction
 
 from .model_service import ModelService
+
+if TYPE_CHECKING:
+    from rowdetr.predictors import RowPredictor
 
 log = logging.getLogger("rowdetr.jobs")
 
@@ -194,12 +198,15 @@ class PrelabelRunner:
         if not job.status.active:
             return
         self.store.set_job_status(job_id, JobStatus.running)
+        # The model the job was queued with (its project's active one then), loaded on the model's thread.
+        version = job.model_version or self.model.model_version
+        predictor = self.model.predictor_for(version)
         threshold = MIN_THRESHOLD  # every candidate; the job's own threshold is what the editor shows first
         writing: Future | None = None
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="prelabel-write") as writer:
             try:
-                batch = self._gather(job_id, after=None)
-                forward = self._forward(batch, threshold)
+                batch = self._gather(job_id, None, version, predictor)
+                forward = self._forward(batch, threshold, version)
                 while not self._stop.is_set():
                     if batch is None:  # also once the job is cancelled: then "done" below leaves it cancelled
                         if writing is not None:
@@ -208,9 +215,9 @@ class PrelabelRunner:
                         return
                     # The next batch is gathered and queued for the model while it predicts this one, so
                     # it never waits for this thread (or the writer) between batches.
-                    upcoming = self._gather(job_id, after=batch.images[-1].id)
-                    upcoming_forward = self._forward(upcoming, threshold)
-                    predictions = self._predictions(batch, forward, threshold)
+                    upcoming = self._gather(job_id, batch.images[-1].id, version, predictor)
+                    upcoming_forward = self._forward(upcoming, threshold, version)
+                    predictions = self._predictions(batch, forward, threshold, version)
                     if writing is not None:
                         writing.result()  # batches commit in order: the cursor only moves forward
                     writing = writer.submit(self._write, job, batch.images, predictions)
@@ -221,7 +228,7 @@ class PrelabelRunner:
 
     def _write(self, job: Job, batch: list, predictions: list[PredictResponse | Prediction | Exception]) -> None:
         """Commit one batch: consecutive good images together, each failed image on its own."""
-        model_version = self.model.model_version
+        model_version = job.model_version or self.model.model_version
         written: list[tuple[int, list[Row]]] = []  # ascending ids
         for image, prediction in zip(batch, predictions, strict=True):
             if isinstance(prediction, Exception):
@@ -234,29 +241,31 @@ class PrelabelRunner:
         if written:
             self.store.apply_prelabels(job.id, written, model_version)
 
-    def _gather(self, job_id: int, after: int | None) -> Batch | None:
-        """The job's next batch, ready for the model; None when no image is left (or the job was cancelled)."""
+    def _gather(self, job_id: int, after: int | None, version: str | None = None,
+                predictor: RowPredictor | None = None) -> Batch | None:
+        """The job's next batch, ready for `predictor` (the server's own model's by default); None when no
+        image is left (or the job was cancelled)."""
         images = self.store.prelabel_candidates(job_id, self.batch_size, after=after)
         if not images:
             return None
-        batch = Batch(images, cached=self.store.get_predictions([image.id for image in images],
-                                                                 self.model.model_version))
+        version, predictor = version or self.model.model_version, predictor or self.model.predictor
+        batch = Batch(images, cached=self.store.get_predictions([image.id for image in images], version))
         missing = [image.id for image in images if image.id not in batch.cached]
         files = self.store.image_files(missing) if missing else {}
         for image_id in missing:
             try:
-                batch.decoded[image_id] = self.model.predictor.prepare(files[image_id])
+                batch.decoded[image_id] = predictor.prepare(files[image_id])
             except (OSError, ImageDecodeError) as error:
                 batch.unreadable[image_id] = error
         return batch
 
-    def _forward(self, batch: Batch | None, threshold: float) -> Future[list[Prediction]] | None:
+    def _forward(self, batch: Batch | None, threshold: float, version: str) -> Future[list[Prediction]] | None:
         """The model's pass over the batch's uncached images, queued on the model's thread; None if there are none."""
         if batch is None or not batch.decoded:
             return None
-        return self.model.predict_raw(list(batch.decoded.values()), threshold, self.batch_size)
+        return self.model.predict_raw(list(batch.decoded.values()), threshold, self.batch_size, version)
 
-    def _predictions(self, batch: Batch, forward: Future[list[Prediction]] | None, threshold: float
+    def _predictions(self, batch: Batch, forward: Future[list[Prediction]] | None, threshold: float, version: str
                      ) -> list[PredictResponse | Prediction | Exception]:
         """A batch's predictions in order: cached, the forward pass's, or the error of an image that broke.
 
@@ -271,7 +280,7 @@ class PrelabelRunner:
         except Exception:
             for image_id, data in batch.decoded.items():  # find the image that broke the batch
                 try:
-                    fresh[image_id] = self.model.predict_raw([data], threshold, batch_size=1).result()[0]
+                    fresh[image_id] = self.model.predict_raw([data], threshold, 1, version).result()[0]
                 except Exception as error:
                     fresh[image_id] = error
         return [batch.cached.get(image.id) or fresh[image.id] for image in batch.images]

@@ -18,8 +18,11 @@ from fastapi.responses import FileResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 
+from annotations.registry import ModelRegistry
 from annotations.store import Store
+from annotations.train_jobs import TrainJobStore, TrainRequest
 from rowdetr import row_kernels
+from rowdetr.weights import default_checkpoint
 
 from .auth import Authenticator
 from .bootstrap import ensure_admin, seed_demo_project
@@ -27,8 +30,26 @@ from .config import Settings
 from .errors import install_error_handlers
 from .guard import RequestGuard
 from .jobs import PrelabelRunner
+from .ls_backend import PREFIX as LABEL_STUDIO_PREFIX
+from .ls_backend import LabelStudioBackend, Options
+from .ls_backend import router as label_studio_router
 from .model_service import ModelService
-from .routes import fit, images, inspect, jobs, projects, system, transfer, transfer_rules, users, viser
+from .routes import (
+    fit,
+    images,
+    inspect,
+    jobs,
+    models,
+    projects,
+    system,
+    training,
+    transfer,
+    transfer_rules,
+    users,
+    viser,
+)
+from .routes.models import register_shipped
+from .training import TrainRunner
 
 log = logging.getLogger("rowdetr.server")
 
@@ -36,10 +57,8 @@ STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
 
 def load_model(settings: Settings, store: Store) -> ModelService:
-    from rowdetr.weights import default_checkpoint
-
     return ModelService(settings.model_path or default_checkpoint(), store, settings.torch_threads,
-                        refine=settings.refine, field_prior=settings.field_prior)
+                        refine=settings.refine, field_prior=settings.field_prior, runtime=settings.runtime)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -58,20 +77,33 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                   flush=True)
         seed_demo_project(store, settings)
         model = load_model(settings, store)
+        registry = ModelRegistry(store.engine, settings.data_dir / "models")
+        register_shipped(registry, settings.model_path or default_checkpoint(), model.network_version)
+        model.use_registry(registry.path_of, registry.active_version)
+        train_jobs = TrainJobStore(store.engine)
+        trainer = TrainRunner(train_jobs, registry, store, settings.data_dir / "training")
+        app.state.registry, app.state.train_jobs, app.state.trainer = registry, train_jobs, trainer
         runner = PrelabelRunner(store, model, batch_size=settings.prelabel_batch)
         app.state.settings, app.state.store, app.state.model, app.state.runner = settings, store, model, runner
         app.state.auth = Authenticator(store, idle_seconds=settings.session_idle_seconds)
+        app.state.label_studio = LabelStudioBackend(
+            store, model, Options.from_environment(settings.allow_remote), own_url=settings.public_url,
+            start_training=lambda pid: trainer.start_job(pid, TrainRequest(base_model_version=model.version_for(pid)),
+                                                         "label-studio"))
         # The row fit's compiled kernels load from their cache now (or compile, which takes a while, if it
         # is missing or stale), not during a labeler's first fit or save.
         row_kernels.warm_up()
         runner.start()
+        trainer.start()
         log.info("serving model %s on %s (%s)", model.model_version, store.kind, settings.data_dir)
         try:
             yield
         finally:
             for view in getattr(app.state, "viser_views", {}).values():
                 view.stop()
+            trainer.stop()
             runner.stop()
+            app.state.label_studio.close()
             model.close()
             store.close()
 
@@ -83,8 +115,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     # Routes are matched in order, one regular expression after another: the ones called many times a
     # second (fits, the image's own routes) go first.
-    for module in (fit, images, system, projects, jobs, users, transfer, transfer_rules, inspect, viser):
+    for module in (fit, images, system, projects, jobs, users, transfer, transfer_rules, inspect, viser, models,
+                   training):
         app.include_router(module.router)
+    # Label Studio's ML-backend protocol, for teams labeling there (app/ls_backend.py).
+    app.include_router(label_studio_router, prefix=LABEL_STUDIO_PREFIX)
 
     if STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -12,6 +12,11 @@ Every model is measured as `Predictor` runs it: BatchNorm folded and RepVGG bloc
 row extraction) on a synthetic image three ways, taking turns run by run: the network's rows alone,
 refined on the plants (`refined ms`, what `rowdetr predict` and the server run by default), and
 refined with the optional field prior too (`+prior ms`).
+
+The second table (`bench/runtimes.py`, `--runtimes`) runs each of the demo, `resnet18-fast` and `resnet18`
+networks in every runtime (eager fp32, channels-last, bf16 autocast, ONNX Runtime fp32 and int8) at batch 1
+and 8, with the speed-up over eager fp32 first and, for the demo model, the accuracy change that
+scripts/evaluate_runtimes.py measured (`--accuracy`, its JSON; '-' where it measured none).
 """
 
 from __future__ import annotations
@@ -22,9 +27,11 @@ import resource
 import subprocess
 import sys
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
-# bench/report.py and bench/timing.py (this folder is first on sys.path)
-from report import add_docs_arguments, aligned, markdown_table, write_section
+# bench/report.py, bench/runtimes.py and bench/timing.py (this folder is first on sys.path)
+import runtimes
+from report import ROOT, add_docs_arguments, aligned, markdown_table, write_section
 from timing import interleaved_median_ms, median_ms
 
 MODELS = ("resnet18", "resnet18-fast", "resnet34", "resnet34-fast", "resnet50", "resnet50-fast", "demo")
@@ -120,18 +127,36 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--only", default=",".join(MODELS))
+    parser.add_argument("--runtimes", default=",".join(runtimes.MODELS),
+                        help="models whose network runs in every runtime, the second table ('' for none)")
+    parser.add_argument("--batches", default="1,8", help="batch sizes of the runtime table")
+    parser.add_argument("--accuracy", type=Path, default=ROOT / "runs" / "eval" / "runtimes.json",
+                        help="scripts/evaluate_runtimes.py's figures for the accuracy columns")
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: measure one model, print JSON
+    parser.add_argument("--one-runtimes", help=argparse.SUPPRESS)  # internal: one model's runtimes, JSON
     add_docs_arguments(parser)
     args = parser.parse_args()
+    batches = [int(batch) for batch in args.batches.split(",")]
     if args.one:
         print(json.dumps(asdict(measure(args.one, args.runs, args.threads))))
         return
+    if args.one_runtimes:
+        timings = runtimes.measure_runtimes(args.one_runtimes, args.runs, args.threads, batches)
+        print(json.dumps([asdict(timing) for timing in timings]))
+        return
 
     rows = []
-    for name in args.only.split(","):
+    for name in filter(None, args.only.split(",")):
         done = subprocess.run([sys.executable, __file__, "--one", name, "--runs", str(args.runs),
                                "--threads", str(args.threads)], capture_output=True, text=True, check=True)
         rows.append(Measurement(**json.loads(done.stdout.strip().splitlines()[-1])))
+    timings = []
+    for name in filter(None, args.runtimes.split(",")):
+        done = subprocess.run([sys.executable, __file__, "--one-runtimes", name, "--runs", str(args.runs),
+                               "--threads", str(args.threads), "--batches", args.batches],
+                              capture_output=True, text=True, check=True)
+        timings += [runtimes.RuntimeTiming(**timing) for timing in json.loads(done.stdout.strip().splitlines()[-1])]
+    accuracy = json.loads(args.accuracy.read_text()) if args.accuracy.is_file() else None
 
     context = f"batch 1, {args.threads} threads, median of {args.runs} runs, fp32 eager, fused for inference, CPU"
     print(context)
@@ -158,11 +183,19 @@ def main() -> None:
         worst = max(fast, key=lambda m: m.overhead)
         print(f"worst '-fast' overhead: {worst.name} {worst.overhead:+.0%} "
               f"({'meets' if worst.overhead <= 0.30 else 'misses'} the +30 % target)")
+    if timings:
+        print()
+        print(f"every runtime: network only (uint8 images in, curves and scores out), {args.threads} threads, "
+              f"median of {args.runs} interleaved runs; speed-up over eager fp32 at the same batch")
+        runtimes.print_table(timings, accuracy)
+        print("\n".join(runtimes.target_lines(timings)))
     if args.write_docs:
         import torch  # noqa: F401  (the measurements ran in subprocesses: the docs' line names this torch's version)
 
-        write_section(DOCS_HEADING, [markdown_table(DOCS_HEADER, [m.cells() for m in rows], align="llrrrrrrrrl")],
-                      context, args.docs)
+        tables = [markdown_table(DOCS_HEADER, [m.cells() for m in rows], align="llrrrrrrrrl")] if rows else []
+        if timings:
+            tables.append(markdown_table(runtimes.HEADER, runtimes.table_cells(timings, accuracy), align="lrlrrrr"))
+        write_section(DOCS_HEADING, tables, context, args.docs)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from rowdetr.predictors import CLASSICAL
+from rowdetr.predictors import CLASSICAL, RUNTIMES, TORCH, runtime_refusal
 
 
 class CliError(Exception):
@@ -54,6 +54,7 @@ def run_synth(args: argparse.Namespace) -> None:
 
 def run_train(args: argparse.Namespace) -> None:
     from rowdetr.checkpoint import CheckpointError
+    from rowdetr.finetune import SettingError
     from rowdetr.train import load_train_config, train
 
     try:
@@ -61,13 +62,17 @@ def run_train(args: argparse.Namespace) -> None:
     except (ValueError, OSError) as error:
         raise CliError(f"{args.config or args.preset}: {error}") from error
     overrides = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "workers": args.workers,
-                 "checkpoint_minutes": args.checkpoint_minutes}
+                 "checkpoint_minutes": args.checkpoint_minutes, "freeze": args.freeze,
+                 "freeze_epochs": args.freeze_epochs, "mix": args.mix, "max_minutes": args.max_minutes,
+                 "val_fraction": args.val_fraction}
     for key, value in overrides.items():
         if value is not None:
             setattr(config, key, value)
     try:
         best = train(config, args.data, args.out, val_dir=args.val, resume=args.resume, device=args.device,
                      skip_bad=args.skip_bad, backbone_weights=args.backbone_weights, init=args.init)
+    except SettingError as error:
+        raise CliError(f"{error.option} {error.value}: {error.reason}") from error
     except CheckpointError as error:
         raise CliError(str(error)) from error
     print(f"best checkpoint: {best}")
@@ -80,10 +85,16 @@ def run_predict(args: argparse.Namespace) -> None:
         raise CliError(f"--every {args.every}: must be at least 1")
     if args.batch_size < 1:
         raise CliError(f"--batch-size {args.batch_size}: must be at least 1")
+    if args.threads is not None and args.threads < 1:
+        raise CliError(f"--threads {args.threads}: must be at least 1")
+    check_runtime(args)
     has_video = any(is_video(Path(item)) and Path(item).is_file() for item in args.images)
     if args.rerun or args.rerun_connect or has_video:
         if args.model == CLASSICAL:
             raise CliError(f"--model {CLASSICAL}: {NO_INTERMEDIATES_HINT}; videos and --rerun need a network")
+        if args.runtime != TORCH:
+            raise CliError(f"--runtime {args.runtime}: videos and --rerun record the network's intermediates, "
+                           f"which only --runtime {TORCH} computes")
         if args.out is None and not (args.rerun or args.rerun_connect):
             raise CliError("give --out (JSON and overlays), --rerun FILE.rrd or --rerun-connect HOST:PORT")
         if args.rerun_connect:
@@ -107,7 +118,7 @@ def run_predict(args: argparse.Namespace) -> None:
 
     predict_files(args.images, Path(args.out), checkpoint=args.model, threshold=args.threshold,
                   batch_size=args.batch_size, overlays=not args.no_overlays, refine=args.refine,
-                  field_prior=args.field_prior)
+                  field_prior=args.field_prior, runtime=args.runtime, threads=args.threads)
 
 
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -122,6 +133,21 @@ def add_postprocess_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: on)")
     parser.add_argument("--field-prior", action=argparse.BooleanOptionalAction, default=False,
                         help="then fill, extend and drop rows by their field's spacing law (default: off)")
+
+
+def add_runtime_argument(parser: argparse.ArgumentParser) -> None:
+    """--runtime: what runs the network, for `rowdetr predict` and `rowdetr serve`."""
+    parser.add_argument("--runtime", default=TORCH, choices=RUNTIMES,
+                        help="run the network in torch or in ONNX Runtime on the CPU, fp32 or int8 (the checkpoint "
+                             "is exported to ONNX, and quantized, on first use; --model may also be a file from "
+                             "`rowdetr export-onnx` or `rowdetr quantize`); default: %(default)s")
+
+
+def check_runtime(args: argparse.Namespace) -> None:
+    """--runtime and --model together, refused before anything loads."""
+    refusal = runtime_refusal(args.model, args.runtime)
+    if refusal is not None:
+        raise CliError(refusal)
 
 
 def run_inspect(args: argparse.Namespace) -> None:
@@ -158,6 +184,38 @@ def run_export(args: argparse.Namespace) -> None:
 
     version = export_checkpoint(args.checkpoint, args.out)
     print(f"wrote {args.out} ({version})")
+
+
+def run_export_onnx(args: argparse.Namespace) -> None:
+    from rowdetr.checkpoint import CheckpointError
+    from rowdetr.onnx_export import OPSET, export_checkpoint
+
+    if Path(args.out).suffix.lower() != ".onnx":
+        raise CliError(f"{args.out}: name the ONNX file *.onnx (that is how --model tells it from a checkpoint)")
+    try:
+        exported = export_checkpoint(args.checkpoint, args.out)
+    except CheckpointError as error:
+        raise CliError(str(error)) from error
+    print(f"wrote {exported.path} ({exported.model_version}, opset {OPSET}, any batch size, "
+          f"{exported.config.input_width}x{exported.config.input_height} RGB uint8 images)")
+
+
+def run_quantize(args: argparse.Namespace) -> None:
+    from rowdetr.checkpoint import CheckpointError
+    from rowdetr.quantize import DEFAULT_CALIBRATION, QuantizeError, quantize
+
+    if Path(args.out).suffix.lower() != ".onnx":
+        raise CliError(f"{args.out}: name the ONNX file *.onnx (that is how --model tells it from a checkpoint)")
+    if not Path(args.source).is_file():
+        raise CliError(f"{args.source}: no such checkpoint or ONNX file")
+    try:
+        calibration = DEFAULT_CALIBRATION if args.calibration is None else args.calibration
+        quantized = quantize(args.source, args.out, calibration)
+    except (QuantizeError, CheckpointError) as error:
+        raise CliError(str(error)) from error
+    except ValueError as error:  # an ONNX file `rowdetr export-onnx` did not write
+        raise CliError(f"{args.source}: {error}") from error
+    print(f"wrote {quantized.path} ({quantized.model_version}, int8 QDQ; run it with --runtime onnx-int8)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -199,6 +257,18 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--checkpoint-minutes", type=float,
                          help="also write OUT/last.pt this often within an epoch, so --resume loses at most this "
                               "much (default 10; 0: only at the end of each epoch)")
+    trainer.add_argument("--freeze", metavar="backbone|all-but-heads",
+                         help="hold the backbone, or everything but the output heads, fixed for the first "
+                              "--freeze-epochs epochs (a fine-tune)")
+    trainer.add_argument("--freeze-epochs", type=int, metavar="K", help="how many epochs --freeze lasts")
+    trainer.add_argument("--mix", metavar="PRESET:N",
+                         help="add N new synthetic images of that `rowdetr synth` preset to every epoch, against "
+                              "forgetting (never to validation), e.g. field:32")
+    trainer.add_argument("--max-minutes", type=float, metavar="M",
+                         help="stop cleanly after M minutes: last.pt (resumable) and the best.pt so far")
+    trainer.add_argument("--val-fraction", type=float, metavar="F",
+                         help="without --val: hold out this share of the labeled images for validation "
+                              "(seeded; listed in OUT/split.json), best.pt by its metrics")
     trainer.add_argument("--skip-bad", action="store_true", help="skip bad samples (counted in the log)")
     trainer.add_argument("--backbone-weights", help="ImageNet state_dict file (torchvision/timm names)")
     trainer.set_defaults(handler=run_train)
@@ -211,6 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
                                          "default: the shipped demo model)")
     predict.add_argument("--threshold", type=float, default=0.5)
     add_postprocess_arguments(predict)
+    add_runtime_argument(predict)
+    predict.add_argument("--threads", type=int, help="threads for the network (default: the runtime's own)")
     predict.add_argument("--batch-size", type=int, default=8)
     predict.add_argument("--no-overlays", action="store_true", help="write JSON only")
     predict.add_argument("--rerun", metavar="FILE.rrd",
@@ -234,6 +306,21 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("checkpoint")
     export.add_argument("out")
     export.set_defaults(handler=run_export)
+
+    export_onnx = commands.add_parser("export-onnx", help="write a checkpoint's network as an ONNX file "
+                                                          "(standard operators, any batch size)")
+    export_onnx.add_argument("checkpoint")
+    export_onnx.add_argument("out", help="the ONNX file to write, *.onnx")
+    export_onnx.set_defaults(handler=run_export_onnx)
+
+    quantize = commands.add_parser("quantize", help="write the network with int8 weights and activations "
+                                                    "(static, calibrated on synthetic fields) for --runtime onnx-int8")
+    quantize.add_argument("source", metavar="ONNX_OR_CKPT", help="a checkpoint, or its file from `rowdetr export-onnx`")
+    quantize.add_argument("out", help="the ONNX file to write, *.onnx")
+    quantize.add_argument("--calibration", type=int, metavar="N",
+                          help="synthetic images the activations' ranges are measured on (default: 64, as "
+                               "--runtime onnx-int8 quantizes a checkpoint)")
+    quantize.set_defaults(handler=run_quantize)
     return parser
 
 

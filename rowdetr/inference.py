@@ -333,18 +333,28 @@ def refine_selected(curves: np.ndarray, scores: np.ndarray, queries: list[int], 
 
 
 class Predictor:
-    """A loaded model that turns images into rows. Thread-compatible: one forward at a time."""
+    """A loaded model that turns images into rows. Thread-compatible: one forward at a time.
+
+    The network runs in torch here; a subclass that replaces `_forward` runs it elsewhere (ONNX Runtime,
+    `rowdetr.onnx_predictor`) with the same preparation and post-processing around it.
+    """
+
+    runtime = "torch"  # what runs the network, as `/api/health` reports it
 
     def __init__(self, model: RowDetr, config: RowDetrConfig, model_version: str, device: str = "cpu",
                  refine: bool = False, field_prior: bool = False):
         self.model = model.to(device).eval()
+        self._set_postprocess(config, model_version, refine, field_prior)
+        self.device = torch.device(device)
+
+    def _set_postprocess(self, config: RowDetrConfig, model_version: str, refine: bool, field_prior: bool) -> None:
+        """What every runtime keeps beside its network: the input size, the version, the post-processes."""
         self.config = config
         self.network_version = model_version
         self.refine = refine or field_prior  # move confident rows onto the plants of the photo (`rowdetr.refine`)
         # then fill, extend and drop them by their field's spacing law (`rowdetr.field_prior`); it reads
         # the plant evidence refinement keeps, so it needs `refine`
         self.field_prior = field_prior
-        self.device = torch.device(device)
 
     @classmethod
     def from_checkpoint(cls, path: Path | str, device: str = "cpu", fuse: bool = True, refine: bool = False,
@@ -372,6 +382,13 @@ class Predictor:
         batch = torch.from_numpy(np.stack([img.pixels for img in images])).permute(0, 3, 1, 2)  # (B, 3, H, W) uint8
         return normalize_images(batch.to(self.device))
 
+    def _forward(self, images: list[ModelImage], intermediates: bool
+                 ) -> tuple[torch.Tensor, torch.Tensor, RowDetrOutput | None]:
+        """The network on prepared images: curves (B, M, 2, k+1) and scores (B, M) as float32, and the whole
+        output (which the intermediates are read from)."""
+        output = self.model(self._to_tensor(images), return_intermediates=intermediates)
+        return output.curves.float(), output.scores.float(), output
+
     @torch.inference_mode()
     def predict_batch(
         self,
@@ -390,9 +407,7 @@ class Predictor:
         for start in range(0, len(images), batch_size):
             began = time.perf_counter()
             decoded = [self.prepare(img) for img in images[start : start + batch_size]]
-            output = self.model(self._to_tensor(decoded), return_intermediates=intermediates)
-            curves = output.curves.float()
-            scores = output.scores.float()
+            curves, scores, output = self._forward(decoded, intermediates)
             elapsed = (time.perf_counter() - began) * 1000 / len(decoded)
             curves_np, scores_np = curves.cpu().numpy(), scores.cpu().numpy()
             for b, image in enumerate(decoded):

@@ -11,7 +11,7 @@ from rowdetr.checkpoint import CheckpointError
 from rowdetr.data.dataset import IMAGE_SUFFIXES
 from rowdetr.data.labels import ImageLabels, LabelFileError, RowLabel, write_labels
 from rowdetr.inference import ImageDecodeError, Prediction, decode_image
-from rowdetr.predictors import load_predictor
+from rowdetr.predictors import TORCH, load_predictor, runtime_of
 from rowdetr.visualize import draw_rows
 
 
@@ -45,15 +45,23 @@ def predict_files(
     overlays: bool = True,
     refine: bool = True,
     field_prior: bool = False,
+    runtime: str = TORCH,
+    threads: int | None = None,
 ) -> list[Path]:
     """Predict every image with `checkpoint` (None: the demo model; "classical": the training-free detector).
 
     `refine` moves the network's rows onto the plants of each photo; `field_prior` then fills, extends and
-    drops rows by their field's spacing law.
+    drops rows by their field's spacing law. `runtime` runs the network in torch or ONNX Runtime, on
+    `threads` threads (None: the runtime's default).
     """
     paths = collect_images(inputs)
+    if threads is not None and runtime == TORCH:
+        import torch
+
+        torch.set_num_threads(threads)
     try:
-        predictor = load_predictor(checkpoint, refine=refine, field_prior=field_prior)  # the prior implies refine
+        predictor = load_predictor(checkpoint, refine=refine, field_prior=field_prior,  # the prior implies refine
+                                   runtime=runtime, threads=threads)
     except CheckpointError as error:  # the command line names the file, like any other input it cannot read
         raise LabelFileError(error.path, str(error).removeprefix(f"{checkpoint}: ")) from error
     (out_dir / "labels").mkdir(parents=True, exist_ok=True)
@@ -74,5 +82,6 @@ def predict_files(
                 rows = prediction.rows
                 drawn = draw_rows(image, [r.polyline for r in rows], scores=[r.score for r in rows])
                 cv2.imwrite(str(out_dir / "overlays" / f"{path.stem}.jpg"), cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
-    print(f"{len(written)} predictions ({predictor.model_version}) in {out_dir}")
+    ran_on = "" if runtime_of(predictor) is None else f", {runtime_of(predictor)} runtime"
+    print(f"{len(written)} predictions ({predictor.model_version}{ran_on}) in {out_dir}")
     return written

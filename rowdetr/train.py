@@ -9,6 +9,9 @@ the weights; mixed precision on a GPU; after every epoch validation metrics with
 weights, `last.pt`, `best.pt` (by TuSimple F1, then LPD), `history.json` and `training.png`.
 `--resume OUT/last.pt` continues with the same optimizer, schedule, EMA and RNG state; `last.pt` is
 also written within an epoch every `checkpoint_minutes`, so an interrupted run resumes mid-epoch.
+A fine-tune (`--init CKPT`, see rowdetr.finetune) may freeze part of the model for its first epochs,
+mix synthetic images into every epoch, hold out a share of its labeled images for validation, and
+stop after `max_minutes` with a last.pt that resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import ConcatDataset, DataLoader
 from tqdm import tqdm
 
 from rowdetr.checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
@@ -34,6 +37,15 @@ from rowdetr.criterion import LossWeights, SetCriterion
 from rowdetr.data.augment import AugmentConfig
 from rowdetr.data.dataset import RowDataset, SampleRecord, collate, scan_dataset
 from rowdetr.data.labels import ImageLabels, RowLabel
+from rowdetr.finetune import (
+    PartFreeze,
+    SettingError,
+    SyntheticMix,
+    check_settings,
+    parse_mix,
+    split_validation,
+    write_split,
+)
 from rowdetr.inference import Predictor
 from rowdetr.metrics import eval_image, evaluate
 from rowdetr.model import RowDetr, RowDetrConfig, build_model, get_config, load_backbone_weights, normalize_images
@@ -63,6 +75,11 @@ class TrainConfig:
     augment: dict[str, Any] = field(default_factory=dict)  # AugmentConfig overrides
     loss: dict[str, Any] = field(default_factory=dict)  # LossWeights overrides
     val_limit: int = 200  # validate on at most this many images
+    freeze: str | None = None  # "backbone" or "all-but-heads": held fixed for the first freeze_epochs epochs
+    freeze_epochs: int = 0
+    mix: str | None = None  # "PRESET:N": N new synthetic images of that preset in every epoch, against forgetting
+    max_minutes: float | None = None  # stop cleanly after this long (checked between batches)
+    val_fraction: float | None = None  # without a validation folder: hold out this share of the labeled images
 
     def model_config(self) -> RowDetrConfig:
         options = dict(self.model)
@@ -118,12 +135,14 @@ class ModelEma:
         self.decay, self.warmup_steps, self.updates = decay, warmup_steps, 0
 
     @torch.no_grad()
-    def update(self, model: torch.nn.Module) -> None:
+    def update(self, model: torch.nn.Module, held: set[str] | frozenset[str] = frozenset()) -> None:
+        """`held`: entries that did not train this step (a frozen part); they are copied, since blending a
+        value with itself can round it away from what it was."""
         self.updates += 1
         decay = self.decay * (1 - math.exp(-self.updates / max(self.warmup_steps, 1)))
         source = model.state_dict()
         for name, value in self.module.state_dict().items():
-            if value.dtype.is_floating_point:
+            if value.dtype.is_floating_point and name not in held:
                 value.mul_(decay).add_(source[name].detach(), alpha=1 - decay)
             else:
                 value.copy_(source[name])
@@ -233,11 +252,15 @@ def train(
     """Train and return the path of the best checkpoint (the last one without validation).
 
     `init` starts from a checkpoint's model (its config and weights) with a fresh schedule: a
-    fine-tune; `resume` continues a run where it stopped.
+    fine-tune; `resume` continues a run where it stopped. Bad settings raise a SettingError before
+    anything is written.
     """
+    check_settings(config)
+    if config.val_fraction is not None and val_dir is not None:
+        raise SettingError("val_fraction", config.val_fraction, "give a validation folder or a fraction, not both")
+    started = time.monotonic()
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     np.random.seed(config.seed)
     # OpenCV's thread pool does not survive fork(): a data-loading worker would hang in its first
@@ -257,15 +280,28 @@ def train(
     log(f"training images: {len(scan.samples)} (skipped {len(scan.skipped)} bad)")
     for bad in scan.skipped:
         log(f"  skipped {bad}")
-    val_samples: list[SampleRecord] = []
+    train_samples, val_samples = scan.samples, []
     if val_dir is not None:
         val_scan = scan_dataset(val_dir, model_config.degree, skip_bad)
         val_samples = val_scan.samples[: config.val_limit]
         log(f"validation images: {len(val_samples)} (skipped {len(val_scan.skipped)} bad)")
+    split = None if config.val_fraction is None else split_validation(scan.samples, config.val_fraction, config.seed)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if split is not None:
+        write_split(out_dir / "split.json", split, config.val_fraction, config.seed)
+        train_samples, val_samples = split.train, split.validation[: config.val_limit]
+        log(f"validation split: {len(split.validation)} of the {len(scan.samples)} labeled images held out, "
+            f"{len(train_samples)} train (listed in {out_dir / 'split.json'})")
 
     augment_config = AugmentConfig(**config.augment)
-    dataset = RowDataset(scan.samples, (model_config.input_width, model_config.input_height),
-                         model_config.degree, augment_config, config.seed)
+    input_size = (model_config.input_width, model_config.input_height)
+    parts: list[RowDataset] = [RowDataset(train_samples, input_size, model_config.degree, augment_config,
+                                          config.seed)]
+    mix = parse_mix(config.mix)
+    if mix is not None:
+        parts.append(SyntheticMix(mix, input_size, model_config.degree, augment_config, config.seed))
+        log(f"synthetic mix: {mix.count} new {mix.preset} images in every epoch (training only)")
+    dataset = ConcatDataset(parts)
     generator = torch.Generator().manual_seed(config.seed)
     loader = DataLoader(dataset, batch_size=config.batch_size, shuffle=True, drop_last=len(dataset) > config.batch_size,
                         num_workers=config.workers, collate_fn=collate, generator=generator,
@@ -278,7 +314,8 @@ def train(
     elif backbone_weights is not None and resume is None:
         report = load_backbone_weights(model.backbone, backbone_weights)
         log(f"backbone weights: {report}")
-    optimizer = build_optimizer(model, config)
+    optimizer = build_optimizer(model, config)  # before any freeze: released parameters join it then
+    freeze = PartFreeze(config.freeze, config.freeze_epochs) if config.freeze is not None else None
     base_lrs = [g["lr"] for g in optimizer.param_groups]
     ema = ModelEma(model, config.ema_decay, config.ema_warmup_steps)
     criterion = SetCriterion(LossWeights(**config.loss))
@@ -311,6 +348,8 @@ def train(
         log(f"resumed from {resume} at epoch {start_epoch + 1}, batch {resumed_batches}, step {step}")
 
     best_path, last_path = out_dir / "best.pt", out_dir / "last.pt"
+    deadline = started + 60 * config.max_minutes if config.max_minutes is not None else math.inf
+    stop_reason: str | None = None
 
     def training_state(epochs_done: int, batches_done: int, loader_rng: torch.Tensor,
                        epoch_loader_rng: torch.Tensor | None) -> dict[str, Any]:
@@ -334,7 +373,11 @@ def train(
 
     for epoch in range(start_epoch, config.epochs):
         model.train()
-        dataset.set_epoch(epoch)
+        held = freeze.apply(model, epoch) if freeze is not None else set()
+        if freeze is not None and epoch in (start_epoch, freeze.epochs):
+            log(f"epoch {epoch + 1}: {freeze.part + ' frozen' if held else 'every part trains'}")
+        for part in parts:
+            part.set_epoch(epoch)
         losses: list[float] = []
         began = time.perf_counter()
         skip = resumed_batches if epoch == start_epoch else 0
@@ -364,7 +407,7 @@ def train(
             torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
             scaler.step(optimizer)
             scaler.update()
-            ema.update(model)
+            ema.update(model, held)
             step += 1
             losses.append(loss.terms["total"])
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}", lr=f"{optimizer.param_groups[0]['lr']:.1e}")
@@ -373,6 +416,26 @@ def train(
                 save_checkpoint(last_path, ema.module, model_config, config.name,
                                 training_state(epoch, batch_index + 1, generator.get_state(), at_start))
                 last_saved = time.monotonic()
+            if time.monotonic() >= deadline:
+                stop_reason = (f"stopped: --max-minutes {config.max_minutes:g} reached in epoch {epoch + 1}, after "
+                               f"batch {batch_index + 1} of {steps_per_epoch} (step {step}); "
+                               f"continue with --resume {last_path}")
+                break
+        bar.close()
+        if stop_reason is not None and batch_index + 1 < steps_per_epoch:  # within the epoch: resumes there
+            improved = not val_samples
+            if val_samples:  # the partial epoch's weights may be the best yet: the budget is spent on them
+                current = validate(ema.module, model_config, val_samples, config.threshold, device)
+                log(json.dumps({"epoch": epoch + 1, "batches": batch_index + 1, "step": step, "val": current}))
+                improved = is_better(current, best)
+                best = current if improved else best
+            state = training_state(epoch, batch_index + 1, generator.get_state(), at_start)
+            version = save_checkpoint(last_path, ema.module, model_config, config.name, state)
+            if improved:
+                save_checkpoint(best_path, ema.module, model_config, config.name, state)
+                log(f"saved {best_path} ({version})")
+            log(stop_reason)
+            break
         record: dict[str, Any] = {
             "epoch": epoch + 1,
             "step": step,
@@ -395,6 +458,9 @@ def train(
             log(f"saved {best_path} ({version})")
         (out_dir / "history.json").write_text(json.dumps(history, indent=1))
         plot_history(history, out_dir / "training.png")
+        if stop_reason is not None:
+            log(stop_reason)
+            break
     return best_path if best_path.exists() else last_path
 
 

@@ -20,5 +20,14 @@ fi
 .venv/bin/python -c "import torch, numpy, cv2, scipy; print('torch', torch.__version__, '| numpy', numpy.__version__)"
 # Compile the row fit's kernels once into their on-disk cache, so that no test or server pays for it.
 .venv/bin/python -m rowdetr.row_kernels
+
+# Label Studio, for the tests that use RowDetr as its ML backend: in a venv of its own (.lsvenv), since it
+# pins Django and dozens of libraries the project's venv must not share. Skipped when that version is there.
+LABEL_STUDIO_VERSION=1.23.2
+if [ "$(.lsvenv/bin/python -c 'import importlib.metadata as m; print(m.version("label-studio"))' 2>/dev/null)" \
+     != "$LABEL_STUDIO_VERSION" ]; then
+  "$PYTHON" -m venv .lsvenv
+  .lsvenv/bin/python -m pip install --quiet "label-studio==$LABEL_STUDIO_VERSION"
+fi
 bash scripts/services.sh
 echo "set-up done: activate with 'source .venv/bin/activate'"

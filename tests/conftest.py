@@ -81,3 +81,13 @@ def model(store):
     model = ModelService(default_checkpoint(), store, torch_threads=1)
     yield model
     model.close()
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    """$ROWDETR_CACHE_DIR for a module: ONNX files exported or quantized on first use go here (servers and
+    commands the tests start inherit it)."""
+    folder = tmp_path_factory.mktemp("rowdetr-cache")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("ROWDETR_CACHE_DIR", str(folder))
+        yield folder

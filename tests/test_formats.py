@@ -174,7 +174,7 @@ def test_make_rows_names_the_bad_row():
 def test_export_then_import_gives_the_same_rows(fmt):
     images = sample_images()
     content, media_type, filename = export_annotations(fmt, images)
-    assert media_type in ("application/zip", "application/xml")
+    assert media_type in ("application/zip", "application/xml", "application/json")
     assert filename
     assert import_annotations(fmt, content) == images  # points, labels, ids, source, score, u, v: all exact
     assert export_annotations(fmt, images)[0] == content  # deterministic bytes

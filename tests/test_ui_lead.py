@@ -298,11 +298,11 @@ def test_export_downloads_the_projects_rows_in_each_format(admin, open_page, lab
     pid = labeled_project["id"]
     page = queue_of_reviewer(admin, open_page, pid)
     formats = page.get_by_label("export format").locator("option")
-    expect(formats).to_have_count(3)
-    assert [o.get_attribute("value") for o in formats.all()] == ["rowdetr", "labelme", "cvat"]
+    expect(formats).to_have_count(4)
+    assert [o.get_attribute("value") for o in formats.all()] == ["rowdetr", "labelme", "cvat", "label-studio"]
     expected = {image["filename"]: stored_rows(admin, image["id"]) for image in labeled_project["images"]}
     project_name = admin.get(f"/api/projects/{pid}").json()["name"]
-    for format_ in ("rowdetr", "labelme", "cvat"):
+    for format_ in ("rowdetr", "labelme", "cvat", "label-studio"):
         name, content = download(page, format_)
         assert name.startswith(project_name)
         exported = {item.filename: [row.model_dump(mode="json") for row in item.rows]

@@ -100,10 +100,12 @@ def release(iid: Id, store: StoreDep, access: ImageLabeler) -> None:
 
 
 @router.post("/{iid}/predict", response_model=PredictResponse)
-async def predict(iid: Id, model: ModelDep, body: PredictRequest | None = None) -> PredictResponse:
-    """The model's rows above `threshold`, cached per image and model_version (cached after answering)."""
+async def predict(iid: Id, model: ModelDep, access: ImageLabeler, body: PredictRequest | None = None
+                  ) -> PredictResponse:
+    """The project's active model's rows above `threshold`, cached per image and model_version (cached after
+    answering)."""
     threshold = (body or PredictRequest()).threshold
-    return above(await model.predict_image(iid), threshold)
+    return above(await model.predict_image(iid, access.project_id), threshold)
 
 
 @router.post("/{iid}/snap", response_model=SnapResponse)
@@ -122,7 +124,7 @@ async def row_at_click(iid: Id, body: RowAtRequest, model: ModelDep, store: Stor
     if not (0 <= x <= image.width and 0 <= y <= image.height):
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
                             f"point: [{x:g}, {y:g}] lies outside the {image.width}x{image.height} image")
-    prediction = await model.predict_image(iid)
+    prediction = await model.predict_image(iid, access.project_id)
     path = store.image_file(iid)
 
     def answer() -> RowAtResponse:

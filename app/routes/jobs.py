@@ -17,7 +17,7 @@ def start_prelabel(pid: Id, store: StoreDep, model: ModelDep, runner: RunnerDep,
     """Queue a pre-label job; a project with a queued or running job answers 409 with that job."""
     store.get_project(pid)
     job = store.create_job(pid, body or PrelabelRequest(), created_by=access.user.name,
-                           model_version=model.model_version)
+                           model_version=model.prediction_version(model.version_for(pid)))  # the project's model
     runner.submit(job)
     return job
 

@@ -25,6 +25,7 @@ from ..deps import (
     AdminDep,
     Id,
     LabelerDep,
+    ModelDep,
     ProjectLabeler,
     ProjectReviewer,
     ReviewerDep,
@@ -52,8 +53,10 @@ def list_projects(store: StoreDep, user: LabelerDep) -> list[Project]:
 
 
 @router.get("/{pid}", response_model=Project)
-def get_project(pid: Id, store: StoreDep, _: ProjectLabeler) -> Project:
-    return store.get_project(pid)
+def get_project(pid: Id, store: StoreDep, model: ModelDep, _: ProjectLabeler) -> Project:
+    """The project with its progress and the model_version its predicts use (the server's own unless set)."""
+    project = store.get_project(pid)
+    return project.model_copy(update={"model_version": project.model_version or model.network_version})
 
 
 @router.delete("/{pid}", status_code=204)

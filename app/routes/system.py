@@ -26,7 +26,7 @@ async def health(store: StoreDep, model: ModelDep) -> Health:
 
     Async: it reads nothing from the database, so it need not wait for a thread-pool worker."""
     return Health(status="ok", model_version=model.model_version, database=store.kind,
-                  torch_threads=model.torch_threads)
+                  torch_threads=model.torch_threads, runtime=model.runtime)
 
 
 def _client_address(request: Request) -> str:

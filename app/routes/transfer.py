@@ -1,4 +1,4 @@
-"""Export a project's annotations to a file, and import one back (rowdetr, LabelMe, CVAT).
+"""Export a project's annotations to a file, and import one back (rowdetr, LabelMe, CVAT, Label Studio).
 
 Both routes are plain `def` on purpose: parsing, fitting and saving a big import (or building an export)
 is long CPU work, and FastAPI runs plain routes in its thread pool, so the event loop keeps answering
@@ -23,7 +23,7 @@ from ..deps import Id, ProjectReviewer, SettingsDep, StoreDep, project_labeler
 
 router = APIRouter(prefix="/api/projects/{pid}", tags=["transfer"], dependencies=[Depends(project_labeler)])
 
-FormatName = Literal["rowdetr", "labelme", "cvat"]
+FormatName = Literal["rowdetr", "labelme", "cvat", "label-studio"]
 #: Images nobody has submitted: their untouched pre-labels are every candidate a job or the editor stored.
 UNSUBMITTED = (Status.prelabeled, Status.in_progress)
 
@@ -57,14 +57,15 @@ def exported_rows(rows: list[Row], status: Status, threshold: float) -> list[Row
 
 
 @router.get("/export")
-def export(pid: Id, store: StoreDep, format: FormatName = "rowdetr") -> Response:
+def export(pid: Id, store: StoreDep, settings: SettingsDep, format: FormatName = "rowdetr") -> Response:
     project = store.get_project(pid)
     images = []
     for image in project_images(store, pid):
         annotation = store.get_annotation(image.id)
         rows = exported_rows(annotation.rows, annotation.status, project.threshold)
         images.append(ImageAnnotation(filename=image.filename, width=image.width, height=image.height,
-                                      rows=rows, status=annotation.status))
+                                      rows=rows, status=annotation.status, model_version=annotation.model_version,
+                                      url=f"{settings.public_url}/api/images/{image.id}/file"))
     try:
         content, media_type, filename = export_annotations(format, images)
     except ValueError as error:  # text stored before such text was refused, which this format cannot hold
@@ -98,7 +99,7 @@ def import_file(pid: Id, file: Annotated[UploadFile, File()], store: StoreDep, s
                             f"file: names images this project does not have: {shown}")
     for item in parsed:
         image = by_name[item.filename]
-        if (item.width, item.height) != (image.width, image.height):
+        if item.width and (item.width, item.height) != (image.width, image.height):  # 0: the file gives no size
             raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
                                 f"file: {item.filename} is {item.width}x{item.height} in the file but "
                                 f"{image.width}x{image.height} in the project")

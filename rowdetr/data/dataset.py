@@ -143,10 +143,13 @@ class RowDataset(Dataset):
         """Each epoch draws new augmentations, reproducibly (seed, epoch, index)."""
         self.epoch = epoch
 
-    def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def load(self, index: int) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Sample `index` as an RGB image at its own size and its rows in pixels."""
         record = self.samples[index]
-        image = read_rgb(record.image_path)
-        rows = [r.points.copy() for r in record.labels.rows]
+        return read_rgb(record.image_path), [r.points.copy() for r in record.labels.rows]
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+        image, rows = self.load(index)
         # Resize first: augmenting at the model's (smaller) input size is several times cheaper.
         width, height = self.input_size
         source_h, source_w = image.shape[:2]

@@ -1,0 +1,148 @@
+"""One model's network in every runtime, side by side: bench/model.py's runtime table.
+
+Each runtime computes what the exported graph computes, uint8 RGB images in, curves and scores out, so the
+figures compare like with like: eager fp32 torch, torch with channels-last activations, torch under CPU
+bf16 autocast, ONNX Runtime fp32 and ONNX Runtime int8 (`rowdetr.quantize`). The calls take turns run by
+run (`interleaved_median_ms`), so a busy machine slows all of them alike. Random networks (the `resnet18`
+rows) are quantized on a few calibration images: their int8 timing is real, their rows mean nothing.
+"""
+
+from __future__ import annotations
+
+import copy
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from report import aligned
+from timing import interleaved_median_ms
+
+EAGER, CHANNELS_LAST, BF16, ORT_FP32, ORT_INT8 = ("eager fp32", "channels-last", "bf16 autocast", "ORT fp32",
+                                                  "ORT int8")
+RUNTIMES = (EAGER, CHANNELS_LAST, BF16, ORT_FP32, ORT_INT8)
+#: scripts/evaluate_runtimes.py's names for the same runtimes (its JSON gives the accuracy columns)
+EVALUATED_AS = {EAGER: "torch fp32", CHANNELS_LAST: "torch channels-last", BF16: "torch bf16 autocast",
+                ORT_FP32: "onnx fp32", ORT_INT8: "onnx int8"}
+MODELS = ("demo", "resnet18-fast", "resnet18")
+TARGET_MS = {"demo": 4.0, "resnet18-fast": 35.0, "resnet18": 60.0}  # batch 1, per image, the issue's targets
+BENCH_CALIBRATION = 8  # images: the int8 file's speed does not depend on how well it was calibrated
+HEADER = ("model", "batch", "runtime", "speed-up", "ms / image", "Δ F1 (points)", "Δ LPD (% W)")
+PRINT_WIDTHS = ("<14", ">5", "<14", ">8", ">10", ">13", ">11")
+
+
+@dataclass
+class RuntimeTiming:
+    model: str
+    model_version: str
+    batch: int
+    runtime: str
+    ms_per_image: float
+
+
+def networks(name: str):
+    """The model's fused network for torch, its raw (unfused) copy for export, its config and version."""
+    from rowdetr.model import build_model, get_config
+    from rowdetr.model.fusion import fuse_for_inference
+
+    if name == "demo":
+        from rowdetr.checkpoint import load_checkpoint
+        from rowdetr.weights import default_checkpoint
+
+        loaded = load_checkpoint(default_checkpoint())
+        raw, config, version = loaded.model.eval(), loaded.config, loaded.model_version
+    else:
+        backbone, _, variant = name.partition("-")
+        config = get_config(variant or "full", backbone=backbone)
+        raw, version = build_model(config).eval(), f"{name}-random"
+    return fuse_for_inference(copy.deepcopy(raw)).eval(), raw, config, version
+
+
+def field_batch(batch: int, config):
+    """`batch` synthetic fields at the model's input size, (B, H, W, 3) RGB uint8."""
+    import numpy as np
+
+    from rowdetr.data.synthetic import generate
+    from rowdetr.inference import prepare_image
+
+    size = (config.input_width, config.input_height)
+    return np.stack([prepare_image(generate("mixed", seed, (640, 384)).image, size).pixels for seed in range(batch)])
+
+
+def measure_runtimes(name: str, runs: int, threads: int, batches: list[int]) -> list[RuntimeTiming]:
+    """Every runtime of model `name` at each batch size, per image."""
+    import onnxruntime as ort
+    import torch
+
+    from rowdetr.model import normalize_images
+    from rowdetr.onnx_export import export_model
+    from rowdetr.onnx_predictor import session_options
+    from rowdetr.quantize import quantize_file
+
+    torch.set_num_threads(threads)
+    fused, raw, config, version = networks(name)
+    channels_last = copy.deepcopy(fused).to(memory_format=torch.channels_last)
+    with tempfile.TemporaryDirectory(prefix="bench-runtimes-") as scratch:
+        fp32_path = export_model(copy.deepcopy(raw), config, version, Path(scratch) / "fp32.onnx").path
+        int8_path = quantize_file(fp32_path, Path(scratch) / "int8.onnx", BENCH_CALIBRATION).path
+        sessions = [ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
+                    for path in (fp32_path, int8_path)]
+    timings = []
+    for batch in batches:
+        pixels = field_batch(batch, config)
+        planar = torch.from_numpy(pixels).permute(0, 3, 1, 2).contiguous()  # NCHW, as eager torch is benchmarked
+        interleaved = planar.contiguous(memory_format=torch.channels_last)
+
+        def bf16_forward(planar=planar):
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                return fused(normalize_images(planar))
+
+        calls: list[Callable[[], object]] = [
+            lambda planar=planar: fused(normalize_images(planar)),
+            lambda interleaved=interleaved: channels_last(normalize_images(interleaved)),
+            bf16_forward,
+            *(lambda session=session, pixels=pixels: session.run(None, {"images": pixels}) for session in sessions)]
+        with torch.inference_mode():
+            medians = interleaved_median_ms(calls, runs, warmup=2)
+        timings += [RuntimeTiming(name, version, batch, runtime, ms / batch)
+                    for runtime, ms in zip(RUNTIMES, medians, strict=True)]
+    return timings
+
+
+def accuracy_cells(timing: RuntimeTiming, accuracy: dict | None) -> tuple[str, str]:
+    """Δ F1 and Δ LPD against eager fp32 from scripts/evaluate_runtimes.py's JSON, '-' where it has none."""
+    if accuracy is None or accuracy.get("model_version") != timing.model_version:
+        return "-", "-"
+    results = accuracy["runtimes"]
+    figures, reference = results.get(EVALUATED_AS[timing.runtime]), results.get(EVALUATED_AS[EAGER])
+    if figures is None or reference is None:
+        return "-", "-"
+    return (f"{100 * (figures['f1'] - reference['f1']):+.2f}",
+            f"{100 * (figures['lpd_fraction'] - reference['lpd_fraction']):+.3f}")
+
+
+def table_cells(timings: list[RuntimeTiming], accuracy: dict | None) -> list[list[str]]:
+    """One row per (model, batch, runtime), `HEADER`'s columns; speed-up over eager fp32 at the same batch."""
+    eager = {(t.model, t.batch): t.ms_per_image for t in timings if t.runtime == EAGER}
+    return [[t.model, str(t.batch), t.runtime, f"{eager[t.model, t.batch] / t.ms_per_image:.2f}x",
+             f"{t.ms_per_image:.1f}", *accuracy_cells(t, accuracy)] for t in timings]
+
+
+def print_table(timings: list[RuntimeTiming], accuracy: dict | None) -> None:
+    print(aligned(HEADER, PRINT_WIDTHS))
+    for cells in table_cells(timings, accuracy):
+        print(aligned(cells, PRINT_WIDTHS))
+
+
+def target_lines(timings: list[RuntimeTiming]) -> list[str]:
+    """Each model's fastest runtime at batch 1 against its target."""
+    lines = []
+    for model, target in TARGET_MS.items():
+        single = [t for t in timings if t.model == model and t.batch == 1]
+        if not single:
+            continue
+        best = min(single, key=lambda t: t.ms_per_image)
+        verdict = "met" if best.ms_per_image <= target else "MISSED"
+        lines.append(f"{model}: target <= {target:g} ms at batch 1; fastest {best.runtime} {best.ms_per_image:.1f} ms "
+                     f"({verdict})")
+    return lines

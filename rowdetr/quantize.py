@@ -1,0 +1,160 @@
+"""The exported network with int8 convolutions, for ONNX Runtime: `rowdetr quantize`, `--runtime onnx-int8`.
+
+Static quantization (`onnxruntime.quantization.quantize_static`) in the QDQ format: each convolution's input
+and weights pass through QuantizeLinear/DequantizeLinear pairs, which ONNX Runtime's CPU kernels fuse into
+int8 convolutions. Only convolutions (`QUANTIZED_OPERATORS`): they are nearly all of the work, while the
+encoder's and decoder's matrix products, sampling offsets and heads gain no speed in int8 and lose accuracy.
+The activations' ranges are calibrated on synthetic `mixed` fields drawn from seeds no training, validation
+or evaluation set uses (`CALIBRATION_SEED`), resized to the model's input as the predictor resizes a photo.
+Weights are int8 per output channel with a 7-bit range (`reduce_range`): CPUs without VNNI multiply uint8 by
+int8 in 16-bit sums that saturate on full-range weights, and one file should give the same rows on every CPU.
+
+A quantized file keeps the exported file's metadata (model version, weights digest, config) and adds how it
+was quantized (`QUANTIZATION_KEY`), so it runs without the checkpoint and a predictor tells it from fp32.
+A checkpoint's quantized file is cached beside its fp32 export, named by that export and these settings.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime
+from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod, QuantFormat, QuantType, quantize_static
+
+from rowdetr.inspect.viewer_assets import cache_root
+from rowdetr.onnx_export import INPUT_NAME, QUANTIZATION_KEY, ExportedModel, cached_export, read_metadata
+
+CALIBRATION_PRESET = "mixed"
+#: apart from every other set: the README's training and validation sets lie below 3_000_000, the evaluation's from it
+CALIBRATION_SEED = 4_000_000
+DEFAULT_CALIBRATION = 64  # images: `rowdetr quantize`'s default, and what a cached int8 file is calibrated on
+CALIBRATION_SIZE = (640, 384)  # the fields are drawn at the evaluation's size, then resized to the model's input
+QUANTIZED_OPERATORS = ["Conv"]
+SETTINGS = {"format": "QDQ", "operators": "+".join(QUANTIZED_OPERATORS), "activations": "uint8",
+            "weights": "int8 per channel, 7-bit range",
+            "calibration": f"min-max on synthetic {CALIBRATION_PRESET} fields from seed {CALIBRATION_SEED}"}
+
+
+class QuantizeError(ValueError):
+    """An argument `rowdetr quantize` cannot use: the message names it and says why."""
+
+    def __init__(self, argument: str, reason: str):
+        super().__init__(f"{argument}: {reason}")
+
+
+def calibration_images(count: int, input_size: tuple[int, int]) -> Iterator[np.ndarray]:
+    """`count` synthetic fields, (H, W, 3) RGB uint8 at `input_size` (width, height), as the predictor feeds them."""
+    from rowdetr.data.synthetic import generate
+    from rowdetr.inference import prepare_image
+
+    for index in range(count):
+        field = generate(CALIBRATION_PRESET, CALIBRATION_SEED + index, CALIBRATION_SIZE).image
+        yield prepare_image(field, input_size).pixels
+
+
+class SyntheticFields(CalibrationDataReader):
+    """The calibration images one at a time, drawn as they are asked for (so none are held in memory)."""
+
+    def __init__(self, count: int, input_size: tuple[int, int]):
+        self.images = calibration_images(count, input_size)
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        image = next(self.images, None)
+        return None if image is None else {INPUT_NAME: image[None]}
+
+
+def check_calibration(calibration: int) -> None:
+    if calibration < 1:
+        raise QuantizeError(f"--calibration {calibration}", "must be at least 1 image")
+
+
+def is_quantized(exported: ExportedModel) -> bool:
+    return exported.quantization is not None
+
+
+def file_metadata(path: Path | str) -> ExportedModel:
+    """What an ONNX file says about itself; ValueError if `rowdetr export-onnx` did not write it."""
+    model = onnx.load(str(path), load_external_data=False)
+    return read_metadata(path, {entry.key: entry.value for entry in model.metadata_props})
+
+
+@contextmanager
+def quiet_root_log() -> Iterator[None]:
+    """The quantizer advises, on the root log, to pre-process the graph: with BatchNorm folded at export and
+    only convolutions quantized, there is nothing for that to fuse, and a user can do nothing about it."""
+    root = logging.getLogger()
+    level = root.level
+    root.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        root.setLevel(level)
+
+
+def quantize_file(source: Path | str, out: Path | str, calibration: int = DEFAULT_CALIBRATION) -> ExportedModel:
+    """Write the int8 version of the exported fp32 file `source` to `out` (renamed into place when complete)."""
+    check_calibration(calibration)
+    exported = file_metadata(source)
+    if is_quantized(exported):
+        raise QuantizeError(str(source), "is quantized already; quantize the fp32 export or the checkpoint")
+    config = exported.config
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    quantization = json.dumps({**SETTINGS, "images": calibration}, sort_keys=True)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as scratch:
+        written = Path(scratch) / "int8.onnx"
+        fields = SyntheticFields(calibration, (config.input_width, config.input_height))
+        with quiet_root_log():
+                quantize_static(str(source), str(written), fields, quant_format=QuantFormat.QDQ,
+                            op_types_to_quantize=QUANTIZED_OPERATORS, per_channel=True, reduce_range=True,
+                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                            calibrate_method=CalibrationMethod.MinMax)
+        model = onnx.load(str(written))
+        metadata = {entry.key: entry.value for entry in onnx.load(str(source), load_external_data=False)
+                    .metadata_props}
+        metadata[QUANTIZATION_KEY] = quantization
+        del model.metadata_props[:]
+        onnx.helper.set_model_props(model, metadata)
+        staged = Path(scratch) / "final.onnx"
+        onnx.save(model, str(staged))
+        os.replace(staged, out)
+    return ExportedModel(out, exported.model_version, exported.weights_sha256, config, quantization)
+
+
+def quantize(source: Path | str, out: Path | str, calibration: int = DEFAULT_CALIBRATION) -> ExportedModel:
+    """`rowdetr quantize ONNX_OR_CKPT OUT.onnx`: a checkpoint is exported first (into the cache folder)."""
+    from rowdetr.onnx_predictor import is_onnx_file
+
+    check_calibration(calibration)
+    fp32 = Path(source) if is_onnx_file(source) else cached_export(source)
+    return quantize_file(fp32, out, calibration)
+
+
+def quantized_name(fp32: Path, calibration: int) -> str:
+    """The cached int8 file's name: its fp32 export, the settings, the quantizer's code and ONNX Runtime's version."""
+    parts = [fp32.name, json.dumps(SETTINGS, sort_keys=True), str(calibration), onnxruntime.__version__,
+             hashlib.sha256(Path(__file__).read_bytes()).hexdigest()]
+    return f"{fp32.stem}-int8-{hashlib.sha256(chr(10).join(parts).encode()).hexdigest()[:16]}.onnx"
+
+
+def cached_quantized(checkpoint: Path | str, calibration: int = DEFAULT_CALIBRATION,
+                     cache_dir: Path | None = None) -> Path:
+    """The int8 file of `checkpoint`'s network, quantized into the cache folder on first use."""
+    fp32 = cached_export(checkpoint, cache_dir)
+    path = (cache_dir or cache_root() / "onnx") / quantized_name(fp32, calibration)
+    if not path.is_file():
+        quantize_file(fp32, path, calibration)
+    return path
+
+
+__all__ = ["CALIBRATION_PRESET", "CALIBRATION_SEED", "DEFAULT_CALIBRATION", "QuantizeError", "cached_quantized",
+           "calibration_images", "file_metadata", "is_quantized", "quantize", "quantize_file"]
