@@ -453,6 +453,11 @@ class Store:
         with self._read() as s:
             return self._projects(s, None, self._visible_projects(s, visible_to))
 
+    def project_id_named(self, name: str) -> int | None:
+        """The id of the project of that (unique) name; None if there is none. One indexed lookup, no counts."""
+        with self._read() as s:
+            return s.scalar(select(ProjectRecord.id).where(ProjectRecord.name == name))
+
     def get_project(self, pid: int) -> Project:
         """One project with its progress; NotFound if there is none."""
         with self._read() as s:

@@ -264,16 +264,14 @@ class LabelStudioBackend:
 
     def our_project_id(self, project_id: str) -> int | None:
         """Our project of a Label Studio project, if its annotations made one: its active model predicts for it."""
-        name = f"Label Studio {project_id}"
-        return next((p.id for p in self.store.list_projects() if p.name == name), None)
+        return self.store.project_id_named(our_project_name(project_id))
 
     def _our_project(self, project_id: str) -> int:
-        name = f"Label Studio {project_id}"
-        for project in self.store.list_projects():
-            if project.name == name:
-                return project.id
-        return self.store.create_project(ProjectCreate(name=name, description="annotations pulled from "
-                                                                              "Label Studio's webhook")).id
+        found = self.our_project_id(project_id)
+        if found is not None:
+            return found
+        return self.store.create_project(ProjectCreate(name=our_project_name(project_id),
+                                                       description="annotations pulled from Label Studio's webhook")).id
 
     def _our_image(self, pid: int, filename: str, reference: object, connection: Connection) -> Image:
         page = self.store.list_images(pid, None, limit=100_000)
@@ -327,6 +325,11 @@ class TrainEvent(_LabelStudioBody):
     """POST /train, Label Studio's older way to start training (the webhook's START_TRAINING is the newer)."""
 
     project: str | int | None = None
+
+
+def our_project_name(project_id: str) -> str:
+    """The RowDetr project a Label Studio project's annotations are collected in."""
+    return f"Label Studio {project_id}"
 
 
 def project_key(project: str | int | None) -> str:

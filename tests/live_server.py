@@ -30,6 +30,13 @@ def _die_with_parent() -> None:
         pass  # not Linux: the caller's stop() is the only clean-up
 
 
+def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """`rowdetr ARGS...` (the server's command line) run to its end in the repository, its output captured."""
+    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True,
+                          cwd=Path(__file__).resolve().parent.parent, timeout=timeout,
+                          env=dict(os.environ, OMP_NUM_THREADS="2"))
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

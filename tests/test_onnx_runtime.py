@@ -7,16 +7,11 @@ preset's layout (exported into the cache folder on first use), with refinement o
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import onnx
 import pytest
 import torch
-from live_server import LiveServer
+from live_server import LiveServer, run_cli
 
 from rowdetr.checkpoint import CheckpointError, save_checkpoint
 from rowdetr.cli import main as rowdetr_main
@@ -29,7 +24,6 @@ from rowdetr.onnx_predictor import OnnxPredictor
 from rowdetr.predictors import load_predictor, runtime_of
 from rowdetr.weights import default_checkpoint
 
-ROOT = Path(__file__).resolve().parent.parent
 # README, "Faster inference": what ONNX Runtime may differ from torch by. Curves: the network's coefficients,
 # and the points of a row's curve (refinement fits coefficients that trade against each other, so the points
 # are what stays put), in normalized units (1e-4 of the image's width or height). Scores: probabilities.
@@ -171,11 +165,6 @@ def test_runtimes_that_cannot_run_are_refused_by_name(demo_onnx, tmp_path):
     exported = load_predictor(demo_onnx, runtime="onnx")
     with pytest.raises(ValueError, match="intermediates need --runtime torch"):
         exported.predict(field_images(1)[0], intermediates=True)
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, cwd=ROOT,
-                          timeout=300, env=dict(os.environ, OMP_NUM_THREADS="2"))
 
 
 def test_predict_command_runs_the_onnx_file_and_writes_the_torch_rows(demo_onnx, tmp_path):

@@ -8,15 +8,12 @@ line) and run on held-out fields; `--runtime onnx-int8` quantizes a checkpoint i
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import onnx
 import pytest
-from live_server import LiveServer
+from live_server import LiveServer, run_cli
 from onnx import numpy_helper
 
 from rowdetr.checkpoint import CheckpointError
@@ -29,7 +26,6 @@ from rowdetr.predictors import load_predictor, runtime_of
 from rowdetr.quantize import CALIBRATION_SEED, DEFAULT_CALIBRATION
 from rowdetr.weights import default_checkpoint
 
-ROOT = Path(__file__).resolve().parent.parent
 HELD_OUT_SEED = 3_000_000  # scripts/evaluate_presets.py's held-out fields, apart from the calibration's
 CALIBRATION = 16  # images: a small set, as a test can afford
 LAMBDAS = np.linspace(0.0, 1.0, 51)
@@ -162,11 +158,6 @@ def test_bad_arguments_are_refused_by_name(demo_int8, demo_fp32, tmp_path, capsy
         load_predictor(demo_fp32, runtime="onnx-int8")
     with pytest.raises(ValueError, match="runs with --runtime onnx"):
         load_predictor(demo_int8, runtime="torch")
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, cwd=ROOT,
-                          timeout=300, env=dict(os.environ, OMP_NUM_THREADS="2"))
 
 
 def test_predict_command_runs_the_int8_file(demo_int8, tmp_path):
