@@ -167,6 +167,22 @@ class PredictionRecord(Base):
     created_at: Mapped[datetime]
 
 
+class UncertaintyRecord(Base):
+    """How unsure a model is about an image (rowdetr.uncertainty), computed once per model version: the order
+    of the uncertainty-first queue, which must not run the model for every "next"."""
+
+    __tablename__ = "uncertainties"
+    __table_args__ = (UniqueConstraint("image_id", "model_version", name="uq_uncertainties_image_model"),
+                      NEVER_REUSE_IDS)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    image_id: Mapped[int] = mapped_column(ForeignKey("images.id", ondelete="CASCADE"))
+    model_version: Mapped[str] = mapped_column(String(200))  # the prediction version (with post-processes)
+    threshold: Mapped[float] = mapped_column(Float)  # the project threshold it was measured at
+    uncertainty: Mapped[float] = mapped_column(Float)
+    created_at: Mapped[datetime]
+
+
 ACTIVE_JOB_STATUSES = ("queued", "running")
 
 
@@ -194,6 +210,8 @@ class JobRecord(Base):
     created_by: Mapped[str | None] = mapped_column(String(100))
     cursor_image_id: Mapped[int] = mapped_column(default=0)  # every image up to this id has been handled
     last_image_id: Mapped[int] = mapped_column(default=0)  # the newest image when the job was made
+    lease_owner: Mapped[str | None] = mapped_column(String(100))  # the server process running it (annotations.leases)
+    lease_expires_at: Mapped[datetime | None]  # ... until then, unless it renews the lease
     created_at: Mapped[datetime]
     updated_at: Mapped[datetime]
 
@@ -238,6 +256,8 @@ class TrainJobRecord(Base):
     error: Mapped[str | None] = mapped_column(Text)
     model_version: Mapped[str | None] = mapped_column(String(200))  # the model it made, once done
     created_by: Mapped[str | None] = mapped_column(String(100))
+    lease_owner: Mapped[str | None] = mapped_column(String(100))  # the server process running it (annotations.leases)
+    lease_expires_at: Mapped[datetime | None]  # ... until then, unless it renews the lease
     created_at: Mapped[datetime]
     updated_at: Mapped[datetime]
 

@@ -465,6 +465,7 @@ class Job(StrictModel):
     params: PrelabelRequest
     model_version: str | None = None
     created_by: str | None = None
+    runner: str | None = None  # the server process that runs it, or ran it last (host:pid:tag)
     created_at: datetime
     updated_at: datetime
 

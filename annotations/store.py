@@ -42,10 +42,12 @@ from .db import (
     ProjectRecord,
     RevisionRecord,
     SessionRecord,
+    UncertaintyRecord,
     UserRecord,
     make_engine,
 )
 from .images import MAX_BYTES, MAX_PIXELS, ImageFiles, ImageInfo, inspect_image
+from .leases import Leases
 from .migrate import upgrade
 from .schemas import (
     DEFAULT_THRESHOLD,
@@ -579,33 +581,50 @@ class Store:
         return found
 
     def next_image(self, pid: int, user: str, statuses: list[Status], hold_seconds: float = 600,
-                   skip: int | None = None) -> Image | None:
+                   skip: int | None = None, rank_by: str | None = None) -> Image | None:
         """Hand `user` the next image to work on and hold it for them, so that no two labelers get the same one.
 
         The user's own unexpired hold comes first (a reload gives the same image back), then the lowest
-        id that nobody holds or whose hold has expired. `skip` gives that image back and moves on: the
-        next free image after it, wrapping around, never the skipped one. None when nothing is left.
+        id that nobody holds or whose hold has expired. With `rank_by` (a model version), the image that
+        model is least sure about comes first instead (its stored uncertainty, annotations.uncertainty;
+        unscored images last), ties by id. `skip` gives that image back and moves on: the next free
+        image after it in that order, wrapping around, never the skipped one. None when nothing is left.
         """
         if not statuses:
             return None
         with self._write.begin() as s:
             self._project_record(s, pid)
             now = _now()
+            query = select(ImageRecord)
+            ranking: list = []
+            if rank_by is not None:
+                uncertainty = func.coalesce(UncertaintyRecord.uncertainty, -1.0)
+                query = query.outerjoin(UncertaintyRecord, and_(UncertaintyRecord.image_id == ImageRecord.id,
+                                                                UncertaintyRecord.model_version == rank_by))
+                ranking.append(uncertainty.desc())
             order = []
             if skip is not None:
                 s.execute(update(ImageRecord).where(ImageRecord.id == skip, ImageRecord.held_by == user)
                           .values(held_by=None, held_until=None).execution_options(synchronize_session=False))
-                order.append(case((ImageRecord.id > skip, 0), else_=1))
+                if rank_by is None:
+                    order.append(case((ImageRecord.id > skip, 0), else_=1))
+                else:
+                    skipped = s.scalar(select(UncertaintyRecord.uncertainty).where(
+                        UncertaintyRecord.image_id == skip, UncertaintyRecord.model_version == rank_by))
+                    skipped = -1.0 if skipped is None else skipped
+                    after = or_(uncertainty < skipped, and_(uncertainty == skipped, ImageRecord.id > skip))
+                    order.append(case((after, 0), else_=1))
             free = or_(ImageRecord.held_by.is_(None), ImageRecord.held_by == user,
                        ImageRecord.held_until.is_(None), ImageRecord.held_until <= now)
             mine_first = case((and_(ImageRecord.held_by == user, ImageRecord.held_until > now), 0), else_=1)
             # On PostgreSQL, SKIP LOCKED passes over an image another transaction is claiming right now;
             # on SQLite BEGIN IMMEDIATE already lets one claim run at a time.
             record = s.scalars(
-                select(ImageRecord)
+                query
                 .where(ImageRecord.project_id == pid, ImageRecord.status.in_([Status(x).value for x in statuses]),
                        free, ImageRecord.id != (skip if skip is not None else -1))
-                .order_by(mine_first, *order, ImageRecord.id).limit(1).with_for_update(skip_locked=True)
+                .order_by(mine_first, *order, *ranking, ImageRecord.id).limit(1)
+                .with_for_update(of=ImageRecord, skip_locked=True)
             ).first()
             if record is None:
                 return None
@@ -834,21 +853,26 @@ class Store:
         An image deleted since it was predicted is passed over: a cache write that loses that race is
         not an error, and it must not cost the other images their entries.
         """
-        insert = sqlite.insert if self.kind == "sqlite" else postgresql.insert
         now = _now()
         with self._write.begin() as s:
             existing = set(s.scalars(select(ImageRecord.id).where(ImageRecord.id.in_([iid for iid, _ in items]))))
             values = [{"image_id": iid, "model_version": prediction.model_version, "elapsed_ms": prediction.elapsed_ms,
                        "created_at": now, "rows": [row.model_dump(mode="json") for row in prediction.rows]}
                       for iid, prediction in items if iid in existing]
-            if values:
-                statement = insert(PredictionRecord.__table__)
-                statement = statement.on_conflict_do_update(
-                    index_elements=["image_id", "model_version"],
-                    set_={"rows": statement.excluded.rows, "elapsed_ms": statement.excluded.elapsed_ms,
-                          "created_at": statement.excluded.created_at})
-                s.execute(statement, values)
+            self.upsert_per_model_version(s, PredictionRecord.__table__, values)
         return len(values)
+
+    def upsert_per_model_version(self, session: Session, table, values: list[dict]) -> None:
+        """Write rows keyed by (image_id, model_version) in one statement, replacing the other columns of
+        a row already there: what a model computed about an image, cached per model version."""
+        if not values:
+            return
+        insert = sqlite.insert if self.kind == "sqlite" else postgresql.insert
+        statement = insert(table)
+        keys = ("image_id", "model_version")
+        statement = statement.on_conflict_do_update(
+            index_elements=list(keys), set_={name: statement.excluded[name] for name in values[0] if name not in keys})
+        session.execute(statement, values)
 
     # --------------------------------------------------------------------------------------------
     # Jobs (their state; the thread that runs them is the server's)
@@ -923,16 +947,18 @@ class Store:
             return list(s.scalars(select(JobRecord.id).where(JobRecord.status.in_(ACTIVE_JOB_STATUSES))
                                   .order_by(JobRecord.id)))
 
-    def set_job_status(self, jid: int, status: JobStatus, message: str | None = None) -> Job:
+    def set_job_status(self, jid: int, status: JobStatus, message: str | None = None,
+                       lease_owner: str | None = None) -> Job:
         """Move an active job on (running, done, failed); a finished job is left as it is.
 
         So a runner that finishes just after a cancel cannot turn "cancelled" into "done". A job that ends
         done accounts for its whole total: the images it counted but never reached were passed over by
-        `prelabel_candidates` because people saved them since, and are counted as skipped.
+        `prelabel_candidates` because people saved them since, and are counted as skipped. With
+        `lease_owner`, only that process's lease may move it (one that lost its lease changes nothing).
         """
         with self._write.begin() as s:
             record = self._job_record(s, jid, lock=True)
-            if JobStatus(record.status).active:
+            if JobStatus(record.status).active and lease_owner in (None, record.lease_owner):
                 if status == JobStatus.done and record.done < record.total:
                     record.skipped += record.total - record.done
                     record.done = record.total
@@ -973,17 +999,19 @@ class Store:
         """
         return self.apply_prelabels(jid, [(iid, model_rows)], model_version)[0]
 
-    def apply_prelabels(self, jid: int, items: list[tuple[int, list[Row]]], model_version: str) -> list[bool]:
+    def apply_prelabels(self, jid: int, items: list[tuple[int, list[Row]]], model_version: str,
+                        lease_owner: str | None = None) -> list[bool]:
         """`apply_prelabel` for a batch of (image id, model rows), ascending ids, in ONE transaction.
 
         One commit, one read of the images and their current revisions, one UPDATE and one INSERT
         statement per batch instead of per image: the job keeps up with the predictor, and the
-        cursor still moves exactly as far as the rows that were committed.
+        cursor still moves exactly as far as the rows that were committed. With `lease_owner`, a process
+        whose lease another has taken over (annotations.leases) writes nothing.
         """
         now = _now()
         with self._write.begin() as s:
             job = self._job_record(s, jid, lock=True)  # job first, then images: the order delete_project uses
-            if not JobStatus(job.status).active:
+            if not JobStatus(job.status).active or lease_owner not in (None, job.lease_owner):
                 return [False] * len(items)
             todo = [(iid, rows) for iid, rows in items if iid > job.cursor_image_id]
             ids = [iid for iid, _ in todo]
@@ -1046,11 +1074,12 @@ class Store:
                 out[record.image_id] = _annotation(record)
         return out
 
-    def fail_prelabel(self, jid: int, iid: int, reason: str) -> Job:
-        """Record that one image could not be pre-labeled, and go on past it."""
+    def fail_prelabel(self, jid: int, iid: int, reason: str, lease_owner: str | None = None) -> Job:
+        """Record that one image could not be pre-labeled, and go on past it (as `apply_prelabels`, fenced
+        by `lease_owner` when given)."""
         with self._write.begin() as s:
             job = self._job_record(s, jid, lock=True)
-            if JobStatus(job.status).active and iid > job.cursor_image_id:
+            if JobStatus(job.status).active and iid > job.cursor_image_id and lease_owner in (None, job.lease_owner):
                 job.cursor_image_id = iid
                 job.done += 1
                 job.errors += 1
@@ -1058,6 +1087,10 @@ class Store:
                 job.updated_at = _now()
                 s.flush()
             return _job(job)
+
+    def job_leases(self, owner: str, seconds: float) -> Leases:
+        """The pre-label jobs' leases as process `owner` takes them (annotations.leases)."""
+        return Leases(JobRecord, self._write, owner, seconds, exclusive=self.engine.dialect.name == "sqlite")
 
     def _job_record(self, s: Session, jid: int, lock: bool = False) -> JobRecord:
         record = s.get(JobRecord, jid, with_for_update=lock or None)
@@ -1112,5 +1145,5 @@ def _job(record: JobRecord | sa.Row) -> Job:
     return Job(id=record.id, kind=record.kind, project_id=record.project_id, status=JobStatus(record.status),
                done=record.done, total=record.total, errors=record.errors, skipped=record.skipped,
                error_messages=list(record.error_messages or []), params=PrelabelRequest.model_validate(record.params),
-               model_version=record.model_version, created_by=record.created_by, created_at=record.created_at,
-               updated_at=record.updated_at)
+               model_version=record.model_version, created_by=record.created_by, runner=record.lease_owner,
+               created_at=record.created_at, updated_at=record.updated_at)

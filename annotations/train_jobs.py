@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from rowdetr.finetune import SettingError, parse_mix
 
 from .db import ACTIVE_JOB_STATUSES, WRITE_OPTION, ImageRecord, ProjectRecord, TrainJobRecord
+from .leases import Leases
 from .registry import SnapshotImage, TrainingSnapshot
 from .schemas import JobStatus, Status
 from .store import NotFound, StoreError
@@ -104,6 +105,11 @@ class TrainJobStore:
     def __init__(self, engine: Engine):
         self._read = sessionmaker(engine, expire_on_commit=False)
         self._write = sessionmaker(engine.execution_options(**{WRITE_OPTION: True}), expire_on_commit=False)
+        self._single_process = engine.dialect.name == "sqlite"  # one server process (annotations.leases)
+
+    def leases(self, owner: str, seconds: float) -> Leases:
+        """The training jobs' leases as process `owner` takes them (annotations.leases)."""
+        return Leases(TrainJobRecord, self._write, owner, seconds, exclusive=self._single_process)
 
     def create(self, pid: int, params: TrainRequest, created_by: str | None) -> TrainJob:
         """Queue a job on the project's labeled images as they are now (their snapshot is kept with it).

@@ -7,6 +7,7 @@ import contextlib
 import copy
 import gc
 import logging
+import os
 import re
 import sys
 from collections.abc import Iterator, Sequence
@@ -22,7 +23,9 @@ from rowdetr.predictors import CLASSICAL
 if TYPE_CHECKING:
     from annotations.store import Store
 
+from . import workers
 from .config import DEFAULT_DATA_DIR, Settings, WeakSecret, default_torch_threads
+from .models_cli import add_models_commands
 
 HOURS, DAYS = 3600.0, 24 * 3600.0
 SECRET_IN_QUERY = re.compile(r"([?&]token=)[^&\s\"]*")
@@ -40,6 +43,10 @@ class RedactTokens(logging.Filter):
 def run_serve(args: argparse.Namespace) -> None:
     import uvicorn
 
+    try:  # first: a refusal costs no model load
+        workers.check_workers(Settings(data_dir=Path(args.data), db_url=args.db), args.workers)
+    except workers.SingleProcessDatabase as error:
+        raise CliError(str(error)) from None
     from .main import create_server
 
     if args.host not in ("127.0.0.1", "localhost", "::1") and not args.allow_remote:
@@ -54,6 +61,8 @@ def run_serve(args: argparse.Namespace) -> None:
         raise CliError(f"--prelabel-batch {args.prelabel_batch}: must be at least 1")
     if args.threads < 1:
         raise CliError(f"--threads {args.threads}: must be at least 1")
+    if args.job_lease <= 0:
+        raise CliError(f"--job-lease {args.job_lease}: must be positive")
     if args.model not in (None, CLASSICAL) and not Path(args.model).is_file():
         raise CliError(f"--model {args.model}: no such checkpoint file (or {CLASSICAL!r} for the training-free "
                        "detector)")
@@ -66,14 +75,27 @@ def run_serve(args: argparse.Namespace) -> None:
     settings.allowed_hosts = tuple(args.allowed_host)
     settings.session_idle_seconds = args.session_idle_hours * HOURS
     settings.session_max_seconds = args.session_max_days * DAYS
+    settings.job_lease_seconds = args.job_lease
+    from .ray_prelabel import parse_prelabel_backend
+
+    try:
+        settings.prelabel_ray = parse_prelabel_backend(args.prelabel_backend)
+    except ValueError as error:
+        raise CliError(f"--prelabel-backend {error}") from None
     try:
         settings.check_secrets()
     except WeakSecret as error:
         raise CliError(str(error)) from None
     # Access lines are logged at info: below that level uvicorn would still format each one's fields.
     access_log = args.log_level.lower() in ("trace", "debug", "info")
-    uvicorn.run(tune_process(create_server(settings)), host=args.host, port=args.port, log_level=args.log_level,
-                access_log=access_log, log_config=_log_config())
+    if args.workers == 1:
+        uvicorn.run(tune_process(create_server(settings)), host=args.host, port=args.port,
+                    log_level=args.log_level, access_log=access_log, log_config=_log_config())
+        return
+    workers.prepare_database(settings)
+    os.environ[workers.SETTINGS_VARIABLE] = workers.settings_for_workers(settings)
+    uvicorn.run("app.workers:worker_server", factory=True, workers=args.workers, host=args.host, port=args.port,
+                log_level=args.log_level, access_log=access_log, log_config=_log_config())
 
 
 #: How long a thread may hold the GIL before another may take it (CPython's default is 5 ms).
@@ -237,6 +259,14 @@ def add_server_commands(commands: argparse._SubParsersAction) -> None:
                        help="torch (or ONNX Runtime) threads for the model (default: half the cores, at least 1: "
                             "%(default)s here); a smaller team stays fast beside other busy processes")
     serve.add_argument("--prelabel-batch", type=int, default=8, help="images per model batch in pre-label jobs")
+    serve.add_argument("--prelabel-backend", default="model", metavar="model|ray[=ADDRESS]",
+                       help="where pre-label jobs predict: the server's model thread (default), or Ray (needs "
+                            "rowdetr[ray]): a local one, or the cluster at ADDRESS; rows are written here either way")
+    serve.add_argument("--workers", type=int, default=1,
+                       help="server processes on the port, each with its own model (more than 1 needs PostgreSQL)")
+    serve.add_argument("--job-lease", type=float, default=30.0, metavar="SECONDS",
+                       help="a job's lease: how soon another server process takes over the job of one that died "
+                            "(default 30)")
     serve.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --host")
     serve.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
                        help="a host name clients reach the server by (repeatable; needed with --allow-remote)")
@@ -285,6 +315,8 @@ def add_server_commands(commands: argparse._SubParsersAction) -> None:
     listing = users_commands.add_parser("list", help="every user, their token's state and live sessions")
     data_options(listing)
     listing.set_defaults(handler=run_users_list)
+
+    add_models_commands(commands, data_options)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

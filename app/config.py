@@ -47,6 +47,9 @@ class Settings:
     max_import_bytes: int = 200 * 2**20  # an import archive
     max_upload_total_bytes: int = 512 * 2**20  # all the files of one upload request together
     prelabel_batch: int = 8  # images per predictor batch in pre-label jobs
+    #: Where pre-label jobs predict: None on the model's thread, "" on a local Ray, else on the Ray cluster at
+    #: this address (`rowdetr serve --prelabel-backend ray[=ADDRESS]`, app.ray_prelabel)
+    prelabel_ray: str | None = None
     hold_seconds: float = 600.0  # how long "next image" keeps an image for one labeler
     torch_threads: int = field(default_factory=default_torch_threads)  # `rowdetr serve --threads`
     public_url: str = "http://127.0.0.1:8000"  # for the login link printed at first start
@@ -56,6 +59,8 @@ class Settings:
     session_idle_seconds: float = 12 * 3600  # a browser session ends after this long without a request
     session_max_seconds: float = 7 * 24 * 3600  # ... and this long after its login, whatever the activity
     login_attempts_per_minute: int = 10  # failed logins per client address, then 429 for the minute
+    #: How long a job's lease lasts unless renewed: a dead server process's job goes on elsewhere after it.
+    job_lease_seconds: float = 30.0
 
     def __post_init__(self) -> None:
         self.data_dir = Path(self.data_dir)

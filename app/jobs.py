@@ -14,6 +14,12 @@ A job stores every row the model scores at least MIN_THRESHOLD, with its score, 
 pre-labels are: the job's threshold is the project's display threshold (`Store.create_job`), so the
 editor's slider hides and shows a job's pre-labels exactly as it does the ones it predicts itself.
 
+Several server processes may share one database: a job is run by the process that holds its lease
+(annotations.leases). The worker claims the oldest active job nobody else holds, renews the lease from
+a second thread while it runs, and stops a job whose lease another process took over (its writes are
+fenced by the lease in the store as well). A process that dies leaves its job to whichever process
+claims it after the lease expires, which goes on after the committed cursor.
+
 Nothing a job does can end the thread: a job that raises ends as failed with the reason, a job whose
 project was deleted under it (the job went with it) is treated as cancelled, and anything else that
 escapes is caught by a supervisor that logs it and starts the loop again, so later jobs still run.
@@ -21,6 +27,7 @@ escapes is caught by a supervisor that logs it and starts the loop again, so lat
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import math
@@ -29,10 +36,12 @@ import threading
 import uuid
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from annotations.leases import DEFAULT_LEASE_SECONDS, process_name
 from annotations.schemas import MIN_THRESHOLD, Image, Job, JobStatus, PredictResponse, Row, RowSource
 from annotations.store import NotFound, Store
 from rowdetr.inference import ImageDecodeError, ModelImage, Prediction
@@ -117,36 +126,60 @@ class Batch:
 
     images: list[Image]
     cached: dict[int, PredictResponse]
-    decoded: dict[int, ModelImage] = field(default_factory=dict)  # image id -> model input, in the batch's order
+    # image id -> model input (or the file's bytes, for a backend that decodes them itself), in the batch's order
+    decoded: dict[int, ModelImage | bytes] = field(default_factory=dict)
     unreadable: dict[int, OSError | ImageDecodeError] = field(default_factory=dict)  # image id -> why it is unreadable
 
 
 class PrelabelRunner:
-    def __init__(self, store: Store, model: ModelService, batch_size: int = 8):
+    def __init__(self, store: Store, model: ModelService, batch_size: int = 8,
+                 lease_seconds: float = DEFAULT_LEASE_SECONDS, owner: str | None = None):
         self.store = store
         self.model = model
         self.batch_size = batch_size
-        self._queue: queue.Queue[int] = queue.Queue()
+        self.leases = store.job_leases(owner or process_name(), lease_seconds)
+        # Another process's expired lease is looked for this often; a job queued here wakes the worker at once.
+        self.poll_seconds = lease_seconds / 4
+        self._wake: queue.Queue[None] = queue.Queue()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._supervise, name="prelabel", daemon=True)
+        self._renewer = threading.Thread(target=self._keep_lease, name="prelabel-lease", daemon=True)
+        self._held: int | None = None  # the job this process runs now
+        self._lost = threading.Event()  # ... whose lease another process has taken over
+        self._given_up: set[int] = set()  # jobs that crashed the worker loop: not claimed again by this process
         self.restarts = 0  # how often the supervisor had to start the worker loop again
 
+    @property
+    def owner(self) -> str:
+        return self.leases.owner
+
     def start(self) -> None:
-        """Start the worker and queue every job left active by an earlier run (resume)."""
-        for job_id in self.store.active_job_ids():
-            log.info("resuming pre-label job %d", job_id)
-            self._queue.put(job_id)
+        """Start the worker, which claims every job left active by an earlier run (resume) and every new one."""
         self._thread.start()
+        self._renewer.start()
 
     def submit(self, job: Job) -> None:
-        self._queue.put(job.id)
+        self._wake.put(None)
 
     def stop(self, timeout: float = 30.0) -> None:
-        """Finish the image in hand and stop; unfinished jobs stay active in the database."""
+        """Finish the image in hand and stop; an unfinished job stays active, its lease given back."""
         self._stop.set()
-        self._queue.put(-1)
-        if self._thread.is_alive():
-            self._thread.join(timeout)
+        self._wake.put(None)
+        for thread in (self._thread, self._renewer):
+            if thread.is_alive():
+                thread.join(timeout)
+
+    def _keep_lease(self) -> None:
+        """Renew the lease of the job in hand three times per lease; note when another process has it."""
+        while not self._stop.wait(self.leases.seconds / 3):
+            held = self._held
+            try:
+                if held is not None and not self.leases.renew(held) and held == self._held:
+                    log.warning("pre-label job %d is no longer this process's (cancelled, or its lease taken over): "
+                                "stopping it", held)
+                    self._lost.set()
+            except Exception:  # the database is away: the next renewal tries again, before the lease ends
+                log.exception("renewing the lease of pre-label job %s failed", held)
 
     def _supervise(self) -> None:
         """The worker thread: the job loop, started again after anything it did not handle itself.
@@ -160,16 +193,32 @@ class PrelabelRunner:
                 return
             except Exception:
                 self.restarts += 1
+                if self._held is not None:
+                    self._given_up.add(self._held)
+                    self._held = None
                 log.exception("the pre-label worker crashed; restarting it (restart %d)", self.restarts)
                 if self._stop.wait(RESTART_PAUSE_S):
                     return
 
     def _work(self) -> None:
         while not self._stop.is_set():
-            job_id = self._queue.get()
-            if job_id < 0 or self._stop.is_set():
-                return
-            self._attempt(job_id)
+            claim = self.leases.claim(exclude=self._given_up)
+            if claim is None:
+                with contextlib.suppress(queue.Empty):
+                    self._wake.get(timeout=self.poll_seconds)
+                continue
+            if claim.previous_owner not in (None, self.owner):
+                log.info("taking over pre-label job %d from %s (its lease expired)", claim.job_id, claim.previous_owner)
+            self._lost.clear()
+            self._held = claim.job_id
+            self._attempt(claim.job_id)
+            if self._stop.is_set() and not self._lost.is_set():
+                self.leases.release(claim.job_id)
+            self._held = None
+
+    def _halted(self) -> bool:
+        """The job in hand must stop: the server is stopping, or another process took the job's lease."""
+        return self._stop.is_set() or self._lost.is_set()
 
     def _attempt(self, job_id: int) -> None:
         """Run one job; one that raises ends as failed with the reason, one that vanished as cancelled."""
@@ -180,7 +229,8 @@ class PrelabelRunner:
                 return
             log.exception("pre-label job %d failed", job_id)
             try:
-                self.store.set_job_status(job_id, JobStatus.failed, message=f"{type(error).__name__}: {error}")
+                self.store.set_job_status(job_id, JobStatus.failed, message=f"{type(error).__name__}: {error}",
+                                          lease_owner=self.owner)
             except NotFound:  # deleted between the two calls
                 log.warning(VANISHED, job_id)
 
@@ -197,7 +247,7 @@ class PrelabelRunner:
         job = self.store.get_job(job_id)
         if not job.status.active:
             return
-        self.store.set_job_status(job_id, JobStatus.running)
+        self.store.set_job_status(job_id, JobStatus.running, lease_owner=self.owner)
         # The model the job was queued with (its project's active one then), loaded on the model's thread.
         version = job.model_version or self.model.model_version
         predictor = self.model.predictor_for(version)
@@ -207,11 +257,11 @@ class PrelabelRunner:
             try:
                 batch = self._gather(job_id, None, version, predictor)
                 forward = self._forward(batch, threshold, version)
-                while not self._stop.is_set():
+                while not self._halted():
                     if batch is None:  # also once the job is cancelled: then "done" below leaves it cancelled
                         if writing is not None:
                             writing.result()
-                        self.store.set_job_status(job_id, JobStatus.done)
+                        self.store.set_job_status(job_id, JobStatus.done, lease_owner=self.owner)
                         return
                     # The next batch is gathered and queued for the model while it predicts this one, so
                     # it never waits for this thread (or the writer) between batches.
@@ -233,13 +283,13 @@ class PrelabelRunner:
         for image, prediction in zip(batch, predictions, strict=True):
             if isinstance(prediction, Exception):
                 if written:
-                    self.store.apply_prelabels(job.id, written, model_version)
+                    self.store.apply_prelabels(job.id, written, model_version, lease_owner=self.owner)
                 written = []
-                self.store.fail_prelabel(job.id, image.id, str(prediction))
+                self.store.fail_prelabel(job.id, image.id, str(prediction), lease_owner=self.owner)
             else:
                 written.append((image.id, model_rows(prediction, MIN_THRESHOLD)))
         if written:
-            self.store.apply_prelabels(job.id, written, model_version)
+            self.store.apply_prelabels(job.id, written, model_version, lease_owner=self.owner)
 
     def _gather(self, job_id: int, after: int | None, version: str | None = None,
                 predictor: RowPredictor | None = None) -> Batch | None:
@@ -254,16 +304,26 @@ class PrelabelRunner:
         files = self.store.image_files(missing) if missing else {}
         for image_id in missing:
             try:
-                batch.decoded[image_id] = predictor.prepare(files[image_id])
+                batch.decoded[image_id] = self._model_input(predictor, files[image_id])
             except (OSError, ImageDecodeError) as error:
                 batch.unreadable[image_id] = error
         return batch
+
+    def _model_input(self, predictor: RowPredictor, path: Path) -> ModelImage | bytes:
+        """An image as `_predict` takes it: decoded here at the model's input size, off the model's thread."""
+        return predictor.prepare(path)
+
+    def _predict(self, inputs: list[ModelImage | bytes], threshold: float, batch_size: int, version: str
+                 ) -> Future[list[Prediction]]:
+        """The model's pass, queued on the model's thread. Another backend (app.ray_prelabel) replaces this
+        and `_model_input`; the store's writes and the cursor stay the same."""
+        return self.model.predict_raw(inputs, threshold, batch_size, version)
 
     def _forward(self, batch: Batch | None, threshold: float, version: str) -> Future[list[Prediction]] | None:
         """The model's pass over the batch's uncached images, queued on the model's thread; None if there are none."""
         if batch is None or not batch.decoded:
             return None
-        return self.model.predict_raw(list(batch.decoded.values()), threshold, self.batch_size, version)
+        return self._predict(list(batch.decoded.values()), threshold, self.batch_size, version)
 
     def _predictions(self, batch: Batch, forward: Future[list[Prediction]] | None, threshold: float, version: str
                      ) -> list[PredictResponse | Prediction | Exception]:
@@ -280,7 +340,7 @@ class PrelabelRunner:
         except Exception:
             for image_id, data in batch.decoded.items():  # find the image that broke the batch
                 try:
-                    fresh[image_id] = self.model.predict_raw([data], threshold, 1, version).result()[0]
+                    fresh[image_id] = self._predict([data], threshold, 1, version).result()[0]
                 except Exception as error:
                     fresh[image_id] = error
         return [batch.cached.get(image.id) or fresh[image.id] for image in batch.images]

@@ -61,6 +61,18 @@ def load_model(settings: Settings, store: Store) -> ModelService:
                         refine=settings.refine, field_prior=settings.field_prior, runtime=settings.runtime)
 
 
+def prelabel_runner(settings: Settings, store: Store, model: ModelService, registry: ModelRegistry) -> PrelabelRunner:
+    """The pre-label jobs' runner: on the model's thread, or with its forward passes on Ray (imported only then)."""
+    options = {"batch_size": settings.prelabel_batch, "lease_seconds": settings.job_lease_seconds}
+    if settings.prelabel_ray is None:
+        return PrelabelRunner(store, model, **options)
+    from .ray_prelabel import RayPrelabelRunner
+
+    return RayPrelabelRunner(store, model, settings.prelabel_ray or None, registry.path_of, refine=settings.refine,
+                             field_prior=settings.field_prior, runtime=settings.runtime,
+                             threads=settings.torch_threads, **options)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
 
@@ -81,9 +93,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         register_shipped(registry, settings.model_path or default_checkpoint(), model.network_version)
         model.use_registry(registry.path_of, registry.active_version)
         train_jobs = TrainJobStore(store.engine)
-        trainer = TrainRunner(train_jobs, registry, store, settings.data_dir / "training")
+        trainer = TrainRunner(train_jobs, registry, store, settings.data_dir / "training",
+                              lease_seconds=settings.job_lease_seconds)
         app.state.registry, app.state.train_jobs, app.state.trainer = registry, train_jobs, trainer
-        runner = PrelabelRunner(store, model, batch_size=settings.prelabel_batch)
+        runner = prelabel_runner(settings, store, model, registry)
         app.state.settings, app.state.store, app.state.model, app.state.runner = settings, store, model, runner
         app.state.auth = Authenticator(store, idle_seconds=settings.session_idle_seconds)
         app.state.label_studio = LabelStudioBackend(

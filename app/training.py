@@ -13,6 +13,12 @@ its running jobs running in the database; the next start resumes each from its r
 `--resume`, with the minutes its finished epochs used taken off its budget, or starts it again from the
 base when no checkpoint was written yet. A job that cannot go on (its base model gone, a broken run)
 fails with the reason.
+
+Several server processes may share one database: each job is run by the process holding its lease
+(annotations.leases). A claiming thread takes every active job nobody else holds and renews the leases
+of the jobs it runs; a job whose lease another process took over has its child ended here. When a
+process dies (its children with it), another claims the job once the lease has expired and resumes
+it from last.pt, which lies in the shared data folder.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import sys
 import threading
 from pathlib import Path
 
+from annotations.leases import DEFAULT_LEASE_SECONDS, process_name
 from annotations.registry import ModelRegistry, ModelSource
 from annotations.schemas import JobStatus
 from annotations.store import NotFound, Store
@@ -68,22 +75,41 @@ def _toml(settings: dict[str, object]) -> str:
 
 
 class TrainRunner:
-    def __init__(self, jobs: TrainJobStore, registry: ModelRegistry, store: Store, work_dir: Path):
+    def __init__(self, jobs: TrainJobStore, registry: ModelRegistry, store: Store, work_dir: Path,
+                 lease_seconds: float = DEFAULT_LEASE_SECONDS, owner: str | None = None):
         self.jobs, self.registry, self.store = jobs, registry, store
         self.work_dir = Path(work_dir)
+        self.leases = jobs.leases(owner or process_name(), lease_seconds)
         self._stop = threading.Event()
+        self._wake = threading.Event()  # a job was queued here: claim it now rather than at the next poll
         self._children: dict[int, subprocess.Popen] = {}  # job id -> its running child
         self._threads: dict[int, threading.Thread] = {}
+        self._lost: set[int] = set()  # running jobs whose lease another process has taken over
         self._lock = threading.Lock()
+        self._claimer = threading.Thread(target=self._claim_loop, name="train-leases", daemon=True)
 
     def start(self) -> None:
-        """Resume every job an earlier run of the server left queued or running."""
-        for job_id in self.jobs.active_ids():
-            log.info("resuming training job %d", job_id)
-            self._launch(job_id)
+        """Claim every job an earlier run of the server left queued or running, and every new one."""
+        self._claimer.start()
 
     def submit(self, job: TrainJob) -> None:
-        self._launch(job.id)
+        self._wake.set()
+
+    def _claim_loop(self) -> None:
+        """Renew the leases of the jobs running here, end those another process took, claim the free ones."""
+        while not self._stop.is_set():
+            try:
+                for job_id in list(self._threads):
+                    if not self.leases.renew(job_id):
+                        self._lost.add(job_id)
+                        self._terminate(job_id)
+                while not self._stop.is_set() and (claim := self.leases.claim(exclude=set(self._threads))):
+                    log.info("running training job %d (before: %s)", claim.job_id, claim.previous_owner or "nobody")
+                    self._launch(claim.job_id)
+            except Exception:  # the database is away: the next round tries again, before the leases end
+                log.exception("claiming training jobs failed")
+            self._wake.wait(self.leases.seconds / 4)
+            self._wake.clear()
 
     def start_job(self, project_id: int, params: TrainRequest, created_by: str | None) -> TrainJob:
         """Record a project's training job (its snapshot taken now) and start it. Raises NotFound for an
@@ -102,10 +128,16 @@ class TrainRunner:
     def stop(self, timeout: float = 30.0) -> None:
         """End the children and their threads; the jobs stay running in the database, for the next start."""
         self._stop.set()
+        self._wake.set()
+        running = list(self._threads)
         for job_id in list(self._children):
             self._terminate(job_id)
-        for thread in list(self._threads.values()):
-            thread.join(timeout)
+        for thread in [*self._threads.values(), self._claimer]:
+            if thread.is_alive():
+                thread.join(timeout)
+        for job_id in running:  # another process may go on with them at once
+            if job_id not in self._lost:
+                self.leases.release(job_id)
 
     def job_dir(self, job_id: int) -> Path:
         return self.work_dir / f"job-{job_id}"
@@ -132,6 +164,7 @@ class TrainRunner:
                 log.warning("training job %d was deleted with its project", job_id)
         finally:
             self._threads.pop(job_id, None)
+            self._lost.discard(job_id)
 
     def _run(self, job_id: int) -> None:
         job = self.jobs.get(job_id)
@@ -196,7 +229,7 @@ class TrainRunner:
         except (OSError, ValueError):  # written between two reads: the next poll gets it
             history = None
         job = self.jobs.progress(job_id, history) if history is not None else self.jobs.get(job_id)
-        return job.status.active
+        return job.status.active and job_id not in self._lost
 
     def _register(self, job: TrainJob, folder: Path, base: Path) -> None:
         """Export, measure and register the run's best model (not activated), and finish the job."""

@@ -15,8 +15,9 @@ refined with the optional field prior too (`+prior ms`).
 
 The second table (`bench/runtimes.py`, `--runtimes`) runs each of the demo, `resnet18-fast` and `resnet18`
 networks in every runtime (eager fp32, channels-last, bf16 autocast, ONNX Runtime fp32 and int8) at batch 1
-and 8, with the speed-up over eager fp32 first and, for the demo model, the accuracy change that
-scripts/evaluate_runtimes.py measured (`--accuracy`, its JSON; '-' where it measured none).
+and 8, with the speed-up over eager fp32 first, how much of the machine's measured peak each runtime
+reaches (bench/peak.py) and, for the demo model, the accuracy change that scripts/evaluate_runtimes.py
+measured (`--accuracy`, its JSON; '-' where it measured none).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from pathlib import Path
 
 # bench/report.py, bench/runtimes.py and bench/timing.py (this folder is first on sys.path)
 import runtimes
+from peak import measure_peaks
 from report import ROOT, add_docs_arguments, aligned, markdown_table, write_section
 from timing import interleaved_median_ms, median_ms
 
@@ -157,6 +159,7 @@ def main() -> None:
                               capture_output=True, text=True, check=True)
         timings += [runtimes.RuntimeTiming(**timing) for timing in json.loads(done.stdout.strip().splitlines()[-1])]
     accuracy = json.loads(args.accuracy.read_text()) if args.accuracy.is_file() else None
+    peaks = measure_peaks(args.threads) if timings else None
 
     context = f"batch 1, {args.threads} threads, median of {args.runs} runs, fp32 eager, fused for inference, CPU"
     print(context)
@@ -187,14 +190,16 @@ def main() -> None:
         print()
         print(f"every runtime: network only (uint8 images in, curves and scores out), {args.threads} threads, "
               f"median of {args.runs} interleaved runs; speed-up over eager fp32 at the same batch")
-        runtimes.print_table(timings, accuracy)
+        runtimes.print_table(timings, accuracy, peaks)
         print("\n".join(runtimes.target_lines(timings)))
     if args.write_docs:
         import torch  # noqa: F401  (the measurements ran in subprocesses: the docs' line names this torch's version)
 
         tables = [markdown_table(DOCS_HEADER, [m.cells() for m in rows], align="llrrrrrrrrl")] if rows else []
         if timings:
-            tables.append(markdown_table(runtimes.HEADER, runtimes.table_cells(timings, accuracy), align="lrlrrrr"))
+            tables.append(markdown_table(runtimes.HEADER, runtimes.table_cells(timings, accuracy, peaks),
+                                         align="lrlrrrrrr"))
+            context += "; runtime table: " + runtimes.peak_line(peaks, timings)
         write_section(DOCS_HEADING, tables, context, args.docs)
 
 

@@ -53,9 +53,21 @@ def cpu_model() -> str:
     return "unknown CPU"
 
 
+def vector_extensions() -> str:
+    """The CPU's vector extensions that decide what its cores can compute per cycle, e.g. 'avx2 fma'."""
+    wanted = ("avx2", "fma", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_bf16", "amx_int8")
+    try:
+        with open("/proc/cpuinfo") as info:
+            flags = next((line.split(":", 1)[1].split() for line in info if line.startswith("flags")), [])
+    except OSError:
+        return "unknown vector extensions"
+    return " ".join(flag for flag in wanted if flag in flags) or "no AVX2"
+
+
 def machine_line(context: str = "") -> str:
-    """CPUs, their model, torch's version when this process has imported torch, `context`, today's date."""
-    parts = [f"{os.cpu_count()} CPUs ({cpu_model()})"]
+    """CPUs, their model and vector extensions, torch's version when this process has imported torch,
+    `context`, today's date."""
+    parts = [f"{os.cpu_count()} CPUs ({cpu_model()}, {vector_extensions()})"]
     torch = sys.modules.get("torch")
     if torch is not None:
         parts.append(f"torch {torch.__version__}")

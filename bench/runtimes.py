@@ -5,6 +5,10 @@ figures compare like with like: eager fp32 torch, torch with channels-last activ
 bf16 autocast, ONNX Runtime fp32 and ONNX Runtime int8 (`rowdetr.quantize`). The calls take turns run by
 run (`interleaved_median_ms`), so a busy machine slows all of them alike. Random networks (the `resnet18`
 rows) are quantized on a few calibration images: their int8 timing is real, their rows mean nothing.
+Where the CPU has no native bf16 (bench/peak.py finds its matrix product emulated), bf16 autocast is not
+timed: a full-size network would take minutes a pass, and the table says why the row is empty.
+Each row also says how much of the machine it uses: the network's GFLOP per image over its time, against
+the peak a large matrix product reaches in that runtime's precision (bench/peak.py).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from peak import Peaks
 from report import aligned
 from timing import interleaved_median_ms
 
@@ -27,8 +32,9 @@ EVALUATED_AS = {EAGER: "torch fp32", CHANNELS_LAST: "torch channels-last", BF16:
 MODELS = ("demo", "resnet18-fast", "resnet18")
 TARGET_MS = {"demo": 4.0, "resnet18-fast": 35.0, "resnet18": 60.0}  # batch 1, per image, the issue's targets
 BENCH_CALIBRATION = 8  # images: the int8 file's speed does not depend on how well it was calibrated
-HEADER = ("model", "batch", "runtime", "speed-up", "ms / image", "Δ F1 (points)", "Δ LPD (% W)")
-PRINT_WIDTHS = ("<14", ">5", "<14", ">8", ">10", ">13", ">11")
+HEADER = ("model", "batch", "runtime", "speed-up", "ms / image", "GFLOP/s", "of peak", "Δ F1 (points)",
+          "Δ LPD (% W)")
+PRINT_WIDTHS = ("<14", ">5", "<14", ">8", ">10", ">8", ">8", ">13", ">11")
 
 
 @dataclass
@@ -37,7 +43,8 @@ class RuntimeTiming:
     model_version: str
     batch: int
     runtime: str
-    ms_per_image: float
+    ms_per_image: float | None  # None: not timed (bf16 where the CPU only emulates it)
+    gflop_per_image: float = 0.0  # convolutions and matrix products, as torch counts them
 
 
 def networks(name: str):
@@ -69,24 +76,33 @@ def field_batch(batch: int, config):
     return np.stack([prepare_image(generate("mixed", seed, (640, 384)).image, size).pixels for seed in range(batch)])
 
 
-def measure_runtimes(name: str, runs: int, threads: int, batches: list[int]) -> list[RuntimeTiming]:
-    """Every runtime of model `name` at each batch size, per image."""
+def onnx_sessions(raw, config, version: str, threads: int) -> list:
+    """ONNX Runtime sessions of the network exported in fp32 and quantized to int8, in that order."""
     import onnxruntime as ort
-    import torch
 
-    from rowdetr.model import normalize_images
     from rowdetr.onnx_export import export_model
     from rowdetr.onnx_predictor import session_options
     from rowdetr.quantize import quantize_file
 
-    torch.set_num_threads(threads)
-    fused, raw, config, version = networks(name)
-    channels_last = copy.deepcopy(fused).to(memory_format=torch.channels_last)
     with tempfile.TemporaryDirectory(prefix="bench-runtimes-") as scratch:
         fp32_path = export_model(copy.deepcopy(raw), config, version, Path(scratch) / "fp32.onnx").path
         int8_path = quantize_file(fp32_path, Path(scratch) / "int8.onnx", BENCH_CALIBRATION).path
-        sessions = [ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
-                    for path in (fp32_path, int8_path)]
+        return [ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
+                for path in (fp32_path, int8_path)]
+
+
+def measure_runtimes(name: str, runs: int, threads: int, batches: list[int]) -> list[RuntimeTiming]:
+    """Every runtime of model `name` at each batch size, per image."""
+    import torch
+    from peak import bf16_is_native, network_gflop
+
+    from rowdetr.model import normalize_images
+
+    torch.set_num_threads(threads)
+    fused, raw, config, version = networks(name)
+    channels_last = copy.deepcopy(fused).to(memory_format=torch.channels_last)
+    time_bf16 = bf16_is_native(threads)
+    sessions = onnx_sessions(raw, config, version, threads)
     timings = []
     for batch in batches:
         pixels = field_batch(batch, config)
@@ -102,10 +118,15 @@ def measure_runtimes(name: str, runs: int, threads: int, batches: list[int]) -> 
             lambda interleaved=interleaved: channels_last(normalize_images(interleaved)),
             bf16_forward,
             *(lambda session=session, pixels=pixels: session.run(None, {"images": pixels}) for session in sessions)]
+        timed = [runtime for runtime in RUNTIMES if time_bf16 or runtime != BF16]
         with torch.inference_mode():
-            medians = interleaved_median_ms(calls, runs, warmup=2)
-        timings += [RuntimeTiming(name, version, batch, runtime, ms / batch)
-                    for runtime, ms in zip(RUNTIMES, medians, strict=True)]
+            gflop = network_gflop(fused, normalize_images(planar))
+            medians = dict(zip(timed, interleaved_median_ms(
+                [call for runtime, call in zip(RUNTIMES, calls, strict=True) if runtime in timed], runs, warmup=2),
+                strict=True))
+        timings += [RuntimeTiming(name, version, batch, runtime,
+                                  medians[runtime] / batch if runtime in medians else None, gflop)
+                    for runtime in RUNTIMES]
     return timings
 
 
@@ -121,16 +142,33 @@ def accuracy_cells(timing: RuntimeTiming, accuracy: dict | None) -> tuple[str, s
             f"{100 * (figures['lpd_fraction'] - reference['lpd_fraction']):+.3f}")
 
 
-def table_cells(timings: list[RuntimeTiming], accuracy: dict | None) -> list[list[str]]:
+def speed_cells(timing: RuntimeTiming, eager_ms: float, peaks: Peaks) -> list[str]:
+    """Speed-up over eager fp32, ms per image, achieved GFLOP/s and its share of the precision's peak."""
+    if timing.ms_per_image is None:
+        return ["-", "emulated", "-", "-"]
+    achieved = timing.gflop_per_image / (timing.ms_per_image / 1000)
+    return [f"{eager_ms / timing.ms_per_image:.2f}x", f"{timing.ms_per_image:.1f}", f"{achieved:.0f}",
+            f"{achieved / peaks.for_runtime(timing.runtime):.0%}"]
+
+
+def table_cells(timings: list[RuntimeTiming], accuracy: dict | None, peaks: Peaks) -> list[list[str]]:
     """One row per (model, batch, runtime), `HEADER`'s columns; speed-up over eager fp32 at the same batch."""
     eager = {(t.model, t.batch): t.ms_per_image for t in timings if t.runtime == EAGER}
-    return [[t.model, str(t.batch), t.runtime, f"{eager[t.model, t.batch] / t.ms_per_image:.2f}x",
-             f"{t.ms_per_image:.1f}", *accuracy_cells(t, accuracy)] for t in timings]
+    return [[t.model, str(t.batch), t.runtime, *speed_cells(t, eager[t.model, t.batch], peaks),
+             *accuracy_cells(t, accuracy)] for t in timings]
 
 
-def print_table(timings: list[RuntimeTiming], accuracy: dict | None) -> None:
+def peak_line(peaks: Peaks, timings: list[RuntimeTiming]) -> str:
+    """The machine's measured peaks and each model's work per image, the table's reference figures."""
+    work = {t.model: t.gflop_per_image for t in timings}
+    return (f"peak of a large matrix product: fp32 {peaks.fp32:.0f}, bf16 {peaks.bf16:.1f}, int8 {peaks.int8:.0f} "
+            "GFLOP/s; work per image: " + ", ".join(f"{model} {gflop:.2f} GFLOP" for model, gflop in work.items()))
+
+
+def print_table(timings: list[RuntimeTiming], accuracy: dict | None, peaks: Peaks) -> None:
+    print(peak_line(peaks, timings))
     print(aligned(HEADER, PRINT_WIDTHS))
-    for cells in table_cells(timings, accuracy):
+    for cells in table_cells(timings, accuracy, peaks):
         print(aligned(cells, PRINT_WIDTHS))
 
 
@@ -138,7 +176,7 @@ def target_lines(timings: list[RuntimeTiming]) -> list[str]:
     """Each model's fastest runtime at batch 1 against its target."""
     lines = []
     for model, target in TARGET_MS.items():
-        single = [t for t in timings if t.model == model and t.batch == 1]
+        single = [t for t in timings if t.model == model and t.batch == 1 and t.ms_per_image is not None]
         if not single:
             continue
         best = min(single, key=lambda t: t.ms_per_image)

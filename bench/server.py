@@ -13,6 +13,8 @@ speed can drift from minute to minute):
 - pre-labeling: pre-label jobs' images/s (the job's own start and end times) / the predictor's
   batch throughput, both warmed up at that batch size (target ≥ 0.8×)
 - /api/fit p99 at 16 clients (target < 5 ms); the server's resident memory (≤ 1 GB)
+- uncached predict while a training job fine-tunes the model in its child process (at lower priority)
+  against the same predicts before it started and after it was cancelled (target ≤ 1.5×)
 - /api/health, a route that does nothing, is the floor: what loopback HTTP costs on this machine
 
 Each phase also reports how much of the VM's CPU time its hypervisor gave to other guests meanwhile
@@ -54,6 +56,8 @@ from rowdetr.inference import Predictor, encode_image  # noqa: E402
 JOB_THRESHOLD = MIN_THRESHOLD  # a pre-label job predicts every candidate, whatever its own threshold
 JOB_BATCH = 8  # the server's default --prelabel-batch
 FIT_P99_TARGET_MS = 5.0  # /api/fit p99 at the most clients
+TRAINING_SLOWDOWN_TARGET = 1.5  # uncached predict p50 while a training job runs, over its p50 without one
+TRAIN_IMAGES = 12  # labeled images of the training job's project (the server needs at least 4)
 DOCS_HEADING = "The labeling server: `bench/server.py`"  # its section of docs/benchmarks.md
 LATENCY_HEADER = ("request", "clients", "n", "p50 ms", "p95 ms", "p99 ms", "stolen")
 LATENCY_WIDTHS = ("<26", ">7", ">5", ">8", ">8", ">8", ">8")
@@ -142,6 +146,48 @@ async def run_job(live: LiveServer, pid: int) -> tuple[int, float]:
         raise RuntimeError(f"pre-label job ended {job['status']} with {job['errors']} errors: {job}")
     elapsed = datetime.fromisoformat(job["updated_at"]) - datetime.fromisoformat(job["created_at"])
     return job["done"], elapsed.total_seconds()
+
+
+def label_for_training(live: LiveServer, pid: int, ids: list[int]) -> None:
+    """Submit a few straight rows on each image: enough for the server to train on (their accuracy is no concern)."""
+    rows = [{"points": [[80.0 + 120 * j, 380.0], [160.0 + 40 * j, 120.0]]} for j in range(4)]
+    with live.client() as admin:
+        for iid in ids:
+            version = admin.get(f"/api/images/{iid}/annotation").json()["version"]
+            admin.put(f"/api/images/{iid}/annotation",
+                      json={"base_version": version, "rows": rows, "status": "submitted"}).raise_for_status()
+
+
+async def predicts_ms(connection: Connection, ids: list[int]) -> list[float]:
+    return [await timed(connection.request("POST", f"/api/images/{iid}/predict", b"{}")) for iid in ids]
+
+
+async def predict_while_training(live: LiveServer, train_pid: int, before: list[int], during: list[int],
+                                 after: list[int], budget_minutes: float) -> tuple[list[float], list[float]]:
+    """Uncached predicts without a training job (before it starts and after it is cancelled) and while
+    its first epoch is done and it goes on: (without ms, with ms)."""
+    connection = await Connection(live.port, live.admin_token).open()
+    try:
+        without = await predicts_ms(connection, before)
+        body = json.dumps({"max_minutes": budget_minutes, "epochs": 1000, "val_fraction": 0.25}).encode()
+        job = (await connection.request("POST", f"/api/projects/{train_pid}/train", body)).json()
+        while job["status"] == "queued":  # running from its first finished epoch on: the child is training
+            await asyncio.sleep(0.5)
+            job = (await connection.request("GET", f"/api/train-jobs/{job['id']}")).json()
+        if job["status"] != "running":
+            raise RuntimeError(f"the training job ended {job['status']} before predicts were measured: {job}")
+        with_training = await predicts_ms(connection, during)
+        job = (await connection.request("GET", f"/api/train-jobs/{job['id']}")).json()
+        if job["status"] != "running":
+            raise RuntimeError(f"the training job ended {job['status']} while predicts were measured")
+        await connection.request("POST", f"/api/train-jobs/{job['id']}/cancel", b"{}")
+        while job["status"] == "running":
+            await asyncio.sleep(0.5)
+            job = (await connection.request("GET", f"/api/train-jobs/{job['id']}")).json()
+        without += await predicts_ms(connection, after)
+    finally:
+        await connection.close()
+    return without, with_training
 
 
 async def latency_rounds(live: LiveServer, args, client_counts: list[int], projects) -> list[Latency]:
@@ -241,6 +287,8 @@ def main() -> None:
     parser.add_argument("--job-images", type=int, default=96, help="images in each pre-label job's project")
     parser.add_argument("--rounds", type=int, default=3, help="rounds of uncached predicts and of pre-label jobs")
     parser.add_argument("--threads", type=int, default=2, help="torch threads, server and bare predictor alike")
+    parser.add_argument("--train-minutes", type=float, default=3.0,
+                        help="the training job's budget (it is cancelled once its predicts are measured)")
     parser.add_argument("--fit-hz", type=float, default=20.0,
                         help="/api/fit requests per second per client (a drag, throttled to every 3rd frame)")
     parser.add_argument("--open-hz", type=float, default=2.0,
@@ -265,13 +313,19 @@ def main() -> None:
             latency_projects = [upload(live, f"latency-{r}", images) for r, images in enumerate(latency_images)]
             ratio_rounds = [upload(live, f"uncached-{r}", ratio_images)[1] for r in range(args.rounds)]
             job_projects = [upload(live, f"job-{r}", job_images)[0] for r in range(args.rounds + 1)]
+            train_pid, train_ids = upload(live, "training", job_images[:TRAIN_IMAGES])
+            label_for_training(live, train_pid, train_ids)
+            training_rounds = [upload(live, f"training-{when}", ratio_images)[1] for when in ("before", "during",
+                                                                                              "after")]
             print("measuring ...", flush=True)
             results = run(latency_rounds(live, args, client_counts, latency_projects))
             meter = StolenTime()
             server_ms, bare_ms = run(uncached_versus_bare(live, predictor, ratio_rounds, ratio_images))
             stolen_uncached, meter = meter.share(), StolenTime()
             prelabel_rate, batch_rate = run(jobs_versus_bare(live, predictor, job_projects, job_images))
-            stolen_jobs = meter.share()
+            stolen_jobs, meter = meter.share(), StolenTime()
+            idle_ms, training_ms = run(predict_while_training(live, train_pid, *training_rounds, args.train_minutes))
+            stolen_training = meter.share()
             rss, peak = rss_mb(live.pid)
         finally:
             live.stop()
@@ -291,6 +345,9 @@ def main() -> None:
     print(f"{args.rounds} alternating rounds of {args.job_images} images (after a warm-up job):")
     print(f"  pre-label jobs {prelabel_rate:.1f} images/s, bare predictor in batches of {JOB_BATCH} "
           f"{batch_rate:.1f} images/s (stolen {percent(stolen_jobs)})")
+    idle_p50, training_p50 = statistics.median(idle_ms), statistics.median(training_ms)
+    print(f"uncached predict while a training job runs {training_p50:.1f} ms p50, without one {idle_p50:.1f} ms "
+          f"(before it and after it, {len(idle_ms)} images; stolen {percent(stolen_training)})")
     print(f"server memory: {rss:.0f} MB resident now, {peak:.0f} MB peak")
     print("\ntarget                                         measured    ok")
     checks = [
@@ -300,6 +357,8 @@ def main() -> None:
         ("pre-labeling >= 0.8x predictor batch rate", f"{prelabel_rate / batch_rate:.2f}x",
          prelabel_rate / batch_rate >= 0.8),
         ("server peak memory <= 1 GB", f"{peak:.0f} MB", peak <= 1024),
+        (f"predict while training <= {TRAINING_SLOWDOWN_TARGET:g}x without", f"{training_p50 / idle_p50:.2f}x",
+         training_p50 / idle_p50 <= TRAINING_SLOWDOWN_TARGET),
     ]
     for name, value, ok in checks:
         print(f"{name:<46} {value:>9}    {'yes' if ok else 'NO'}")

@@ -88,6 +88,11 @@ def run_predict(args: argparse.Namespace) -> None:
     if args.threads is not None and args.threads < 1:
         raise CliError(f"--threads {args.threads}: must be at least 1")
     check_runtime(args)
+    if not args.images and not (args.ray and Path(args.ray).exists()):
+        raise CliError("give at least one image file, folder, list of images or video")
+    if args.ray is not None:
+        run_predict_on_ray(args)
+        return
     has_video = any(is_video(Path(item)) and Path(item).is_file() for item in args.images)
     if args.rerun or args.rerun_connect or has_video:
         if args.model == CLASSICAL:
@@ -119,6 +124,38 @@ def run_predict(args: argparse.Namespace) -> None:
     predict_files(args.images, Path(args.out), checkpoint=args.model, threshold=args.threshold,
                   batch_size=args.batch_size, overlays=not args.no_overlays, refine=args.refine,
                   field_prior=args.field_prior, runtime=args.runtime, threads=args.threads)
+
+
+LOCAL_RAY = ""  # `--ray` without an address: start a local Ray
+
+
+def run_predict_on_ray(args: argparse.Namespace) -> None:
+    """`rowdetr predict --ray [ADDRESS]`: the same files from a Ray Data pipeline (`rowdetr.ray_predict`)."""
+    sources = list(args.images)
+    address = args.ray
+    if address and Path(address).exists():  # `--ray SOURCE ...`: argparse took the first source for the address
+        sources.insert(0, address)
+        address = LOCAL_RAY
+    for option in ("ray_actors", "ray_threads"):
+        if getattr(args, option) < 1:
+            raise CliError(f"--{option.replace('_', '-')} {getattr(args, option)}: must be at least 1")
+    if args.ray_gpus < 0:
+        raise CliError(f"--ray-gpus {args.ray_gpus}: must be at least 0")
+    if args.rerun or args.rerun_connect:
+        raise CliError("--ray writes JSON and overlays; record with --rerun without --ray")
+    if args.out is None:
+        raise CliError("--ray needs --out (the folder for labels/ and overlays/)")
+    try:
+        from rowdetr.ray_predict import RayOptions, predict_on_ray
+    except ImportError as error:
+        if not (error.name or "").startswith("ray"):
+            raise
+        raise CliError(f"--ray needs Ray ({error.name} is missing): pip install 'rowdetr[ray]'") from None
+    options = RayOptions(address=address or None, actors=args.ray_actors, threads=args.ray_threads,
+                         gpus=args.ray_gpus)
+    predict_on_ray(sources, Path(args.out), options, checkpoint=args.model, threshold=args.threshold,
+                   batch_size=args.batch_size, overlays=not args.no_overlays, refine=args.refine,
+                   field_prior=args.field_prior, runtime=args.runtime, every=args.every)
 
 
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -274,7 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.set_defaults(handler=run_train)
 
     predict = commands.add_parser("predict", help="predict rows in images or videos; JSON, overlays, rerun")
-    predict.add_argument("images", nargs="+", help="image files, folders of images, or video files")
+    # "*", checked in run_predict: `--ray` may have taken the first one for its ADDRESS
+    predict.add_argument("images", nargs="*", help="image files, folders of images, .txt lists of image paths, "
+                                                   "or video files")
     predict.add_argument("--out", help="folder for labels/ (JSON) and overlays/ (needed unless --rerun*)")
     predict.add_argument("--model", help="checkpoint, or 'classical' for the training-free baseline detector "
                                          "(JSON and overlays only: it has no intermediates to record; "
@@ -290,6 +329,13 @@ def build_parser() -> argparse.ArgumentParser:
     predict.add_argument("--rerun-connect", metavar="HOST:PORT",
                          help="stream the same to a running rerun viewer (e.g. 127.0.0.1:9876)")
     predict.add_argument("--every", type=int, default=1, metavar="N", help="video input: every N-th frame")
+    predict.add_argument("--ray", nargs="?", const=LOCAL_RAY, metavar="ADDRESS",
+                         help="run as a Ray Data pipeline (needs rowdetr[ray]): on the Ray cluster at ADDRESS "
+                              "(e.g. ray://head:10001 or auto), or on a local Ray without one; resumes in --out")
+    predict.add_argument("--ray-actors", type=int, default=1, metavar="N", help="--ray: predictors in the pool")
+    predict.add_argument("--ray-threads", type=int, default=1, metavar="T", help="--ray: CPU threads per predictor")
+    predict.add_argument("--ray-gpus", type=float, default=0.0, metavar="G",
+                         help="--ray: GPUs per predictor (default 0: predict on the CPU)")
     predict.set_defaults(handler=run_predict)
 
     inspect = commands.add_parser("inspect", help="look inside the model on images (viser view)")

@@ -5,23 +5,28 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
+import numpy as np
 from tqdm import tqdm
 
 from rowdetr.checkpoint import CheckpointError
 from rowdetr.data.dataset import IMAGE_SUFFIXES
-from rowdetr.data.labels import ImageLabels, LabelFileError, RowLabel, write_labels
+from rowdetr.data.labels import ImageLabels, LabelFileError, RowLabel, write_atomically, write_labels
 from rowdetr.inference import ImageDecodeError, Prediction, decode_image
 from rowdetr.predictors import TORCH, load_predictor, runtime_of
 from rowdetr.visualize import draw_rows
 
+LIST_SUFFIX = ".txt"  # an input file with this suffix lists image paths, one a line
+
 
 def collect_images(inputs: list[str]) -> list[Path]:
-    """Image files named directly, and the images inside named folders (sorted)."""
+    """Image files named directly, the images inside named folders (sorted), and those a `.txt` list names."""
     found: list[Path] = []
     for item in inputs:
         path = Path(item)
         if path.is_dir():
             found += sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        elif path.is_file() and path.suffix.lower() == LIST_SUFFIX:
+            found += image_list(path)
         elif path.is_file():
             found.append(path)
         else:
@@ -29,6 +34,22 @@ def collect_images(inputs: list[str]) -> list[Path]:
     if not found:
         raise LabelFileError(Path(inputs[0]), "no images found")
     return found
+
+
+def image_list(path: Path) -> list[Path]:
+    """The images a text file names, one path a line (relative ones from the file's folder); blank lines skipped."""
+    lines = (line.strip() for line in path.read_text(encoding="utf-8").splitlines())
+    return [path.parent / line for line in lines if line]
+
+
+def overlay_jpeg(image: np.ndarray, prediction: Prediction) -> bytes:
+    """The overlay file's bytes: the rows and their scores drawn on the RGB image, as JPEG."""
+    rows = prediction.rows
+    drawn = draw_rows(image, [r.polyline for r in rows], scores=[r.score for r in rows])
+    ok, encoded = cv2.imencode(".jpg", cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise ValueError("OpenCV could not encode the overlay as JPEG")
+    return encoded.tobytes()
 
 
 def prediction_labels(img_id: str, prediction: Prediction) -> ImageLabels:
@@ -79,9 +100,7 @@ def predict_files(
             write_labels(label_path, prediction_labels(path.stem, prediction))
             written.append(label_path)
             if overlays:
-                rows = prediction.rows
-                drawn = draw_rows(image, [r.polyline for r in rows], scores=[r.score for r in rows])
-                cv2.imwrite(str(out_dir / "overlays" / f"{path.stem}.jpg"), cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
+                write_atomically(out_dir / "overlays" / f"{path.stem}.jpg", overlay_jpeg(image, prediction))
     ran_on = "" if runtime_of(predictor) is None else f", {runtime_of(predictor)} runtime"
     print(f"{len(written)} predictions ({predictor.model_version}{ran_on}) in {out_dir}")
     return written

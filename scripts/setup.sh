@@ -15,7 +15,7 @@ fi
 # torch first, pinned to the CPU wheel: the project's range (torch>=2.3) then installs nothing
 # more, and no multi-GB CUDA build is pulled in. pip finds the local wheel via PIP_FIND_LINKS.
 .venv/bin/python -m pip install --quiet "torch==2.13.0"
-.venv/bin/python -m pip install --quiet -e ".[dev]"
+.venv/bin/python -m pip install --quiet -e ".[dev,ray]"
 
 .venv/bin/python -c "import torch, numpy, cv2, scipy; print('torch', torch.__version__, '| numpy', numpy.__version__)"
 # Compile the row fit's kernels once into their on-disk cache, so that no test or server pays for it.

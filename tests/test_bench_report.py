@@ -121,13 +121,16 @@ def test_a_missing_section_is_appended(docs):
     assert docs.read_text() == text
 
 
-def test_the_machine_line_names_cpus_model_torch_and_date():
+def test_the_machine_line_names_cpus_model_vector_extensions_torch_and_date():
     import torch
 
-    model = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                 if line.startswith("model name"))
+    cpuinfo = Path("/proc/cpuinfo").read_text().splitlines()
+    model = next(line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name"))
+    flags = next(line.split(":", 1)[1].split() for line in cpuinfo if line.startswith("flags"))
+    extensions = " ".join(flag for flag in ("avx2", "fma", "avx512f", "avx512_vnni") if flag in flags)
     line = report.machine_line("batch 1")
-    assert line.startswith(f"{os.cpu_count()} CPUs ({model}), torch {torch.__version__}; batch 1; ")
+    assert line.startswith(f"{os.cpu_count()} CPUs ({model}, {extensions}")
+    assert f"), torch {torch.__version__}; batch 1; " in line
     assert line.endswith(f"; {time.strftime('%Y-%m-%d')}.")
 
 

@@ -1,20 +1,27 @@
 """Label Studio: the format in and out of our server, and our ML backend used by a real Label Studio 1.23.2.
 
 The end-to-end tests run Label Studio from .lsvenv (scripts/setup.sh installs it) on 127.0.0.1 with strict
-prediction validation, so a region it would not draw is refused there, not passed silently.
+prediction validation, so a region it would not draw is refused there, not passed silently. One of them opens
+Label Studio's own labeling view in Chromium and checks that it draws our rows where our editor draws them.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
 import time
 from pathlib import Path
+from urllib.parse import urlencode
 
 import httpx
 import pytest
+import test_ui
+from browser import log_in
+from label_studio import PASSWORD as LS_PASSWORD
+from label_studio import USER as LS_USER
 from label_studio import LabelStudio
 from live_server import LiveServer, free_port
 from models import tiny_checkpoint
@@ -30,6 +37,9 @@ from app.jobs import vertices_along
 TRAIN_EVERY = 4  # our server starts a training job after this many annotations pulled from one Label Studio project
 PERCENT_TOLERANCE = 0.5  # the issue's bound: Label Studio's vertices within 0.5 % of our polyline's
 SIZE = (640, 384)
+
+chromium = test_ui.chromium  # the module's headless Chromium (a fixture)
+VIEWPORT, settle = test_ui.VIEWPORT, test_ui.settle
 
 
 # ------------------------------------------------------------------------------------------------
@@ -237,6 +247,113 @@ def test_label_studio_stores_our_predictions_one_per_readable_task(servers, proj
                 assert abs(vertex["y"] - y / SIZE[1] * 100) <= PERCENT_TOLERANCE
             assert 0 < region["score"] <= 1
         assert prediction["score"] == pytest.approx(sum(r["score"] for r in result) / len(result))
+
+
+#: Where Label Studio's canvas draws each region, as percent of its drawn image: {region id: [[x, y], ...]}.
+#: Label Studio draws on Konva, which puts itself on window.Konva; a region is a Konva Group named
+#: "<region id>#<annotation id>" whose Path is the line a labeler sees. Each of the path's points is taken
+#: to the screen and from there into the drawn Image's own pixels, so a zoom or pan of the stage cancels out.
+LS_DRAWN_JS = """() => {
+  const stage = Konva.stages.find((s) => s.findOne('Image'));
+  const image = stage.findOne('Image');
+  const intoImage = image.getAbsoluteTransform().copy().invert();
+  const drawn = {};
+  for (const group of stage.find((node) => /^[^#]+#[^#]+$/.test(node.name()))) {
+    if (!group.isVisible()) continue;
+    const path = group.findOne('Path');
+    drawn[group.name().split('#')[0]] = path.dataArray.map((segment) => {
+      const onScreen = path.getAbsoluteTransform().point({x: segment.points[0], y: segment.points[1]});
+      const { x, y } = intoImage.point(onScreen);
+      return [x / image.width() * 100, y / image.height() * 100];
+    });
+  }
+  return drawn;
+}"""
+
+#: Label Studio has drawn: its image has loaded and its canvas holds regions.
+LS_READY_JS = """() => {
+  const stage = window.Konva && Konva.stages.find((s) => s.findOne('Image'));
+  const photo = stage && stage.findOne('Image').image();
+  return Boolean(photo && photo.complete && photo.naturalWidth
+                 && stage.findOne((node) => /^[^#]+#[^#]+$/.test(node.name())));
+}"""
+
+#: Where our editor draws each visible row's vertex handles, as percent of its drawn image: [[[x, y], ...]].
+OURS_DRAWN_JS = """() => {
+  const photo = document.querySelector('svg.canvas image.photo').getBoundingClientRect();
+  return Array.from(document.querySelectorAll('[data-row-id]:not([data-hidden])'), (row) =>
+    Array.from(row.querySelectorAll('[data-vertex-index]'), (handle) => {
+      const m = handle.getScreenCTM();
+      const [cx, cy] = [handle.cx.baseVal.value, handle.cy.baseVal.value];
+      return [(cx * m.a + cy * m.c + m.e - photo.left) / photo.width * 100,
+              (cx * m.b + cy * m.d + m.f - photo.top) / photo.height * 100];
+    }));
+}"""
+
+DRAWN_TOLERANCE = 1.0  # percent of the image's width (x) and height (y): the two canvases draw a row here
+
+
+def farthest_apart(one: list[list[float]], other: list[list[float]]) -> float:
+    """The largest x or y distance between two drawings' vertices, in order; infinite if their counts differ."""
+    if len(one) != len(other):
+        return math.inf
+    return max(max(abs(a - b) for a, b in zip(p, q, strict=True)) for p, q in zip(one, other, strict=True))
+
+
+def test_label_studio_draws_our_rows_where_our_editor_draws_them(servers, chromium):
+    """The same image, predicted once for Label Studio and once in our editor: both canvases draw its rows at
+    the same places on the image, as many in one as in the other."""
+    label_studio, ours = servers
+    image_bytes = synthetic_png(7, SIZE)
+    with label_studio.client() as ls, ours.client() as admin:
+        lsid = ls_project(ls, "drawn rows")
+        uploaded = ls.post(f"/api/projects/{lsid}/import", files={"file": ("field.png", image_bytes, "image/png")})
+        assert uploaded.status_code == 201, uploaded.text
+        connect_backend(ls, lsid, ours)
+        action = ls.post("/api/dm/actions", params={"id": "retrieve_tasks_predictions", "project": lsid},
+                         json={"selectedItems": {"all": True, "excluded": []}})
+        assert action.status_code == 200, action.text
+        [task] = ls.get("/api/tasks", params={"project": lsid}).json()["tasks"]
+        created = admin.post("/api/projects", json={"name": "drawn rows"})
+        assert created.status_code == 201, created.text
+        added = admin.post(f"/api/projects/{created.json()['id']}/images",
+                           files=[("files", ("field.png", image_bytes, "image/png"))])
+        assert added.status_code == 201, added.text
+        [image] = added.json()
+
+    # Label Studio's labeling view of the task, where its login form sends its user on.
+    ls_page = chromium.new_context(viewport=VIEWPORT).new_page()
+    labeling_view = f"/projects/{lsid}/data?task={task['id']}"
+    ls_page.goto(f"{label_studio.url}/user/login/?{urlencode({'next': labeling_view})}")
+    ls_page.fill("input[name=email]", LS_USER)
+    ls_page.fill("input[name=password]", LS_PASSWORD)
+    ls_page.click("button[type=submit]")
+    ls_page.wait_for_url(lambda url: url == f"{label_studio.url}{labeling_view}")
+    ls_page.wait_for_function(LS_READY_JS, timeout=60_000)
+    settle(ls_page)
+    ls_rows = list(ls_page.evaluate(LS_DRAWN_JS).values())
+    ls_page.context.close()
+
+    # Our editor on the same image: it predicts on opening and draws the rows at the project's threshold.
+    context = chromium.new_context(viewport=VIEWPORT)
+    log_in(context, ours.url, ours.admin_token)
+    page = context.new_page()
+    page.goto(f"{ours.url}/#/i/{image['id']}")
+    page.wait_for_selector("[data-row-id]", state="attached")
+    settle(page)
+    our_rows = page.evaluate(OURS_DRAWN_JS)
+    context.close()
+
+    assert len(our_rows) >= 2
+    assert len(ls_rows) == len(our_rows), f"Label Studio draws {len(ls_rows)} rows, our editor {len(our_rows)}"
+    matched = set()
+    for ls_row in ls_rows:
+        nearest = min(range(len(our_rows)), key=lambda index: farthest_apart(ls_row, our_rows[index]))
+        apart = farthest_apart(ls_row, our_rows[nearest])
+        assert apart <= DRAWN_TOLERANCE, f"Label Studio draws a row {apart:.2f} % of the image from our nearest " \
+                                         f"one:\n{ls_row}\nours:\n{our_rows[nearest]}"
+        matched.add(nearest)
+    assert len(matched) == len(our_rows)  # each of our rows is drawn once in Label Studio
 
 
 def test_round_trip_through_label_studio_and_its_annotations_reach_us_by_webhook(servers, project):

@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-import shutil
-import uuid
 from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, File, HTTPException, Request, UploadFile, status
 from pydantic import BaseModel, ConfigDict, Field
 
+from annotations.model_files import ModelFileRefused, import_checkpoint
 from annotations.registry import ModelInfo, ModelRegistry, ModelSource
 from annotations.schemas import Project
 from annotations.store import NotFound
-from rowdetr.checkpoint import CheckpointError, load_checkpoint
 
 from ..deps import AdminDep, Id, LabelerDep, ModelDep, ProjectReviewer, StoreDep
 
@@ -44,24 +42,10 @@ def import_model(file: Annotated[UploadFile, File()], registry: RegistryDep, use
     """Register an uploaded checkpoint (.pt): it is loaded first, and refused (422, naming the file and the
     reason) unless it is a whole RowDetr checkpoint whose weights fit its config. A model already
     registered is answered with its record."""
-    registry.models_dir.mkdir(parents=True, exist_ok=True)
-    upload = registry.models_dir / f"upload-{uuid.uuid4().hex}.part"
     try:
-        with open(upload, "wb") as handle:
-            shutil.copyfileobj(file.file, handle, 1 << 20)
-        try:
-            loaded = load_checkpoint(upload)
-        except CheckpointError as error:
-            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
-                                f"file: {file.filename}: {str(error).removeprefix(f'{error.path}: ')}") from None
-        parent = (loaded.training or {}).get("initialized_from")
-        destination = registry.models_dir / f"{loaded.model_version}.pt"
-        if not destination.exists():
-            upload.replace(destination)
-        return registry.register(destination, loaded.model_version, ModelSource.imported, parent_version=parent,
-                                 created_by=user.name)
-    finally:
-        upload.unlink(missing_ok=True)
+        return import_checkpoint(registry, file.file, file.filename or "upload", created_by=user.name)
+    except ModelFileRefused as error:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, f"file: {error}") from None
 
 
 @router.put("/api/projects/{pid}/model", response_model=Project)

@@ -32,6 +32,7 @@ from ..deps import (
     SettingsDep,
     StoreDep,
 )
+from ..uncertain_queue import QueueOrder, score_waiting_images
 
 router = APIRouter(prefix="/api/projects", tags=["projects"])
 
@@ -101,15 +102,21 @@ def list_images(pid: Id, store: StoreDep, _: ProjectLabeler,
 
 
 @router.get("/{pid}/next", response_model=Image)
-def next_image(pid: Id, store: StoreDep, settings: SettingsDep, access: ProjectLabeler,
+def next_image(pid: Id, store: StoreDep, settings: SettingsDep, model: ModelDep, access: ProjectLabeler,
                status_: Annotated[list[Status] | None, Query(alias="status")] = None,
                skip: Annotated[int | None, Query(ge=1, le=MAX_ID, description="give this image back and move past it")]
-               = None
+               = None,
+               order: Annotated[QueueOrder, Query(description="upload: by upload; uncertain: the image the "
+                                                              "project's model is least sure about first")]
+               = QueueOrder.upload,
                ) -> Image:
     """The next image to work on, held for this user so no other labeler gets it meanwhile."""
-    store.get_project(pid)
+    project = store.get_project(pid)
     statuses = status_ or LABELING_STATUSES
-    image = store.next_image(pid, access.user.name, statuses, hold_seconds=settings.hold_seconds, skip=skip)
+    rank_by = (score_waiting_images(store, model, pid, statuses, project.threshold)
+               if order == QueueOrder.uncertain else None)
+    image = store.next_image(pid, access.user.name, statuses, hold_seconds=settings.hold_seconds, skip=skip,
+                             rank_by=rank_by)
     if image is None:
         wanted = ", ".join(s.value for s in statuses)
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"status: no image left with status {wanted} "

@@ -158,12 +158,21 @@ def read_labels(path: Path | str) -> ImageLabels:
     return parse_labels(document, path)
 
 
-def write_labels(path: Path | str, labels: ImageLabels) -> None:
-    """Write atomically (temp file + rename) so a crash never leaves half a file."""
+def labels_text(labels: ImageLabels) -> str:
+    """The file's text, so that a process that cannot reach the folder can make it (`rowdetr.ray_predict`)."""
+    return json.dumps(labels.to_json(), indent=1)
+
+
+def write_atomically(path: Path | str, data: str | bytes) -> None:
+    """Write through a temp file and a rename, so a crash never leaves half a file."""
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(labels.to_json(), indent=1), encoding="utf-8")
+    tmp.write_bytes(data.encode("utf-8") if isinstance(data, str) else data)
     tmp.replace(path)
+
+
+def write_labels(path: Path | str, labels: ImageLabels) -> None:
+    write_atomically(path, labels_text(labels))
 
 
 def label_files(directory: Path | str) -> list[Path]:

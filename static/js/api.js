@@ -88,9 +88,12 @@ export const api = {
   project: (pid) => request('GET', `/api/projects/${pid}`),
   images: (pid, { status, limit = 50, offset = 0 } = {}) =>
     request('GET', `/api/projects/${pid}/images${query({ status, limit, offset })}`),
-  /** The next image to work on, held for this user (404: none left); `skip` gives that one back and moves past it. */
-  next: (pid, statuses = [], skip = null) =>
-    request('GET', `/api/projects/${pid}/next${query({ status: statuses, skip })}`),
+  /**
+   * The next image to work on, held for this user (404: none left); `skip` gives that one back and moves past it;
+   * `order` 'uncertain' hands out the one the project's model is least sure about first.
+   */
+  next: (pid, statuses = [], skip = null, order = null) =>
+    request('GET', `/api/projects/${pid}/next${query({ status: statuses, skip, order })}`),
   /** Hold (or renew the hold on) an open image; 409 while another labeler holds it. */
   hold: (iid) => request('POST', `/api/images/${iid}/hold`),
   release: (iid) => request('POST', `/api/images/${iid}/release`),
@@ -132,6 +135,15 @@ export const api = {
   prelabel: (pid, params = {}) => request('POST', `/api/projects/${pid}/prelabel`, params),
   job: (jid) => request('GET', `/api/jobs/${jid}`),
   jobs: (pid) => request('GET', `/api/projects/${pid}/jobs`),
+  /** Fine-tune a model on the project's labeled images (reviewers); 409 while one trains, 422 with too few images. */
+  train: (pid, params) => request('POST', `/api/projects/${pid}/train`, params),
+  trainJobs: (pid) => request('GET', `/api/projects/${pid}/train-jobs`),
+  trainJob: (jid) => request('GET', `/api/train-jobs/${jid}`),
+  cancelTraining: (jid) => request('POST', `/api/train-jobs/${jid}/cancel`),
+  /** Every registered model, oldest first, with its parent and its metrics before and after training. */
+  models: () => request('GET', '/api/models'),
+  /** Make a registered model the project's active one (an earlier one: a roll back). */
+  setModel: (pid, modelVersion) => request('PUT', `/api/projects/${pid}/model`, { model_version: modelVersion }),
   /** Per model version, how much labelers changed its rows (reviewers). */
   changes: (pid) => request('GET', `/api/projects/${pid}/changes`),
   users: () => request('GET', '/api/users'),

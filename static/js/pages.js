@@ -1,7 +1,7 @@
 /**
  * The pages around the editor: log in, the project list (images per status), and a project's image
  * queue (status filter, "next image", review queue, pre-label job with progress). What a reviewer adds
- * there (a new project, uploads, export and import) is in lead.js.
+ * there (a new project, uploads, export and import) is in lead.js; training a model, in train.js.
  */
 
 import { ApiError, api, errorText } from './api.js';
@@ -10,6 +10,8 @@ import { h, plural, statusLine } from './dom.js';
 import { bindKeys } from './keys.js';
 import { modelChanges } from './changes.js';
 import { PRELABEL_SCOPES, newProjectForm, prelabelScopeSelect, projectTools } from './lead.js';
+import { queueOrderSelect } from './queue_order.js';
+import { trainPanel } from './train.js';
 
 export const STATUSES = ['unlabeled', 'prelabeled', 'in_progress', 'submitted', 'reviewed', 'rejected'];
 const PAGE_SIZE = 50;
@@ -159,6 +161,7 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
     h('option', { value: '' }, 'all statuses'),
     ...STATUSES.map((s) => h('option', { value: s, selected: s === status }, statusLabel(s))),
   );
+  const orderSelect = queueOrderSelect(pid);
   const table = h('table', { class: 'queue' });
   const pager = h('div', { class: 'pager' });
   const progress = h('div', { class: 'job', hidden: true }, h('progress', { max: 1, value: 0 }), h('span', {}));
@@ -182,7 +185,7 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
   async function open(statuses, mode) {
     say('Finding the next image…');
     try {
-      const image = await api.next(pid, statuses);
+      const image = await api.next(pid, statuses, null, mode === 'label' ? orderSelect.value : null);
       navigate(`#/i/${image.id}${mode === 'review' ? '?mode=review' : ''}`);
     } catch (error) {
       say(errorText(error), error.status === 404 ? 'info' : 'error');
@@ -245,6 +248,7 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
   });
   const tools = reviewer ? projectTools({ pid, onChanged: reloadQueue }) : null;
   const changes = reviewer ? modelChanges(pid) : null;
+  const training = reviewer ? trainPanel({ pid }) : null;
 
   root.replaceChildren(
     h(
@@ -261,6 +265,7 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
           { type: 'button', class: 'primary', onclick: nextImage, title: 'The next image nobody else holds (N)' },
           'Next image',
         ),
+        h('label', { class: 'queue-order-field' }, 'order ', orderSelect),
         reviewer
           ? h('button', { type: 'button', onclick: reviewNext, title: 'The next submitted image (R)' }, 'Review queue')
           : null,
@@ -276,6 +281,7 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
       pager,
       tools && tools.node,
       changes && changes.node,
+      training && training.node,
     ),
   );
 
@@ -428,6 +434,7 @@ export function renderQueue(root, { pid, params, user, navigate, notice }) {
     active = false;
     unbind();
     if (tools) tools.leave();
+    if (training) training.leave();
     window.removeEventListener('offline', onOffline);
     window.removeEventListener('online', onOnline);
     return null;

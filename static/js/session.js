@@ -41,6 +41,7 @@ import { EDITOR_KEYS, bindKeys, helpTable } from './keys.js';
 import { attachPins } from './pins.js';
 import { attachPointer, zoomedView } from './pointer.js';
 import { attachRowList } from './rowlist.js';
+import { queueOrder } from './queue_order.js';
 import { renderReviewInfo } from './review.js';
 import { showToast } from './toast.js';
 import { attachView, buildCanvas, fitView } from './view.js';
@@ -933,7 +934,8 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     closed = true; // the next image opens; nothing left to save here
     const { image } = store.state;
     try {
-      const next = await api.next(image.project_id, toReview ? ['submitted'] : [], skipId);
+      const order = toReview ? null : queueOrder(image.project_id);
+      const next = await api.next(image.project_id, toReview ? ['submitted'] : [], skipId, order);
       showToast(doneText);
       navigate(`#/i/${next.id}${toReview ? '?mode=review' : ''}`);
     } catch (error) {
