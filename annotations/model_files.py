@@ -13,8 +13,6 @@ import uuid
 from pathlib import Path
 from typing import BinaryIO
 
-from rowdetr.checkpoint import CheckpointError, load_checkpoint
-
 from .registry import ModelInfo, ModelRegistry, ModelSource, file_sha256
 
 
@@ -27,6 +25,8 @@ def import_checkpoint(registry: ModelRegistry, data: BinaryIO, name: str, create
 
     It is kept as <models_dir>/<model_version>.pt; a model already registered is answered with its record.
     """
+    from rowdetr.checkpoint import CheckpointError, load_checkpoint  # torch: only an import needs it
+
     registry.models_dir.mkdir(parents=True, exist_ok=True)
     upload = registry.models_dir / f"upload-{uuid.uuid4().hex}.part"
     try:

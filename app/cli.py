@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import copy
 import gc
+import importlib.util
 import logging
 import os
 import re
@@ -82,6 +83,8 @@ def run_serve(args: argparse.Namespace) -> None:
         settings.prelabel_ray = parse_prelabel_backend(args.prelabel_backend)
     except ValueError as error:
         raise CliError(f"--prelabel-backend {error}") from None
+    if settings.prelabel_ray is not None and importlib.util.find_spec("ray") is None:
+        raise CliError(f"--prelabel-backend {args.prelabel_backend}: needs Ray: pip install 'rowdetr[ray]'")
     try:
         settings.check_secrets()
     except WeakSecret as error:

@@ -94,18 +94,18 @@ class RayPrelabelRunner(PrelabelRunner):
                  ) -> Future[list[Prediction]]:
         network = getattr(self.model.predictor_for(version), "network_version", None)  # None: the classical detector
         actor, checkpoint = self._ray_side(network)
-        return actor.predict.remote(network or CLASSICAL, checkpoint, inputs, 0.5, batch_size).future()
+        return actor.predict.remote(network or CLASSICAL, checkpoint, inputs, threshold, batch_size).future()
 
     def _ray_side(self, network: str | None) -> tuple[Any, Any]:
         """The actor (started on first use) and the checkpoint's bytes in Ray's object store."""
         import ray
 
-        from rowdetr.ray_predict import connect
+        from rowdetr.ray_predict import LOCAL_CPUS, connect
 
         with self._lock:
             if self._actor is None:
-                connect(self.address)
                 refine, field_prior, runtime, threads = self._actor_options
+                connect(self.address, num_cpus=max(LOCAL_CPUS, threads))  # a local Ray must fit the actor
                 remote = ray.remote(num_cpus=threads, max_restarts=-1, max_task_retries=3)(PrelabelActor)
                 # named after this server process, so a cluster's operator sees whose actor it is
                 self._actor = remote.options(name=f"prelabel-{self.owner}", namespace=RAY_NAMESPACE).remote(

@@ -122,3 +122,38 @@ async def run_clients(port: int, token: str, clients: int,
         for connection in connections:
             await connection.close()
     return [ms for latencies in results for ms in latencies]
+
+
+Work = Callable[[Connection, int], Awaitable[list[float]]]  # one client's requests, their latencies in ms
+
+
+def labeler_works(args, image_ids: list[int]) -> list[tuple[str, Work]]:
+    """What a labeler's browser sends, paced like people: /api/health and /api/fit at `args.fit_hz` (a drag sends
+    a fit every third frame), saves of 12 rows at `args.open_hz`, each for `args.seconds`; client k saves
+    `image_ids[k]`."""
+    fit_body = json.dumps({"points": [[100.0 + 3 * i, 380.0 - 19 * i] for i in range(20)],
+                           "width": 640, "height": 384}).encode()
+    fits = max(1, round(args.seconds * args.fit_hz))
+    saves = max(1, round(args.seconds * args.open_hz))
+    fit_interval, open_interval = 1000 / args.fit_hz, 1000 / args.open_hz
+
+    async def health(c: Connection, k: int) -> list[float]:
+        return await paced(fits, fit_interval, lambda n: c.request("GET", "/api/health"))
+
+    async def fit(c: Connection, k: int) -> list[float]:
+        return await paced(fits, fit_interval, lambda n: c.request("POST", "/api/fit", fit_body))
+
+    async def save(c: Connection, k: int) -> list[float]:
+        iid = image_ids[k]  # one image per client: saves never conflict, each is a new revision
+        version = (await c.request("GET", f"/api/images/{iid}/annotation")).json()["version"]
+
+        def put(n: int):
+            rows = [{"points": [[50.0 + 40 * j + n, 380.0], [60.0 + 40 * j, 190.0], [70.0 + 40 * j, 5.0]]}
+                    for j in range(12)]
+            return c.request("PUT", f"/api/images/{iid}/annotation",
+                             json.dumps({"base_version": version + n, "rows": rows}).encode())
+
+        return await paced(saves, open_interval, put)
+
+    return [(f"/api/health @{args.fit_hz:g} Hz", health), (f"/api/fit @{args.fit_hz:g} Hz", fit),
+            (f"save 12 rows @{args.open_hz:g} Hz", save)]

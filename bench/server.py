@@ -45,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # the test suite's live server
 
 from live_server import LiveServer  # noqa: E402
-from loadgen import Connection, paced, run, run_clients, timed  # noqa: E402
+from loadgen import Connection, labeler_works, paced, run, run_clients, timed  # noqa: E402
 from report import add_docs_arguments, aligned, markdown_table, write_section  # noqa: E402
 from timing import StolenTime, percent  # noqa: E402
 
@@ -199,40 +199,17 @@ async def latency_rounds(live: LiveServer, args, client_counts: list[int], proje
 
 
 async def one_client_count(live: LiveServer, args, clients: int, ids: list[int]) -> list[Latency]:
-    fit_body = json.dumps({"points": [[100.0 + 3 * i, 380.0 - 19 * i] for i in range(20)],
-                           "width": 640, "height": 384}).encode()
-    per_client = max(1, round(args.seconds * args.fit_hz))  # every client sends for the same time
-    slow_per_client = max(1, round(args.seconds * args.open_hz))  # cached predicts and saves, paced slower
-    fit_interval, open_interval = 1000 / args.fit_hz, 1000 / args.open_hz
-
-    async def health(c: Connection, index: int) -> list[float]:
-        return await paced(per_client, fit_interval, lambda k: c.request("GET", "/api/health"))
-
-    async def fit(c: Connection, index: int) -> list[float]:
-        return await paced(per_client, fit_interval, lambda k: c.request("POST", "/api/fit", fit_body))
+    slow_per_client = max(1, round(args.seconds * args.open_hz))  # cached predicts, paced as opening images
 
     async def uncached(c: Connection, index: int) -> list[float]:
         return [await timed(c.request("POST", f"/api/images/{i}/predict", b"{}")) for i in ids[index::clients]]
 
     async def cached(c: Connection, index: int) -> list[float]:
-        return await paced(slow_per_client, open_interval,
+        return await paced(slow_per_client, 1000 / args.open_hz,
                            lambda k: c.request("POST", f"/api/images/{ids[k % len(ids)]}/predict", b"{}"))
 
-    async def save(c: Connection, index: int) -> list[float]:
-        iid = ids[index]  # one image per client: saves never conflict, each is a new revision
-        version = (await c.request("GET", f"/api/images/{iid}/annotation")).json()["version"]
-
-        def put(k: int):
-            rows = [{"points": [[50.0 + 40 * j + k, 380.0], [60.0 + 40 * j, 190.0], [70.0 + 40 * j, 5.0]]}
-                    for j in range(12)]
-            body = json.dumps({"base_version": version + k, "rows": rows}).encode()
-            return c.request("PUT", f"/api/images/{iid}/annotation", body)
-
-        return await paced(slow_per_client, open_interval, put)
-
-    works = ((f"/api/health @{args.fit_hz:g} Hz", health), (f"/api/fit @{args.fit_hz:g} Hz", fit),
-             ("predict uncached", uncached), (f"predict cached @{args.open_hz:g} Hz", cached),
-             (f"save 12 rows @{args.open_hz:g} Hz", save))
+    health, fit, save = labeler_works(args, ids)
+    works = (health, fit, ("predict uncached", uncached), (f"predict cached @{args.open_hz:g} Hz", cached), save)
     results = []
     for what, work in works:
         stolen = StolenTime()

@@ -17,6 +17,7 @@ This module imports Ray; nothing else in the library does, so Ray stays an optio
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +39,9 @@ if TYPE_CHECKING:
 DONE_LOG = "predicted.tsv"  # in the output folder: "<image name>\t<model version>" per image written
 LOCAL_CPUS = 2  # CPUs a local Ray (no ADDRESS) offers; the machine's other cores stay free for everything else
 LOCAL_OBJECT_STORE_BYTES = 256 * 2**20  # enough for a few blocks of decoded images in flight
+# Sources one decode task reads: enough that a task's start is small beside its work, few enough that the
+# images of a task in flight take little memory.
+ITEMS_PER_DECODE_TASK = 32
 
 
 @dataclass(frozen=True)
@@ -59,7 +63,7 @@ def connect(address: str | None, num_cpus: int = LOCAL_CPUS) -> None:
         ray.init(address=address, logging_level="WARNING")
     else:
         ray.init(num_cpus=num_cpus, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE_BYTES,
-                 logging_level="WARNING")
+                 logging_level="WARNING", _node_ip_address="127.0.0.1")
 
 
 def preparer_of(predictor: RowPredictor) -> Callable[[np.ndarray], ModelImage]:
@@ -73,7 +77,7 @@ def preparer_of(predictor: RowPredictor) -> Callable[[np.ndarray], ModelImage]:
 def done_images(out_dir: Path, model_version: str) -> set[str]:
     """The images a run of `model_version` has finished in `out_dir`: logged last by that version, JSON in place."""
     log = out_dir / DONE_LOG
-    if True:  # BROKEN ON PURPOSE
+    if not log.is_file():
         return set()
     last: dict[str, str] = {}
     for line in log.read_text(encoding="utf-8").splitlines():
@@ -191,11 +195,12 @@ def predict_on_ray(
         (out_dir / "overlays").mkdir(parents=True, exist_ok=True)
     written = 0
     if items:
-        connect(options.address)
+        connect(options.address, num_cpus=max(LOCAL_CPUS, options.actors * options.threads + 1))  # + a decode task
         context = ray.data.DataContext.get_current()
         context.enable_progress_bars = False  # the bar below counts images written, which is what a user waits for
         images = sum(not item["video"] for item in items)
-        dataset = (ray.data.from_items(items)
+        blocks = max(1, math.ceil(len(items) / ITEMS_PER_DECODE_TASK))
+        dataset = (ray.data.from_items(items, override_num_blocks=blocks)
                    .flat_map(decode_source, fn_kwargs={"prepare": preparer_of(local), "every": every,
                                                        "overlays": overlays})
                    .map_batches(PredictorActor, batch_size=batch_size, num_cpus=options.threads,

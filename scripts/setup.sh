@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up a development machine from nothing: a virtual environment with the CPU build of torch
-# and the project (editable) with its test tools, then the system services the tests use
+# and the project (editable) with its test tools and Ray (the `ray` extra), then the system services the tests use
 # (scripts/services.sh: PostgreSQL on 127.0.0.1, Chromium). Safe to run again: it only adds what is
 # missing.
 set -euo pipefail

@@ -1,7 +1,9 @@
 """Test settings shared by every test module."""
 
+import contextlib
 import os
 import secrets
+from collections.abc import Iterator
 
 import pytest
 import sqlalchemy as sa
@@ -23,12 +25,10 @@ POSTGRES_ADMIN_URL = os.environ.get("ROWDETR_TEST_POSTGRES",
                                     "postgresql+psycopg://rowdetr:rowdetr@127.0.0.1:5432/postgres")
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
-def db_url(request, tmp_path):
-    """The URL of an empty database: a SQLite file, or a throw-away PostgreSQL database dropped afterwards."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'store.db'}"
-        return
+@contextlib.contextmanager
+def postgres_database() -> Iterator[str]:
+    """The URL of a throw-away PostgreSQL database, dropped afterwards; a failure (not a skip) where PostgreSQL
+    is not reachable: these tests are the only ones of the PostgreSQL path."""
     admin_url = sa.make_url(POSTGRES_ADMIN_URL)
     admin = sa.create_engine(admin_url, isolation_level="AUTOCOMMIT", poolclass=NullPool,
                              connect_args={"connect_timeout": 5})
@@ -39,7 +39,7 @@ def db_url(request, tmp_path):
             connection.exec_driver_sql(f'CREATE DATABASE "{name}"')
     except sa.exc.OperationalError as error:
         unreachable = str(error.orig).strip()
-    if unreachable is not None:  # a failure, not a skip: these tests are the only ones of the PostgreSQL path
+    if unreachable is not None:
         pytest.fail(f"PostgreSQL is not reachable at {admin_url} ({unreachable}): run `bash scripts/services.sh` "
                     f"(or point ROWDETR_TEST_POSTGRES at a server where the role may CREATE DATABASE)", pytrace=False)
     try:
@@ -48,6 +48,16 @@ def db_url(request, tmp_path):
         with admin.connect() as connection:
             connection.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
         admin.dispose()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_url(request, tmp_path):
+    """The URL of an empty database: a SQLite file, or a throw-away PostgreSQL database dropped afterwards."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'store.db'}"
+        return
+    with postgres_database() as url:
+        yield url
 
 
 # ------------------------------------------------------------------------------------------------

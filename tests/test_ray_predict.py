@@ -1,7 +1,8 @@
 """Pre-labeling on Ray: `rowdetr predict --ray` writes what `rowdetr predict` writes and resumes after a kill;
 `rowdetr serve --prelabel-backend ray=ADDRESS` stores a job's rows as the model thread does, human rows untouched.
 
-One local Ray for the module, started here; the command lines and the server join it by its address.
+One local Ray for the module, started here as `--ray` without an address starts one; the command lines and the
+server join it by its address.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -26,7 +28,7 @@ from app.ray_prelabel import RAY_NAMESPACE
 from rowdetr.cli import main
 from rowdetr.data.synthetic import write_dataset
 from rowdetr.predict_files import predict_files
-from rowdetr.ray_predict import DONE_LOG
+from rowdetr.ray_predict import DONE_LOG, connect, done_images
 from rowdetr.weights import default_checkpoint
 
 IMAGES = 200
@@ -34,21 +36,31 @@ SIZE = (96, 64)  # small: the model's work is not what is tested
 REPO = Path(__file__).resolve().parent.parent
 
 
+def make_field(root: Path) -> tuple[Path, Path, Path]:
+    """200 synthetic images, a tiny model, and `rowdetr predict`'s output for them without Ray."""
+    write_dataset("easy", IMAGES, 0, SIZE, root / "data", progress=False)
+    checkpoint = tiny_checkpoint(root, seed=0)
+    predict_files([str(root / "data" / "images")], root / "reference", checkpoint=checkpoint, threshold=0.3)
+    return root / "data" / "images", checkpoint, root / "reference"
+
+
 @pytest.fixture(scope="module")
-def ray_address():
-    ray.init(num_cpus=3, include_dashboard=False, object_store_memory=256 * 2**20, logging_level="WARNING")
+def field_made(tmp_path_factory):
+    """The field, made on a thread while Ray starts (which mostly waits for its processes)."""
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        yield pool.submit(make_field, tmp_path_factory.mktemp("field"))
+
+
+@pytest.fixture(scope="module")
+def ray_address(field_made):
+    connect(None, num_cpus=3)  # a local Ray, as `--ray` without an address starts one
     yield ray.get_runtime_context().gcs_address
     ray.shutdown()
 
 
 @pytest.fixture(scope="module")
-def field(tmp_path_factory):
-    """200 synthetic images, a tiny model, and `rowdetr predict`'s output for them without Ray."""
-    root = tmp_path_factory.mktemp("field")
-    write_dataset("easy", IMAGES, 0, SIZE, root / "data", progress=False)
-    checkpoint = tiny_checkpoint(root, seed=0)
-    predict_files([str(root / "data" / "images")], root / "reference", checkpoint=checkpoint, threshold=0.3)
-    return root / "data" / "images", checkpoint, root / "reference"
+def field(field_made, ray_address):
+    return field_made.result()
 
 
 def files_of(folder: Path) -> dict[str, bytes]:
@@ -72,7 +84,7 @@ def test_the_ray_pipeline_writes_what_predict_writes(ray_address, field, tmp_pat
 def test_a_killed_pipeline_resumes_without_redoing_finished_images(ray_address, field, tmp_path, capsys):
     images, checkpoint, reference = field
     log = tmp_path / DONE_LOG
-    command = [sys.executable, "-m", "app.cli", *ray_predict_args(ray_address, images, checkpoint, tmp_path,
+    command = [sys.executable, "-m", "rowdetr.cli", *ray_predict_args(ray_address, images, checkpoint, tmp_path,
                                                                     "--no-overlays", "--batch-size", "1")]
     process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                env=dict(os.environ, OMP_NUM_THREADS="1"))
@@ -189,3 +201,12 @@ def test_a_server_prelabels_on_ray_as_on_its_model_thread(ray_address, tmp_path)
     assert len(model_rows) >= JOB_IMAGES, "the model found next to no rows: nothing much compared"
     human = [row for row in rows[1] if row[0] == RowSource.human]
     assert human == [(RowSource.human, HUMAN_ROW.points, HUMAN_ROW.u, HUMAN_ROW.v, None)]
+
+
+def test_a_rerun_redoes_what_another_model_wrote_or_a_kill_cut_short(tmp_path):
+    (tmp_path / "labels").mkdir()
+    for name in ("a", "b", "c", "d"):
+        (tmp_path / "labels" / f"{name}.json").write_text("{}")
+    (tmp_path / DONE_LOG).write_text("a\tv2\nb\tv1\nc\tv1\nc\tv2\ne\tv2\nd")  # d: the line a kill cut short
+    assert done_images(tmp_path, "v2") == {"a", "c"}  # b by another model; e has no JSON
+    assert done_images(tmp_path, "v1") == {"b"}  # c was written again by v2

@@ -7,39 +7,23 @@ The job test is last: it kills one of the two servers.
 
 from __future__ import annotations
 
-import secrets
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-import sqlalchemy as sa
-from conftest import POSTGRES_ADMIN_URL
+from conftest import postgres_database
 from live_server import LiveServer, run_cli
 from models import tiny_checkpoint
 from samples import synthetic_png
-from sqlalchemy.pool import NullPool
 
 LEASE_S = 2.0  # --job-lease of both servers; renewed every third of it
 
 
 @pytest.fixture(scope="module")
 def postgres_url():
-    admin = sa.create_engine(sa.make_url(POSTGRES_ADMIN_URL), isolation_level="AUTOCOMMIT", poolclass=NullPool,
-                             connect_args={"connect_timeout": 5})
-    name = f"rowdetr_test_{secrets.token_hex(6)}"
-    try:
-        with admin.connect() as connection:
-            connection.exec_driver_sql(f'CREATE DATABASE "{name}"')
-    except sa.exc.OperationalError as error:
-        pytest.fail(f"PostgreSQL is not reachable ({str(error.orig).strip()}): run `bash scripts/services.sh`",
-                    pytrace=False)
-    try:
-        yield sa.make_url(POSTGRES_ADMIN_URL).set(database=name).render_as_string(hide_password=False)
-    finally:
-        with admin.connect() as connection:
-            connection.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-        admin.dispose()
+    with postgres_database() as url:
+        yield url
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +157,6 @@ def test_a_killed_process_job_is_finished_by_the_other_after_its_lease_writing_e
             time.sleep(0.02)
         a.kill()
         killed_at = time.monotonic()
-        print(f"killed A at {killed_at - started:.1f} s, {progress['done']} of {progress['total']} done")
         assert progress["done"] < progress["total"] == 200, "killed mid-job"
         taken_over_at = None
         while (progress := watcher.get(f"/api/jobs/{job['id']}").json())["status"] in ("queued", "running"):
