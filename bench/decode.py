@@ -58,7 +58,7 @@ def main() -> None:
     args = parser.parse_args()
 
     _, raw, config, version = networks(args.model)
-    int8 = onnx_sessions(raw, config, version, args.threads)[1]
+    int8 = onnx_sessions(args.model, raw, config, version, args.threads)[1]
     input_size = (config.input_width, config.input_height)
     data = encode_image(generate("easy", 3002, (args.width, args.height)).image, ".jpg", args.quality)
     min_side = max(input_size)

@@ -76,19 +76,26 @@ def field_batch(batch: int, config):
     return np.stack([prepare_image(generate("mixed", seed, (640, 384)).image, size).pixels for seed in range(batch)])
 
 
-def onnx_sessions(raw, config, version: str, threads: int) -> list:
-    """ONNX Runtime sessions of the network exported in fp32 and quantized to int8, in that order."""
+def onnx_sessions(name: str, raw, config, version: str, threads: int) -> list:
+    """ONNX Runtime sessions of the network exported in fp32 and quantized to int8, in that order. The demo
+    checkpoint's files go to the library's cache folder (`$ROWDETR_CACHE_DIR`), so a rerun starts at once."""
     import onnxruntime as ort
 
-    from rowdetr.onnx_export import export_model
+    from rowdetr.onnx_export import cached_export, export_model
     from rowdetr.onnx_predictor import session_options
-    from rowdetr.quantize import quantize_file
+    from rowdetr.quantize import cached_quantized, quantize_file
+    from rowdetr.weights import default_checkpoint
 
+    def sessions(paths: list[Path]) -> list:
+        return [ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
+                for path in paths]
+
+    if name == "demo":
+        return sessions([cached_export(default_checkpoint()),
+                         cached_quantized(default_checkpoint(), BENCH_CALIBRATION)])
     with tempfile.TemporaryDirectory(prefix="bench-runtimes-") as scratch:
         fp32_path = export_model(copy.deepcopy(raw), config, version, Path(scratch) / "fp32.onnx").path
-        int8_path = quantize_file(fp32_path, Path(scratch) / "int8.onnx", BENCH_CALIBRATION).path
-        return [ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
-                for path in (fp32_path, int8_path)]
+        return sessions([fp32_path, quantize_file(fp32_path, Path(scratch) / "int8.onnx", BENCH_CALIBRATION).path])
 
 
 def measure_runtimes(name: str, runs: int, threads: int, batches: list[int]) -> list[RuntimeTiming]:
@@ -102,7 +109,7 @@ def measure_runtimes(name: str, runs: int, threads: int, batches: list[int]) -> 
     fused, raw, config, version = networks(name)
     channels_last = copy.deepcopy(fused).to(memory_format=torch.channels_last)
     time_bf16 = bf16_is_native(threads)
-    sessions = onnx_sessions(raw, config, version, threads)
+    sessions = onnx_sessions(name, raw, config, version, threads)
     timings = []
     for batch in batches:
         pixels = field_batch(batch, config)

@@ -134,10 +134,10 @@ def test_the_machine_line_names_cpus_model_vector_extensions_torch_and_date():
     assert line.endswith(f"; {time.strftime('%Y-%m-%d')}.")
 
 
-def test_bench_decode_writes_the_table_it_printed(docs):
+def test_bench_decode_writes_the_table_it_printed(docs, cache_dir):
     original = docs.read_text()
     command = [sys.executable, str(ROOT / "bench" / "decode.py"), "--runs", "1", "--width", "800", "--height", "600",
-               "--docs", str(docs)]
+               "--model", "demo", "--docs", str(docs)]  # the demo network: quantized in seconds
     quiet = subprocess.run(command, capture_output=True, text=True, check=True, timeout=120)
     assert "wrote" not in quiet.stdout
     assert docs.read_text() == original  # no --write-docs: the docs stay as they were
@@ -150,3 +150,4 @@ def test_bench_decode_writes_the_table_it_printed(docs):
     written = [line for line in sections[heading].splitlines() if line.startswith("|")]
     assert written == printed
     assert "800x600" in printed[2]
+    assert "demo forward, ONNX Runtime int8" in printed[-1], "the forward pass decoding is held against"
