@@ -3,6 +3,7 @@
 import contextlib
 import os
 import secrets
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -45,9 +46,26 @@ def postgres_database() -> Iterator[str]:
     try:
         yield admin_url.set(database=name).render_as_string(hide_password=False)
     finally:
-        with admin.connect() as connection:
-            connection.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        _drop_database(admin, name)
         admin.dispose()
+
+
+def _drop_database(admin: sa.Engine, name: str) -> None:
+    """Drops a test database after ending the test role's own sessions on it. Not `WITH (FORCE)`: that also
+    tries to end an autovacuum worker's session, which the role may not signal; a plain DROP makes autovacuum
+    give way by itself."""
+    for attempt in range(20):
+        with admin.connect() as connection:
+            connection.exec_driver_sql(
+                "SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
+                "WHERE datname = %(name)s AND usename = current_user AND pid <> pg_backend_pid()", {"name": name})
+            try:
+                connection.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}"')
+                return
+            except sa.exc.OperationalError:  # 55006 object_in_use: a terminated session is still closing
+                if attempt == 19:
+                    raise
+        time.sleep(0.25)
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
