@@ -31,6 +31,7 @@ EVALUATED_AS = {EAGER: "torch fp32", CHANNELS_LAST: "torch channels-last", BF16:
                 ORT_FP32: "onnx fp32", ORT_INT8: "onnx int8"}
 MODELS = ("demo", "resnet18-fast", "resnet18")
 TARGET_MS = {"demo": 4.0, "resnet18-fast": 35.0, "resnet18": 60.0}  # batch 1, per image, the issue's targets
+THROUGHPUT_TARGET = 2.5  # pre-labeling with int8 against eager fp32, both at the largest batch measured
 BENCH_CALIBRATION = 8  # images: the int8 file's speed does not depend on how well it was calibrated
 HEADER = ("model", "batch", "runtime", "speed-up", "ms / image", "GFLOP/s", "of peak", "Δ F1 (points)",
           "Δ LPD (% W)")
@@ -190,4 +191,22 @@ def target_lines(timings: list[RuntimeTiming]) -> list[str]:
         verdict = "met" if best.ms_per_image <= target else "MISSED"
         lines.append(f"{model}: target <= {target:g} ms at batch 1; fastest {best.runtime} {best.ms_per_image:.1f} ms "
                      f"({verdict})")
+    return lines + throughput_lines(timings)
+
+
+def throughput_lines(timings: list[RuntimeTiming]) -> list[str]:
+    """Pre-labeling's rate with int8 against eager fp32, per model, at the largest batch both were timed at
+    (a pre-label job runs the network in batches)."""
+    lines = []
+    for model in MODELS:
+        timed = {(t.batch, t.runtime): t.ms_per_image for t in timings if t.model == model and t.ms_per_image}
+        batches = [batch for batch, runtime in timed if runtime == ORT_INT8 and (batch, EAGER) in timed]
+        if not batches:
+            continue
+        batch = max(batches)
+        int8_rate, eager_rate = 1000 / timed[batch, ORT_INT8], 1000 / timed[batch, EAGER]
+        ratio = int8_rate / eager_rate
+        verdict = "met" if ratio >= THROUGHPUT_TARGET else "MISSED"
+        lines.append(f"{model}: pre-label throughput at batch {batch}, ORT int8 {int8_rate:.1f} against eager fp32 "
+                     f"{eager_rate:.1f} images/s: {ratio:.2f}x (target >= {THROUGHPUT_TARGET:g}x, {verdict})")
     return lines
