@@ -18,7 +18,7 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
-from rowdetr.finetune import SettingError, parse_mix
+from rowdetr.finetune import SettingError, parse_mix, trainable_presets
 
 from .db import ACTIVE_JOB_STATUSES, WRITE_OPTION, ImageRecord, ProjectRecord, TrainJobRecord
 from .leases import Leases
@@ -53,6 +53,16 @@ class TrainRequest(BaseModel):
         except SettingError as error:
             raise ValueError(error.reason) from None
         return value
+
+
+class TrainOptions(BaseModel):
+    """What a training request may choose from, so a client offers exactly what the server accepts."""
+
+    mix_presets: list[str] = Field(description="synthetic presets a run may mix in (`mix`: PRESET:N)")
+
+    @classmethod
+    def current(cls) -> TrainOptions:
+        return cls(mix_presets=trainable_presets())
 
 
 class TrainEpoch(BaseModel):

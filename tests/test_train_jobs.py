@@ -160,6 +160,11 @@ def test_too_few_labeled_images_are_refused_with_the_number_needed_and_bad_value
                         ({"max_minutes": 0}, "max_minutes"), ({"base_model_version": "nope-1"}, "base_model_version")):
         refused = admin.post(f"/api/projects/{pid}/train", json=body)
         assert refused.status_code == 422 and refused.json()["detail"].startswith(field), (body, refused.text)
+    offered = admin.get("/api/train-options").json()["mix_presets"]
+    assert "field" in offered and "heldout" not in offered, offered  # the evaluation-only preset is not offered
+    for preset in offered:  # every offered preset passes the mix check: only the image count is refused
+        assert admin.post(f"/api/projects/{pid}/train", json={"mix": f"{preset}:8"}).json()["detail"].startswith(
+            "images:"), preset
     assert admin.get(f"/api/projects/{pid}/train-jobs").json() == [], "no job was stored"
 
 

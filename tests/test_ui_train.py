@@ -84,6 +84,8 @@ def test_a_run_started_from_the_panel_shows_its_progress_and_a_result_card_whose
     pid, labeled = labeled_project(admin, "ui-train", 4, 300)
     page = panel_of_reviewer(admin, open_page, pid)
     expect(page.locator(f"{PANEL} select[name=base]")).to_have_value(base)  # the active model by default
+    offered = admin.get("/api/train-options").json()["mix_presets"]
+    expect(page.locator(f"{PANEL} select[name=mix_preset] option")).to_have_text(offered)  # the server's list
 
     fill(page, "max_minutes", "2")
     fill(page, "epochs", "3")

@@ -8,9 +8,9 @@ from fastapi import APIRouter, Depends, HTTPException, Request, status
 
 from annotations.schemas import Role
 from annotations.store import NotFound
-from annotations.train_jobs import TooFewImages, TrainJob, TrainJobBusy, TrainJobStore, TrainRequest
+from annotations.train_jobs import TooFewImages, TrainJob, TrainJobBusy, TrainJobStore, TrainOptions, TrainRequest
 
-from ..deps import Id, ModelDep, ProjectLabeler, ProjectReviewer, _access
+from ..deps import Id, LabelerDep, ModelDep, ProjectLabeler, ProjectReviewer, _access
 from ..training import TrainRunner
 
 router = APIRouter(tags=["training"])
@@ -26,6 +26,12 @@ async def get_trainer(request: Request) -> TrainRunner:
 
 TrainJobsDep = Annotated[TrainJobStore, Depends(get_train_jobs)]
 TrainerDep = Annotated[TrainRunner, Depends(get_trainer)]
+
+
+@router.get("/api/train-options", response_model=TrainOptions)
+def training_options(_: LabelerDep) -> TrainOptions:
+    """The choices a training request takes from a list: the synthetic presets a run may mix in."""
+    return TrainOptions.current()
 
 
 @router.post("/api/projects/{pid}/train", response_model=TrainJob, status_code=202)

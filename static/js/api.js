@@ -137,6 +137,8 @@ export const api = {
   jobs: (pid) => request('GET', `/api/projects/${pid}/jobs`),
   /** Fine-tune a model on the project's labeled images (reviewers); 409 while one trains, 422 with too few images. */
   train: (pid, params) => request('POST', `/api/projects/${pid}/train`, params),
+  /** The synthetic presets a training run may mix in. */
+  trainOptions: () => request('GET', '/api/train-options'),
   trainJobs: (pid) => request('GET', `/api/projects/${pid}/train-jobs`),
   trainJob: (jid) => request('GET', `/api/train-jobs/${jid}`),
   cancelTraining: (jid) => request('POST', `/api/train-jobs/${jid}/cancel`),

@@ -16,11 +16,6 @@ import { showToast } from './toast.js';
 
 const POLL_MS = 1000;
 const ACTIVE = new Set(['queued', 'running']);
-/**
- * The synthetic presets a run may mix in (rowdetr.finetune.trainable_presets); the server judges the
- * choice, so a preset it no longer knows is refused with the ones it does.
- */
-const MIX_PRESETS = ['field', 'mixed', 'easy', 'curved', 'weedy'];
 /** What validation measures (rowdetr.train.validate), in the order shown; `better`: which way is an improvement. */
 const METRICS = [
   { key: 'tusimple_f1', label: 'F1 (TuSimple)', better: 'higher' },
@@ -72,11 +67,7 @@ export function trainPanel({ pid }) {
     'Share of the labeled images held out to choose the best epoch by and to compare the models on',
   );
   const mixCount = numberField('mix_count', 'Synthetic images per epoch', 0, 'Against forgetting; 0: none');
-  const mixPreset = h(
-    'select',
-    { name: 'mix_preset', 'aria-label': 'synthetic preset' },
-    ...MIX_PRESETS.map((preset) => h('option', { value: preset }, preset)),
-  );
+  const mixPreset = h('select', { name: 'mix_preset', 'aria-label': 'synthetic preset' }); // the server's list
   const start = h('button', { type: 'submit', class: 'primary' }, 'Start training');
   const form = h(
     'form',
@@ -141,8 +132,12 @@ export function trainPanel({ pid }) {
   }
 
   async function refresh() {
-    [project, models] = await Promise.all([api.project(pid), api.models()]);
+    let options;
+    [project, models, options] = await Promise.all([api.project(pid), api.models(), api.trainOptions()]);
     if (left) return;
+    if (!mixPreset.options.length) {
+      mixPreset.replaceChildren(...options.mix_presets.map((preset) => h('option', { value: preset }, preset)));
+    }
     showModels();
   }
 
