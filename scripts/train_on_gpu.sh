@@ -2,7 +2,8 @@
 # Train the `field` preset (448x256, 60 queries: the model fields of many narrow rows need) on one CUDA GPU
 # in one sitting, on a machine that has PyTorch, OpenCV and SciPy and may have no network: the training
 # images are synthesized there on every core, the run stops cleanly after MINUTES, and OUT receives
-# best.pt, last.pt (resumable with --resume), history.json and the log.
+# field.pt (the best weights alone, about 14 MB, as `rowdetr export` writes them), best.pt and last.pt
+# (with the optimizer: resumable with --resume), history.json and the log.
 #
 #   bash scripts/train_on_gpu.sh OUT [MINUTES]
 #
@@ -45,4 +46,5 @@ mkdir -p "$out"
 rowdetr train --preset field --data "$work/train" --val "$work/val" --out "$out" --device "$device" \
     --batch-size "$batch_size" --epochs "$epochs" --workers "$parts" --mix "mixed:$mix_count" --max-minutes "$minutes" \
     2>&1 | tr '\r' '\n' | grep --line-buffered -v 'batch/s\|s/batch' | tee "$out/train.log"
+rowdetr export "$out/best.pt" "$out/field.pt"
 rm -rf "$work"
