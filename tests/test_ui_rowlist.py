@@ -113,8 +113,11 @@ def test_ctrl_click_two_entries_and_delete_selected_removes_exactly_them_in_one_
     assert set(row_ids(page)) == set(before) - {a, b}
     assert {rid: vertices(page, rid) for rid in row_ids(page)} == {k: v for k, v in before.items() if k not in (a, b)}
     expect(page.locator(ENTRIES)).to_have_count(len(before) - 2)
+    counts = page.locator(".side p.counts strong")  # the side panel's count follows the edit
+    expect(counts).to_have_text(f"{len(before) - 2} rows")
     page.keyboard.press("Control+z")  # one step brings both back
     assert {rid: vertices(page, rid) for rid in row_ids(page)} == before
+    expect(counts).to_have_text(f"{len(before)} rows")
     expect(message(page)).to_have_text("Undid: Deleted 2 rows")
 
 

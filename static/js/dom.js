@@ -28,6 +28,23 @@ export function fill(node, ...children) {
   return node;
 }
 
+/**
+ * `fill` for panels of plain markup (no listeners) that re-render on every frame of a drag: children that
+ * would render the same markup leave the node alone, so the page around it is not laid out again.
+ */
+export function refill(node, ...children) {
+  const kept = children.flat().filter((c) => c !== null && c !== undefined && c !== false);
+  const markup = kept.map((c) => (c instanceof Node ? c.outerHTML ?? c.textContent : String(c))).join('');
+  if (node.innerHTML !== markup) node.replaceChildren(...kept);
+  return node;
+}
+
+/** Set a node's text unless it already reads so: assigning textContent replaces the text node even then. */
+export function setText(node, text) {
+  if (node.textContent !== text) node.textContent = text;
+  return node;
+}
+
 /** A toolbar button that does not take the focus from the editor when clicked with the mouse. */
 export function toolButton(label, title, onclick, attrs = {}) {
   return h('button', { type: 'button', title, onclick, onmousedown: (e) => e.preventDefault(), ...attrs }, label);

@@ -20,7 +20,7 @@ import { ApiError, api } from './api.js';
 import { setRows } from './commands.js';
 import { createClock } from './clock.js';
 import { clearDraft, clearPreference, loadDraft, preference, saveDraft, setPreference } from './drafts.js';
-import { fill, focusableIn, formatSeconds, formatTime, h, plural, toolButton } from './dom.js';
+import { fill, focusableIn, formatSeconds, formatTime, h, plural, refill, setText, toolButton } from './dom.js';
 import {
   MIN_THRESHOLD,
   createStore,
@@ -1106,7 +1106,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
       const hidden = count((r) => isHidden(r, state.threshold));
       renderAllHidden(state, model, hidden);
       const flagged = count((r) => r.error);
-      fill(
+      refill(
         ui.counts,
         h('strong', {}, plural(state.rows.length, 'row')),
         h(
@@ -1132,7 +1132,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
             .map((n) => `#${n}`)
             .join(', ')}); keys act on`
         : null;
-      fill(
+      refill(
         ui.selected,
         ...(row
           ? [
@@ -1161,7 +1161,7 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
     // Version 0 is an image the server holds no annotation of: rows shown there (the model's
     // pre-labels, predicted on opening) are not saved, though nothing was edited yet.
     const unstored = !state.dirty && state.annotation?.version === 0 && state.rows.length > 0;
-    ui.dirty.textContent = state.saving
+    setText(ui.dirty, state.saving
       ? 'saving…'
       : state.theirs
         ? '⚠ conflict'
@@ -1171,8 +1171,9 @@ export function openEditor(root, { imageId, mode, user, navigate, unauthorized, 
             ? '● unsaved changes (kept in this browser)'
             : unstored
               ? '○ pre-labels not saved yet (Ctrl+S saves them)'
-              : '✓ saved';
-    ui.dirty.dataset.dirty = String(state.dirty || unstored);
+              : '✓ saved');
+    const dirtyFlag = String(state.dirty || unstored);
+    if (ui.dirty.dataset.dirty !== dirtyFlag) ui.dirty.dataset.dirty = dirtyFlag;
     if (state.view !== last.view) ui.zoom.textContent = `${Math.round(state.view.zoom * 100)} %`;
     if (state.help !== last.help) ui.overlay.hidden = !state.help;
     drawn = state;
