@@ -14,6 +14,7 @@ import pytest
 from conftest import postgres_database
 from live_server import LiveServer
 from models import tiny_checkpoint
+from test_server import wait_for_job
 from test_server_processes import new_project, runner_pid, upload
 
 READY = "Application startup complete."
@@ -76,11 +77,7 @@ def test_two_projects_jobs_run_at_once_one_in_each_worker(server):
             upload(client, pid, 80, seed=500 + 100 * index)
         jobs = [client.post(f"/api/projects/{pid}/prelabel", json={}).json() for pid in projects]
         # Each process runs one job at a time, so while one worker is busy the other claims the second job.
-        def finished() -> list[dict] | None:
-            states = [client.get(f"/api/jobs/{job['id']}").json() for job in jobs]
-            return None if any(state["status"] in ("queued", "running") for state in states) else states
-
-        jobs = wait_for(finished, "both jobs finished", timeout=120)
+        jobs = [wait_for_job(client, job["id"]) for job in jobs]
     for job in jobs:
         assert (job["status"], job["done"], job["errors"]) == ("done", 80, 0), job
     assert {runner_pid(job) for job in jobs} == workers, "each worker ran one of the two jobs"
