@@ -73,7 +73,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 sys.path.insert(0, str(ROOT / "tests"))  # the test suite's live server and browser helpers
 
-from browser import CHROMIUM, CHROMIUM_ARGS, log_in  # noqa: E402
+from browser import CHROMIUM, CHROMIUM_ARGS, HIT_JS, VERTEX_SCREEN_FN, log_in  # noqa: E402
 from effort_plans import (  # noqa: E402
     Judge,
     Plan,
@@ -103,6 +103,7 @@ STRATEGIES = ("scratch", "basic", "row-tools")
 TARGETS = {"mixed": 5.0, "heldout": 3.0}  # scratch actions / correcting actions, at least (issue 18)
 TOOLS = ("select", "draw", "drag", "delete", "accept", "snap", "pick", "simplify", "shift-drag", "redraw", "view",
          "save")
+GRAB_RADIUS_PX = 3  # a vertex dot's radius on screen, within which the labeler presses
 DOCS_HEADING = "Labeling effort: `bench/effort.py`"  # its section of docs/benchmarks.md
 
 #: The rows the labeler can see (not hidden below the threshold): id, source, selection, vertices.
@@ -114,26 +115,21 @@ SHOWN_ROWS_JS = """() => Array.from(document.querySelectorAll('svg.canvas g[data
 
 #: A screen point on the vertex handle where that handle is what a press there reaches (null where none is),
 #: and whether its centre is on the canvas at all (not under something over it).
-GRAB_VERTEX_JS = """([rowId, index]) => {
-  const c = document.querySelector(`svg.canvas [data-row-id="${rowId}"] [data-vertex-index="${index}"]`);
-  if (!c) return {grab: null, onCanvas: true};
-  const box = c.getBoundingClientRect();
-  const [cx, cy, r] = [box.x + box.width / 2, box.y + box.height / 2, box.width / 2];
-  const centre = document.elementFromPoint(cx, cy);
-  const onCanvas = Boolean(centre && centre.closest('svg.canvas'));
-  for (const reach of [0, 0.5, 0.8]) {
-    for (let k = 0; k < (reach ? 8 : 1); k++) {
+GRAB_VERTEX_JS = f"""([rowId, index]) => {{
+  const centre = ({VERTEX_SCREEN_FN})(rowId, index);
+  if (!centre) return {{grab: null, onCanvas: true}};
+  const [cx, cy, r] = [...centre, {GRAB_RADIUS_PX}];
+  const atCentre = document.elementFromPoint(cx, cy);
+  const onCanvas = Boolean(atCentre && atCentre.closest('svg.canvas'));
+  for (const reach of [0, 0.5, 0.8]) {{
+    for (let k = 0; k < (reach ? 8 : 1); k++) {{
       const [x, y] = [cx + reach * r * Math.cos(k * Math.PI / 4), cy + reach * r * Math.sin(k * Math.PI / 4)];
-      const target = document.elementFromPoint(x, y);
-      const handle = target && target.closest('[data-vertex-index]');
-      const row = target && target.closest('[data-row-id]');
-      if (handle && row && row.dataset.rowId === rowId && Number(handle.dataset.vertexIndex) === index) {
-        return {grab: [x, y], onCanvas};
-      }
-    }
-  }
-  return {grab: null, onCanvas};
-}"""
+      const hit = ({HIT_JS})([x, y]);
+      if (hit.rowId === rowId && hit.vertex === index) return {{grab: [x, y], onCanvas}};
+    }}
+  }}
+  return {{grab: null, onCanvas}};
+}}"""
 
 #: A screen point on the row's curve (middle first) where a press reaches this row, or null.
 GRAB_ROW_JS = """(rowId) => {

@@ -193,7 +193,7 @@ def main() -> int:
     results, context = run(args.rows, args.vertices, args.frames)
     caption = (f"Editor frame time, headless Chromium {context['chromium']} (--disable-gpu), viewport "
                f"{VIEWPORT['width']}x{VIEWPORT['height']}, image {IMAGE_SIZE[0]}x{IMAGE_SIZE[1]}, "
-               f"{context['handles']} vertex handles; editor open to all rows drawn: {context['open_ms']:.0f} ms")
+               f"{context['handles']} vertices; editor open to all rows drawn: {context['open_ms']:.0f} ms")
     cells = []
     met = True
     for result in results:

@@ -43,21 +43,38 @@ CURVE_POINT_JS = """([rowId, fraction]) => {
   return [p.x * m.a + p.y * m.c + m.e, p.x * m.b + p.y * m.d + m.f];
 }"""
 
-#: What is under a screen point: {rowId, vertex} of the row / handle there, or nulls.
-HIT_JS = """([x, y]) => {
+#: In-page function: the screen point of a row's vertex, from its handle's image coordinates. Rows not
+#: selected hide their handles (they draw dots), so the handle's own box cannot say where it is.
+VERTEX_SCREEN_FN = """(rowId, index) => {
+  const g = document.querySelector(`svg.canvas [data-row-id="${rowId}"]`);
+  const c = g && g.querySelector(`[data-vertex-index="${index}"]`);
+  if (!c) return null;
+  const m = g.querySelector('.curve').getScreenCTM();
+  const [x, y] = [c.cx.baseVal.value, c.cy.baseVal.value];
+  return [x * m.a + y * m.c + m.e, x * m.b + y * m.d + m.f];
+}"""
+
+#: What is under a screen point: {rowId, vertex} of the row / handle there, or nulls. On a row's dots the
+#: vertex is the dot nearest the point, as the editor takes it.
+HIT_JS = f"""([x, y]) => {{
+  const screenOf = {VERTEX_SCREEN_FN};
   const target = document.elementFromPoint(x, y);
   const row = target && target.closest('[data-row-id]');
   const handle = target && target.closest('[data-vertex-index]');
-  return {rowId: row ? row.dataset.rowId : null, vertex: handle ? Number(handle.dataset.vertexIndex) : null,
-          hit: Boolean(target && target.classList.contains('hit'))};
-}"""
+  let vertex = handle ? Number(handle.dataset.vertexIndex) : null;
+  if (row && target.classList.contains('dots')) {{
+    const distances = Array.from(row.querySelectorAll('[data-vertex-index]'), (c, i) => {{
+      const [vx, vy] = screenOf(row.dataset.rowId, i);
+      return Math.hypot(vx - x, vy - y);
+    }});
+    vertex = distances.indexOf(Math.min(...distances));
+  }}
+  return {{rowId: row ? row.dataset.rowId : null, vertex,
+          hit: Boolean(target && target.classList.contains('hit'))}};
+}}"""
 
 #: Screen centre of a vertex handle: [x, y].
-VERTEX_CENTER_JS = """([rowId, index]) => {
-  const c = document.querySelector(`[data-row-id="${rowId}"] [data-vertex-index="${index}"]`);
-  const box = c.getBoundingClientRect();
-  return [box.x + box.width / 2, box.y + box.height / 2];
-}"""
+VERTEX_CENTER_JS = f"([rowId, index]) => ({VERTEX_SCREEN_FN})(rowId, index)"
 
 #: A row's vertex handles as image pixels [[cx, cy], ...], in index order.
 VERTICES_JS = """(rowId) => Array.from(

@@ -283,7 +283,7 @@ OURS_DRAWN_JS = """() => {
   const photo = document.querySelector('svg.canvas image.photo').getBoundingClientRect();
   return Array.from(document.querySelectorAll('[data-row-id]:not([data-hidden])'), (row) =>
     Array.from(row.querySelectorAll('[data-vertex-index]'), (handle) => {
-      const m = handle.getScreenCTM();
+      const m = row.querySelector('.curve').getScreenCTM();  // a row not selected hides its handles
       const [cx, cy] = [handle.cx.baseVal.value, handle.cy.baseVal.value];
       return [(cx * m.a + cy * m.c + m.e - photo.left) / photo.width * 100,
               (cx * m.b + cy * m.d + m.f - photo.top) / photo.height * 100];

@@ -327,6 +327,64 @@ def test_drag_insert_delete_draw_undo_redo_save_reload(admin, project, labeler, 
     expect(page.locator(".status-badge")).to_contain_text("v1")
 
 
+def test_rows_not_selected_show_dots_and_a_press_on_a_dot_takes_that_vertex(admin, project, labeler, open_page):
+    page = open_image(open_page, labeler, project["images"][1]["id"])
+    model_rows = [row_id for _, row_id in sorted(scored_rows(page), reverse=True)]
+    row_id, other_id = model_rows[:2]
+    row = page.locator(f"svg.canvas [data-row-id='{row_id}']")
+
+    # Not selected: no handle is drawn, one dot per vertex is.
+    before = vertices(page, row_id)
+    expect(row.locator("[data-vertex-index]").first).to_be_hidden()
+    expect(row.locator(".dots")).to_be_visible()
+    assert row.locator(".dots").get_attribute("d").count("h0") == len(before)
+
+    # A press on a dot of a row not selected drags that very vertex, and the row is selected with its handles.
+    index, center = free_vertex(page, row_id)
+    drag(page, center, [center[0] + 25, center[1] + 15])
+    after = vertices(page, row_id)
+    assert after[index][0] - before[index][0] > 10
+    assert [p for i, p in enumerate(after) if i != index] == [p for i, p in enumerate(before) if i != index]
+    expect(row).to_have_class(re.compile(r"\bselected\b"))
+    expect(row.locator(f"[data-vertex-index='{index}']")).to_be_visible()
+    expect(row.locator(".dots")).to_be_hidden()
+
+    # Alt+click on another row's dot deletes exactly that vertex.
+    others = vertices(page, other_id)
+    index, center = free_vertex(page, other_id)
+    page.keyboard.down("Alt")
+    page.mouse.click(*center)
+    page.keyboard.up("Alt")
+    assert vertices(page, other_id) == others[:index] + others[index + 1:]
+
+
+def test_labels_rest_while_the_wheel_zooms_and_return_at_the_new_scale(admin, project, labeler, open_page):
+    page = open_image(open_page, labeler, project["images"][0]["id"])
+    label = page.locator(f"svg.canvas [data-row-id='{strongest_row(page)}'] .score")
+    expect(label).to_be_visible()
+    size_before = float(label.evaluate("(t) => parseFloat(getComputedStyle(t).fontSize)"))
+    # Record whether the label was laid out while the zoom went on (a MutationObserver sees the class come).
+    page.evaluate("""(label) => {
+      window.__labelWhileZooming = [];
+      new MutationObserver(() => {
+        const svg = document.querySelector('svg.canvas');
+        if (svg.classList.contains('zooming')) window.__labelWhileZooming.push(getComputedStyle(label).display);
+      }).observe(document.querySelector('svg.canvas'), {attributes: true, attributeFilter: ['class']});
+    }""", label.element_handle())
+    box = page.locator("svg.canvas").bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    for _ in range(4):
+        page.mouse.wheel(0, -120)
+        settle(page)
+    expect(label).to_be_visible()  # back once the wheel rests
+    seen = page.evaluate("() => window.__labelWhileZooming")
+    assert seen and set(seen) == {"none"}, seen
+    # It came back at its screen size: the font shrinks in image pixels as the image grows.
+    zoom = float(page.locator("svg.canvas").evaluate("(svg) => getComputedStyle(svg).getPropertyValue('--zoom')"))
+    size_after = float(label.evaluate("(t) => parseFloat(getComputedStyle(t).fontSize)"))
+    assert size_after < size_before and size_after * zoom == pytest.approx(12, rel=0.02)
+
+
 def test_unsaved_edit_survives_reload_and_flagged_rows_are_not_sent(admin, project, labeler, open_page):
     image_id = project["images"][1]["id"]
     page = open_image(open_page, labeler, image_id)

@@ -279,6 +279,22 @@ export function polylinePath(points) {
   return points.length ? `M${points.map((p) => `${p[0]} ${p[1]}`).join('L')}` : '';
 }
 
+/** One zero-length subpath per point: with round caps, a path that draws every point as a dot. */
+export function dotsPath(points) {
+  return points.map((p) => `M${p[0]} ${p[1]}h0`).join('');
+}
+
+/** The index of the point nearest `point`, or null for no points. */
+export function nearestPoint(points, [x, y]) {
+  let nearest = null;
+  let best = Infinity;
+  points.forEach(([px, py], i) => {
+    const d = (px - x) ** 2 + (py - y) ** 2;
+    if (d < best) [nearest, best] = [i, d];
+  });
+  return nearest;
+}
+
 /** `count` points evenly spaced by arc length along a polyline, ends included (as app/jobs.vertices_along). */
 export function verticesAlong(polyline, count = 8) {
   const round = (x) => Math.round(x * 100) / 100;

@@ -16,6 +16,7 @@
 
 import { rowWithInsertedVertex } from './editor.js';
 import { typing } from './keys.js';
+import { nearestPoint } from './geometry.js';
 import { toImage } from './view.js';
 
 export const MIN_ZOOM = 0.05;
@@ -51,6 +52,15 @@ export function attachPointer(svg, store, onActivity = () => {}, onPick = () => 
     capture(event);
   }
 
+  /** The vertex a press reaches: a selected row's handle, or the dot of another row's nearest to the press. */
+  function vertexAt(event, rowElement) {
+    const handle = event.target.closest('[data-vertex-index]');
+    if (handle) return Number(handle.dataset.vertexIndex);
+    if (!rowElement || !event.target.closest('.dots')) return null;
+    const row = store.state.rows.find((r) => r.id === rowElement.dataset.rowId);
+    return row ? nearestPoint(row.points, imagePoint(event)) : null;
+  }
+
   function onPointerDown(event) {
     onActivity();
     // preventDefault below keeps the browser from moving focus: give the keys back to the editor.
@@ -75,7 +85,7 @@ export function attachPointer(svg, store, onActivity = () => {}, onPick = () => 
       return;
     }
     const rowElement = event.target.closest('[data-row-id]');
-    const handle = event.target.closest('[data-vertex-index]');
+    const vertex = vertexAt(event, rowElement);
     if (event.ctrlKey || event.metaKey) {
       if (rowElement) store.dispatch({ type: 'selectToggle', rowId: rowElement.dataset.rowId });
       else store.dispatch({ type: 'boxStart', point: imagePoint(event), add: event.shiftKey });
@@ -87,9 +97,8 @@ export function attachPointer(svg, store, onActivity = () => {}, onPick = () => 
       capture(event);
       return;
     }
-    if (rowElement && handle) {
+    if (rowElement && vertex !== null) {
       const rowId = rowElement.dataset.rowId;
-      const vertex = Number(handle.dataset.vertexIndex);
       if (event.altKey) {
         store.dispatch({ type: 'edit', edit: 'deleteVertex', rowId, vertex });
         event.preventDefault();

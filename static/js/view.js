@@ -7,14 +7,17 @@
  * frame. Zoom and pan change one transform. Handles and labels keep their screen size through the
  * CSS variable --zoom (see app.css); setting it restyles every handle, which takes longer than a
  * frame with thousands of them, so during a wheel zoom it follows only once the zoom rests for
- * ZOOM_SETTLE_MS (meanwhile the handles scale with the image).
+ * ZOOM_SETTLE_MS (meanwhile the handles scale with the image). Text is laid out again at every change of
+ * scale, so the rows' labels rest (`.zooming`) until then too.
  *
  * Every row is a <g data-row-id data-source data-number>, every vertex handle a <circle data-vertex-index>;
- * a locked row has data-locked, a row not drawn data-hidden.
+ * a locked row has data-locked, a row not drawn data-hidden. Only selected rows show their handles: the
+ * others draw their vertices as one path of dots (`.dots`, pointer.js finds the vertex under a press),
+ * because thousands of circles on screen cost more than a frame whenever anything moves.
  */
 
 import { api } from './api.js';
-import { FitError, curvePath, curvePoint, fitPoints, polylinePath } from './geometry.js';
+import { FitError, curvePath, curvePoint, dotsPath, fitPoints, polylinePath } from './geometry.js';
 import { isConcealed, rowNumbers, selectedIds } from './editor.js';
 
 const SVG = 'http://www.w3.org/2000/svg';
@@ -85,6 +88,8 @@ class RowElement {
     this.label = el('text', { class: 'score' }, this.g);
     this.warning = el('text', { class: 'fit-warning' }, this.g);
     this.number = el('text', { class: 'row-number' }, this.g);
+    this.dots = el('path', { class: 'dots' }, this.g); // black rims, and where a press reaches a vertex
+    this.dotFills = el('path', { class: 'dot-fills' }, this.g);
     this.handles = el('g', { class: 'handles' }, this.g);
     this.row = null;
     this.flags = '';
@@ -112,6 +117,9 @@ class RowElement {
       const [nx, ny] = row.fit ? curvePoint(row.fit, 0, size.width, size.height) : row.points[0] || [0, 0];
       this.number.setAttribute('x', nx.toFixed(1));
       this.number.setAttribute('y', ny.toFixed(1));
+      const dots = dotsPath(row.points);
+      this.dots.setAttribute('d', dots);
+      this.dotFills.setAttribute('d', dots);
       this.updateHandles(row.points, previous ? previous.points : []);
       this.row = row;
     }
@@ -184,6 +192,7 @@ export function attachView(canvas, store) {
   const setZoomVariable = (zoom) => {
     zoomTimer = 0;
     canvas.svg.style.setProperty('--zoom', String(zoom));
+    canvas.svg.classList.remove('zooming');
   };
 
   function renderRows(state) {
@@ -269,7 +278,10 @@ export function attachView(canvas, store) {
       if (!previous.view || previous.view.zoom !== zoom) {
         clearTimeout(zoomTimer);
         if (!previous.view || state.image !== previous.image) setZoomVariable(zoom);
-        else zoomTimer = setTimeout(setZoomVariable, ZOOM_SETTLE_MS, zoom);
+        else {
+          canvas.svg.classList.add('zooming');
+          zoomTimer = setTimeout(setZoomVariable, ZOOM_SETTLE_MS, zoom);
+        }
       }
     }
     if (
