@@ -71,7 +71,7 @@ def run_serve(args: argparse.Namespace) -> None:
     settings = Settings(data_dir=Path(args.data), db_url=args.db, model_path=args.model,
                         seed_demo=not args.no_demo, public_url=f"http://{args.host}:{args.port}",
                         torch_threads=args.threads, prelabel_batch=args.prelabel_batch, refine=args.refine,
-                        field_prior=args.field_prior, runtime=args.runtime)
+                        field_prior=args.field_prior, runtime=args.runtime, with_classical=args.with_classical)
     settings.host, settings.allow_remote = args.host, args.allow_remote
     settings.allowed_hosts = tuple(args.allowed_host)
     settings.session_idle_seconds = args.session_idle_hours * HOURS
@@ -147,7 +147,8 @@ def run_ls_backend(args: argparse.Namespace) -> None:
         raise CliError(f"--model {args.model}: no such checkpoint file (or {CLASSICAL!r})")
     library_cli.check_runtime(args)
     settings = Settings(data_dir=Path(args.data), db_url=args.db, model_path=args.model, torch_threads=args.threads,
-                        refine=args.refine, field_prior=args.field_prior, runtime=args.runtime)
+                        refine=args.refine, field_prior=args.field_prior, runtime=args.runtime,
+                        with_classical=args.with_classical)
     # A page whose DNS name was rebound to this machine must not reach the backend: Host is checked.
     hosts = [*LOOPBACK_NAMES, args.host, *args.allowed_host]
     app = TrustedHostMiddleware(create_ls_app(settings, options), allowed_hosts=hosts)

@@ -37,6 +37,7 @@ class Settings:
     db_url: str | None = None  # default: SQLite file <data_dir>/rowdetr.db (WAL mode)
     model_path: Path | str | None = None  # a checkpoint or "classical"; default: the shipped demo checkpoint
     refine: bool = True  # pre-labels moved onto the plants of each photo (`rowdetr.refine`)
+    with_classical: bool = False  # ... and merged with the classical detector's rows (`rowdetr.fusion`)
     field_prior: bool = False  # ... and filled, extended and dropped by the field's spacing law
     runtime: str = "torch"  # what runs the network: "torch", "onnx" or "onnx-int8" (`rowdetr serve --runtime`)
     admin_token: str | None = None  # default: $ROWDETR_ADMIN_TOKEN, else generated on first start

@@ -58,7 +58,8 @@ STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
 def load_model(settings: Settings, store: Store) -> ModelService:
     return ModelService(settings.model_path or default_checkpoint(), store, settings.torch_threads,
-                        refine=settings.refine, field_prior=settings.field_prior, runtime=settings.runtime)
+                        refine=settings.refine, field_prior=settings.field_prior, runtime=settings.runtime,
+                        with_classical=settings.with_classical)
 
 
 def prelabel_runner(settings: Settings, store: Store, model: ModelService, registry: ModelRegistry) -> PrelabelRunner:
@@ -70,6 +71,7 @@ def prelabel_runner(settings: Settings, store: Store, model: ModelService, regis
 
     return RayPrelabelRunner(store, model, settings.prelabel_ray or None, registry.path_of, refine=settings.refine,
                              field_prior=settings.field_prior, runtime=settings.runtime,
+                             with_classical=settings.with_classical,
                              threads=settings.torch_threads, **options)
 
 

@@ -94,30 +94,30 @@ def above(response: PredictResponse, threshold: float) -> PredictResponse:
 
 class ModelService:
     def __init__(self, model: str | Path, store: Store, torch_threads: int | None = None, refine: bool = False,
-                 field_prior: bool = False, runtime: str = TORCH):
+                 field_prior: bool = False, runtime: str = TORCH, with_classical: bool = False):
         """`model`: a checkpoint path, or "classical" for the training-free detector (rowdetr.predictors);
-        `refine` and `field_prior`: the network's post-processes; `runtime`: torch or ONNX Runtime, which
-        runs on the same thread count as torch."""
+        `refine`, `with_classical` and `field_prior`: the network's post-processes; `runtime`: torch or ONNX
+        Runtime, which runs on the same thread count as torch."""
         self.store = store
         self._tasks: queue.PriorityQueue[tuple[int, int, Task | None]] = queue.PriorityQueue()
         self._order = itertools.count()  # first come, first served within a priority
         # (image id, model_version) -> new prediction not yet in the database
         self._pending: dict[tuple[int, str], PredictResponse] = {}
         self._loaded: OrderedDict[str, RowPredictor] = OrderedDict()  # registry models, least recently used first
-        self._options = (refine, field_prior, runtime)
+        self._options = (refine, field_prior, runtime, with_classical)
         self._locate: Callable[[str], Path] | None = None  # model_version -> checkpoint (the registry)
         self._active: Callable[[int], str | None] = lambda project_id: None  # project -> its model_version
         self._thread = threading.Thread(target=self._serve, name="model", daemon=True)
         self._thread.start()
         self.predictor: RowPredictor
         self.torch_threads: int  # what the model's thread runs with, for /api/health
-        self.predictor, self.torch_threads = self._submit(self._load, model, torch_threads, refine,
-                                                          field_prior, runtime).result()
+        self.predictor, self.torch_threads = self._submit(self._load, model, torch_threads,
+                                                          *self._options).result()
         self.runtime = runtime_of(self.predictor)  # for /api/health
 
     @staticmethod
-    def _load(model: str | Path, torch_threads: int | None, refine: bool, field_prior: bool, runtime: str
-              ) -> tuple[RowPredictor, int]:
+    def _load(model: str | Path, torch_threads: int | None, refine: bool, field_prior: bool, runtime: str,
+              with_classical: bool) -> tuple[RowPredictor, int]:
         """The predictor and the thread count torch uses on this thread (torch's own default if None); ONNX
         Runtime gets the same count."""
         import torch
@@ -125,7 +125,8 @@ class ModelService:
         if torch_threads:
             torch.set_num_threads(torch_threads)
         threads = torch.get_num_threads()
-        return load_predictor(model, refine=refine, field_prior=field_prior, runtime=runtime, threads=threads), threads
+        return load_predictor(model, refine=refine, field_prior=field_prior, runtime=runtime, threads=threads,
+                              with_classical=with_classical), threads
 
     @property
     def model_version(self) -> str:
@@ -170,9 +171,9 @@ class ModelService:
         if predictor is None:
             if self._locate is None:
                 raise LookupError(f"model_version {model_version!r}: this server has no model registry")
-            refine, field_prior, runtime = self._options
+            refine, field_prior, runtime, with_classical = self._options
             predictor = load_predictor(self._locate(model_version), refine=refine, field_prior=field_prior,
-                                       runtime=runtime, threads=self.torch_threads)
+                                       runtime=runtime, threads=self.torch_threads, with_classical=with_classical)
             log.info("loaded model %s", predictor.model_version)
         self._loaded[model_version] = predictor
         while len(self._loaded) > MAX_LOADED_MODELS:

@@ -51,11 +51,11 @@ def parse_prelabel_backend(text: str) -> str | None:
 class PrelabelActor:
     """On Ray: the predictors of the model versions asked for, each loaded from its checkpoint's bytes once."""
 
-    def __init__(self, refine: bool, field_prior: bool, runtime: str, threads: int):
+    def __init__(self, refine: bool, field_prior: bool, runtime: str, threads: int, with_classical: bool = False):
         import torch
 
         torch.set_num_threads(threads)
-        self.options = (refine, field_prior, runtime, threads)
+        self.options = (refine, field_prior, runtime, threads, with_classical)
         self.predictors: dict[str, RowPredictor] = {}
         self.folder = Path(tempfile.mkdtemp(prefix="rowdetr-prelabel-"))
 
@@ -63,12 +63,13 @@ class PrelabelActor:
                 batch_size: int) -> list[Prediction]:
         predictor = self.predictors.get(version)
         if predictor is None:
-            refine, field_prior, runtime, threads = self.options
+            refine, field_prior, runtime, threads, with_classical = self.options
             path: str | Path = CLASSICAL
             if checkpoint is not None:
                 path = self.folder / f"model-{len(self.predictors)}.pt"
                 path.write_bytes(checkpoint)
-            predictor = load_predictor(path, refine=refine, field_prior=field_prior, runtime=runtime, threads=threads)
+            predictor = load_predictor(path, refine=refine, field_prior=field_prior, runtime=runtime, threads=threads,
+                                       with_classical=with_classical)
             self.predictors[version] = predictor
         return predictor.predict_batch(images, threshold, False, batch_size)
 
@@ -78,11 +79,11 @@ class RayPrelabelRunner(PrelabelRunner):
 
     def __init__(self, store: Store, model: ModelService, address: str | None,
                  checkpoint_of: Callable[[str], Path], refine: bool, field_prior: bool, runtime: str = TORCH,
-                 threads: int = 1, **runner_options: Any):
+                 threads: int = 1, with_classical: bool = False, **runner_options: Any):
         super().__init__(store, model, **runner_options)
         self.address = address
         self.checkpoint_of = checkpoint_of  # a network's model_version -> its checkpoint file (the registry)
-        self._actor_options = (refine, field_prior, runtime, threads)
+        self._actor_options = (refine, field_prior, runtime, threads, with_classical)
         self._actor: Any = None
         self._checkpoints: dict[str, Any] = {}  # network version -> ObjectRef of the checkpoint's bytes
         self._lock = threading.Lock()  # the job's thread and its fallback share the actor
@@ -104,12 +105,12 @@ class RayPrelabelRunner(PrelabelRunner):
 
         with self._lock:
             if self._actor is None:
-                refine, field_prior, runtime, threads = self._actor_options
+                refine, field_prior, runtime, threads, with_classical = self._actor_options
                 connect(self.address, num_cpus=max(LOCAL_CPUS, threads))  # a local Ray must fit the actor
                 remote = ray.remote(num_cpus=threads, max_restarts=-1, max_task_retries=3)(PrelabelActor)
                 # named after this server process, so a cluster's operator sees whose actor it is
                 self._actor = remote.options(name=f"prelabel-{self.owner}", namespace=RAY_NAMESPACE).remote(
-                    refine, field_prior, runtime, threads)
+                    refine, field_prior, runtime, threads, with_classical)
                 log.info("pre-label jobs predict on Ray (%s)", self.address or "local")
             if network is None:
                 return self._actor, None

@@ -123,7 +123,8 @@ def run_predict(args: argparse.Namespace) -> None:
 
     predict_files(args.images, Path(args.out), checkpoint=args.model, threshold=args.threshold,
                   batch_size=args.batch_size, overlays=not args.no_overlays, refine=args.refine,
-                  field_prior=args.field_prior, runtime=args.runtime, threads=args.threads)
+                  field_prior=args.field_prior, runtime=args.runtime, threads=args.threads,
+                  with_classical=args.with_classical)
 
 
 LOCAL_RAY = ""  # `--ray` without an address: start a local Ray
@@ -155,7 +156,8 @@ def run_predict_on_ray(args: argparse.Namespace) -> None:
                          gpus=args.ray_gpus)
     predict_on_ray(sources, Path(args.out), options, checkpoint=args.model, threshold=args.threshold,
                    batch_size=args.batch_size, overlays=not args.no_overlays, refine=args.refine,
-                   field_prior=args.field_prior, runtime=args.runtime, every=args.every)
+                   field_prior=args.field_prior, runtime=args.runtime, every=args.every,
+                   with_classical=args.with_classical)
 
 
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -163,11 +165,15 @@ NO_INTERMEDIATES_HINT = "the classical detector has no network intermediates to 
 
 
 def add_postprocess_arguments(parser: argparse.ArgumentParser) -> None:
-    """--refine/--no-refine and --field-prior/--no-field-prior: what `rowdetr predict` and `rowdetr serve` do
-    to the network's rows."""
+    """--refine/--no-refine, --with-classical and --field-prior/--no-field-prior: what `rowdetr predict` and
+    `rowdetr serve` do to the network's rows."""
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="move the network's rows onto the plants of each photo, at its own resolution "
                              "(default: on)")
+    parser.add_argument("--with-classical", action=argparse.BooleanOptionalAction, default=False,
+                        help="merge the rows with the classical detector's: a row it finds on more plants takes "
+                             "the network row's place, and one the network skipped between its rows is added "
+                             "(about 90 ms more per 640x384 photo; default: off)")
     parser.add_argument("--field-prior", action=argparse.BooleanOptionalAction, default=False,
                         help="then fill, extend and drop rows by their field's spacing law (default: off)")
 

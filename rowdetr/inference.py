@@ -42,6 +42,7 @@ JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # C4 DHT, 
 JPEG_STANDALONE_MARKERS = frozenset([0x01, *range(0xD0, 0xD8)])  # TEM and RSTn carry no length
 REFINE_MIN_SIDE = 1024  # refinement reads a photo at full size up to this short side, reduced to it beyond
 REFINE_VERSION = "refine1"  # appended to the model version of refined predictions (caches tell them apart)
+FUSION_VERSION = "classical1"  # and this when they are merged with the classical detector's (`rowdetr.fusion`)
 REDUCED_FLAGS = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
 
@@ -342,32 +343,39 @@ class Predictor:
     runtime = "torch"  # what runs the network, as `/api/health` reports it
 
     def __init__(self, model: RowDetr, config: RowDetrConfig, model_version: str, device: str = "cpu",
-                 refine: bool = False, field_prior: bool = False):
+                 refine: bool = False, field_prior: bool = False, with_classical: bool = False):
         self.model = model.to(device).eval()
-        self._set_postprocess(config, model_version, refine, field_prior)
+        self._set_postprocess(config, model_version, refine, field_prior, with_classical)
         self.device = torch.device(device)
 
-    def _set_postprocess(self, config: RowDetrConfig, model_version: str, refine: bool, field_prior: bool) -> None:
+    def _set_postprocess(self, config: RowDetrConfig, model_version: str, refine: bool, field_prior: bool,
+                         with_classical: bool = False) -> None:
         """What every runtime keeps beside its network: the input size, the version, the post-processes."""
         self.config = config
         self.network_version = model_version
-        self.refine = refine or field_prior  # move confident rows onto the plants of the photo (`rowdetr.refine`)
-        # then fill, extend and drop them by their field's spacing law (`rowdetr.field_prior`); it reads
-        # the plant evidence refinement keeps, so it needs `refine`
+        # move confident rows onto the plants of the photo (`rowdetr.refine`)
+        self.refine = refine or field_prior or with_classical
+        # then merge them with the classical detector's rows (`rowdetr.fusion`), and fill, extend and drop
+        # them by their field's spacing law (`rowdetr.field_prior`); both read the plant evidence refinement
+        # keeps, so they need `refine`
+        self.with_classical = with_classical
         self.field_prior = field_prior
 
     @classmethod
     def from_checkpoint(cls, path: Path | str, device: str = "cpu", fuse: bool = True, refine: bool = False,
-                        field_prior: bool = False) -> Predictor:
+                        field_prior: bool = False, with_classical: bool = False) -> Predictor:
         """Load a checkpoint; `fuse` folds BatchNorm and RepVGG branches (same rows, less work)."""
         loaded: LoadedCheckpoint = load_checkpoint(path, device)
         model = fuse_for_inference(loaded.model) if fuse else loaded.model
-        return cls(model, loaded.config, loaded.model_version, device, refine=refine, field_prior=field_prior)
+        return cls(model, loaded.config, loaded.model_version, device, refine=refine, field_prior=field_prior,
+                   with_classical=with_classical)
 
     @property
     def model_version(self) -> str:
-        """The checkpoint's version, marked when rows are refined and again when the field prior works on them."""
+        """The checkpoint's version, marked for each post-process that works on its rows."""
         version = f"{self.network_version}+{REFINE_VERSION}" if self.refine else self.network_version
+        if self.with_classical:
+            version = f"{version}+{FUSION_VERSION}"
         return f"{version}+{PRIOR_VERSION}" if self.field_prior else version
 
     @property
@@ -417,6 +425,12 @@ class Predictor:
                 refined, evidence = refine_selected(original, scores_np[b], queries, image) if self.refine else (
                     original, None)
                 row_scores = scores_np[b]
+                if self.with_classical and image.evidence is not None:
+                    from rowdetr.fusion import classical_selected  # rowdetr.classical builds on this module
+
+                    refined, row_scores, queries, evidence = classical_selected(
+                        refined, row_scores, queries, image.evidence, (width, height), evidence or {},
+                        DEFAULT_THRESHOLD)
                 if self.field_prior and image.evidence is not None:  # the confident rows, as refinement takes them
                     refined, row_scores, queries, evidence = prior_selected(
                         refined, row_scores, queries, image.evidence, (width, height), evidence or {},

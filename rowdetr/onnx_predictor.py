@@ -51,16 +51,16 @@ class OnnxPredictor(Predictor):
     """A `Predictor` whose network is an ONNX Runtime session (CPU execution provider), fp32 or int8."""
 
     def __init__(self, session: ort.InferenceSession, exported: ExportedModel, refine: bool = False,
-                 field_prior: bool = False):
+                 field_prior: bool = False, with_classical: bool = False):
         self.session = session
         self.exported = exported
         self.runtime = ONNX if exported.quantization is None else ONNX_INT8
-        self._set_postprocess(exported.config, exported.model_version, refine, field_prior)
+        self._set_postprocess(exported.config, exported.model_version, refine, field_prior, with_classical)
         self.device = torch.device("cpu")
 
     @classmethod
     def load(cls, path: Path | str, threads: int | None = None, refine: bool = False, field_prior: bool = False,
-             int8: bool = False) -> OnnxPredictor:
+             int8: bool = False, with_classical: bool = False) -> OnnxPredictor:
         """An ONNX file from `rowdetr export-onnx` (or, with `int8`, from `rowdetr quantize`), or a checkpoint,
         whose ONNX file is exported (and quantized) into the cache folder on first use."""
         if is_onnx_file(path):
@@ -82,7 +82,7 @@ class OnnxPredictor(Predictor):
                                              f"run it with --runtime {ONNX}")
         if not int8 and exported.quantization is not None:
             raise CheckpointError(onnx_path, f"is int8-quantized: run it with --runtime {ONNX_INT8}")
-        return cls(session, exported, refine=refine, field_prior=field_prior)
+        return cls(session, exported, refine=refine, field_prior=field_prior, with_classical=with_classical)
 
     @property
     def model_version(self) -> str:

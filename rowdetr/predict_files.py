@@ -68,12 +68,13 @@ def predict_files(
     field_prior: bool = False,
     runtime: str = TORCH,
     threads: int | None = None,
+    with_classical: bool = False,
 ) -> list[Path]:
     """Predict every image with `checkpoint` (None: the demo model; "classical": the training-free detector).
 
-    `refine` moves the network's rows onto the plants of each photo; `field_prior` then fills, extends and
-    drops rows by their field's spacing law. `runtime` runs the network in torch or ONNX Runtime, on
-    `threads` threads (None: the runtime's default).
+    `refine` moves the network's rows onto the plants of each photo; `with_classical` merges them with the
+    classical detector's; `field_prior` then fills, extends and drops rows by their field's spacing law.
+    `runtime` runs the network in torch or ONNX Runtime, on `threads` threads (None: the runtime's default).
     """
     paths = collect_images(inputs)
     if threads is not None and runtime == TORCH:
@@ -81,8 +82,8 @@ def predict_files(
 
         torch.set_num_threads(threads)
     try:
-        predictor = load_predictor(checkpoint, refine=refine, field_prior=field_prior,  # the prior implies refine
-                                   runtime=runtime, threads=threads)
+        predictor = load_predictor(checkpoint, refine=refine, field_prior=field_prior,  # both imply refine
+                                   runtime=runtime, threads=threads, with_classical=with_classical)
     except CheckpointError as error:  # the command line names the file, like any other input it cannot read
         raise LabelFileError(error.path, str(error).removeprefix(f"{checkpoint}: ")) from error
     (out_dir / "labels").mkdir(parents=True, exist_ok=True)

@@ -34,15 +34,16 @@ def runtime_refusal(model: str | Path | None, runtime: str) -> str | None:
 
 
 def load_predictor(model: str | Path | None, refine: bool = False, field_prior: bool = False,
-                   runtime: str = TORCH, threads: int | None = None) -> RowPredictor:
+                   runtime: str = TORCH, threads: int | None = None, with_classical: bool = False) -> RowPredictor:
     """None: the shipped demo checkpoint; "classical": the training-free detector; else a checkpoint's path
     (or, with the ONNX runtimes, an ONNX file from `rowdetr export-onnx`, or for int8 from `rowdetr quantize`).
 
-    Only that string picks the classical detector: a `Path` is always a file. `refine` and `field_prior` are
-    the network's post-processes (`rowdetr.refine`, `rowdetr.field_prior`); the classical detector finds its
-    rows on the plant evidence already and takes neither. `runtime` runs the network in torch or in ONNX
-    Runtime, fp32 or int8 (the checkpoint's ONNX file exported, and quantized, into a cache folder on first
-    use); `threads` is ONNX Runtime's intra-op thread count (torch's is the caller's `torch.set_num_threads`).
+    Only that string picks the classical detector: a `Path` is always a file. `refine`, `with_classical` and
+    `field_prior` are the network's post-processes (`rowdetr.refine`, `rowdetr.fusion`, `rowdetr.field_prior`);
+    the classical detector finds its rows on the plant evidence already and takes none. `runtime` runs the
+    network in torch or in ONNX Runtime, fp32 or int8 (the checkpoint's ONNX file exported, and quantized,
+    into a cache folder on first use); `threads` is ONNX Runtime's intra-op thread count (torch's is the
+    caller's `torch.set_num_threads`).
     """
     from rowdetr.checkpoint import CheckpointError
     from rowdetr.classical import ClassicalDetector
@@ -61,8 +62,8 @@ def load_predictor(model: str | Path | None, refine: bool = False, field_prior: 
         from rowdetr.onnx_predictor import OnnxPredictor
 
         return OnnxPredictor.load(path, threads=threads, refine=refine, field_prior=field_prior,
-                                  int8=runtime == ONNX_INT8)
-    return Predictor.from_checkpoint(path, refine=refine, field_prior=field_prior)
+                                  int8=runtime == ONNX_INT8, with_classical=with_classical)
+    return Predictor.from_checkpoint(path, refine=refine, field_prior=field_prior, with_classical=with_classical)
 
 
 def runtime_of(predictor: RowPredictor) -> str | None:

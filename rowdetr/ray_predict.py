@@ -135,7 +135,7 @@ class PredictorActor:
     """One predictor in Ray's actor pool: loaded once, then a batch of prepared images at a time."""
 
     def __init__(self, checkpoint: str | None, refine: bool, field_prior: bool, runtime: str, threads: int,
-                 gpus: float, threshold: float, overlays: bool):
+                 gpus: float, threshold: float, overlays: bool, with_classical: bool = False):
         import torch
 
         torch.set_num_threads(threads)
@@ -144,10 +144,11 @@ class PredictorActor:
             from rowdetr.weights import default_checkpoint
 
             self.predictor: RowPredictor = Predictor.from_checkpoint(checkpoint or default_checkpoint(), device="cuda",
-                                                                     refine=refine, field_prior=field_prior)
+                                                                     refine=refine, field_prior=field_prior,
+                                                                     with_classical=with_classical)
         else:
             self.predictor = load_predictor(checkpoint, refine=refine, field_prior=field_prior, runtime=runtime,
-                                            threads=threads)
+                                            threads=threads, with_classical=with_classical)
         self.threshold, self.overlays = threshold, overlays
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -178,13 +179,15 @@ def predict_on_ray(
     field_prior: bool = False,
     runtime: str = TORCH,
     every: int = 1,
+    with_classical: bool = False,
 ) -> tuple[int, int]:
     """Predict every image of `inputs` not already done by this model in `out_dir`; returns (written, skipped).
 
     The options mean what they mean for `rowdetr.predict_files.predict_files`; this process loads the model
     once too, for its version and input size, and `checkpoint` must be readable wherever an actor runs.
     """
-    local = load_predictor(checkpoint, refine=refine, field_prior=field_prior, runtime=runtime)
+    local = load_predictor(checkpoint, refine=refine, field_prior=field_prior, runtime=runtime,
+                           with_classical=with_classical)
     version = local.model_version
     done = done_images(out_dir, version)
     items = source_items(inputs, done)
@@ -208,7 +211,8 @@ def predict_on_ray(
                                 fn_constructor_kwargs={"checkpoint": checkpoint, "refine": refine,
                                                        "field_prior": field_prior, "runtime": runtime,
                                                        "threads": options.threads, "gpus": options.gpus,
-                                                       "threshold": threshold, "overlays": overlays}))
+                                                       "threshold": threshold, "overlays": overlays,
+                                                       "with_classical": with_classical}))
         with (out_dir / DONE_LOG).open("a", encoding="utf-8") as log, \
                 tqdm(total=images if images == len(items) else None, desc="predict (ray)", unit="img") as bar:
             for row in dataset.iter_rows():

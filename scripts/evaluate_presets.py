@@ -8,8 +8,8 @@ user would run; the metrics JSON of each preset is kept in OUT/<preset>/pred/met
 
 Then the ablation on the held-out style suite (`heldout`: generator settings outside every range
 the training presets draw from, never used to train) and on `mixed`: the network alone, with its
-rows refined on the plants, with the field prior too, and the classical detector, each scored with
-CRDA and the paper's F1.
+rows refined on the plants, with the field prior too, merged with the classical detector's rows, and
+the classical detector, each scored with CRDA and the paper's F1.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ ABLATION = {
     "network": ("--no-refine",),
     "+ refinement": ("--refine",),
     "+ refinement + field prior": ("--refine", "--field-prior"),
+    "+ refinement + classical rows": ("--refine", "--with-classical"),
     "classical": ("--model", "classical"),
 }
 

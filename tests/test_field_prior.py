@@ -9,8 +9,6 @@ demo network with the prior switched on.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 import pytest
 
@@ -20,49 +18,7 @@ from rowdetr.geometry import RowCurve, fit_row
 from rowdetr.inference import Predictor
 from rowdetr.vegetation import plant_evidence
 from rowdetr.weights import default_checkpoint
-from tests.fields import plant_row, soil
-
-WIDTH, HEIGHT = 640, 384
-VANISHING_Y = -200.0  # above the image, where every row of the field meets
-CENTRE_X = 320.0
-SPACING = 120.0  # between neighbouring rows on the image's bottom edge
-Shape = Callable[[np.ndarray], np.ndarray]  # the field's bend: x offset of its rows at image rows y
-
-
-def straight(ys: np.ndarray) -> np.ndarray:
-    return np.zeros_like(ys)
-
-
-def bent(ys: np.ndarray) -> np.ndarray:
-    """The field curves to the right with distance: 50 px at the top edge."""
-    return 50.0 * ((HEIGHT - 1 - ys) / (HEIGHT - 1)) ** 2
-
-
-def row_points(index: float, shape: Shape = straight, y_range: tuple[float, float] = (0.0, HEIGHT - 1.0)
-               ) -> np.ndarray:
-    """Pixel points of the row at lattice `index` (0 at x = 80 on the bottom edge), bottom first.
-
-    Every row's spacing to the next shrinks linearly towards the vanishing point; the bend moves all
-    rows alike, so the field keeps its spacing law.
-    """
-    ys = np.linspace(y_range[1], y_range[0], 60)
-    depth = (ys - VANISHING_Y) / (HEIGHT - 1 - VANISHING_Y)
-    xs = CENTRE_X + shape(ys) + (80.0 + SPACING * index - CENTRE_X) * depth
-    return np.stack([xs, ys], axis=1)
-
-
-def render(planted: list[float], shape: Shape = straight, plants_until: dict[float, float] | None = None
-           ) -> np.ndarray:
-    """A field with plants on the rows at the `planted` indices; `plants_until` ends a row's plants at image row y."""
-    image = soil(WIDTH, HEIGHT)
-    for k, index in enumerate(planted):
-        low = (plants_until or {}).get(index, HEIGHT - 1.0)
-        plant_row(image, row_points(index, shape, (0.0, low)), radius=6, step=12, seed=k)
-    return image
-
-
-def curve(index: float, shape: Shape = straight, y_range: tuple[float, float] = (0.0, HEIGHT - 1.0)) -> np.ndarray:
-    return fit_row(row_points(index, shape, y_range), WIDTH, HEIGHT).coeffs
+from tests.fields import HEIGHT, WIDTH, bent, curve, plant_row, render, row_points, soil
 
 
 def run(image: np.ndarray, curves: list[np.ndarray], scores: list[float] | None = None) -> FieldPriorResult:
