@@ -1,7 +1,7 @@
 """Fine-tuning from the store: what k labeled images of a new field buy, trained through the server's API.
 
     .venv/bin/python bench/finetune.py [--ks 0,10,30] [--seeds 3] [--minutes 10] [--eval 200] [--pool 60]
-        [--selections random,uncertain] [--mix mixed:8] [--write-docs]
+        [--selections random,uncertain] [--mix mixed:8] [--with-classical] [--write-docs]
 
 A real `rowdetr serve` (the demo model) gets a pool of images of the `heldout` style (its camera height,
 lens, row spacing, plant size, magenta cast and red soil all lie outside the ranges the demo model was
@@ -186,6 +186,8 @@ def main() -> None:
     parser.add_argument("--pool", type=int, default=60, help="images the k labeled ones are picked from")
     parser.add_argument("--mix", default=None, help="PRESET:N synthetic images per epoch against forgetting")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--with-classical", action="store_true",
+                        help="the server merges every model's rows with the classical detector's (rowdetr.fusion)")
     add_docs_arguments(parser)
     args = parser.parse_args()
     ks = [int(k) for k in args.ks.split(",")]
@@ -199,7 +201,8 @@ def main() -> None:
     judge = Judge(*SIZE)
     outcomes: list[Outcome] = []
     with tempfile.TemporaryDirectory(prefix="bench-finetune-") as scratch:
-        live = LiveServer(Path(scratch) / "data", threads=args.threads).start()
+        server_args = ["--with-classical"] if args.with_classical else []
+        live = LiveServer(Path(scratch) / "data", *server_args, threads=args.threads).start()
         try:
             with live.client() as admin:
                 admin.timeout = 120
@@ -231,7 +234,9 @@ def main() -> None:
     print("\n".join(lines))
     if args.write_docs:
         context = (f"'{PRESET}' style, {args.eval} evaluation images, a pool of {args.pool}, training budget "
-                   f"{args.minutes:g} min, mix {args.mix or 'none'}, {args.threads} threads; " + "; ".join(lines))
+                   f"{args.minutes:g} min, mix {args.mix or 'none'}, {args.threads} threads"
+                   + (", rows merged with the classical detector's" if args.with_classical else "") + "; "
+                   + "; ".join(lines))
         write_section(DOCS_HEADING, [markdown_table(HEADER, [o.cells() for o in outcomes], align="rllrrrrrrl")],
                       context, args.docs)
 

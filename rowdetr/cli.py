@@ -115,7 +115,7 @@ def run_predict(args: argparse.Namespace) -> None:
                        rerun_connect=args.rerun_connect, out_dir=Path(args.out) if args.out else None,
                        checkpoint=args.model, threshold=args.threshold, batch_size=args.batch_size,
                        every=args.every, overlays=not args.no_overlays, refine=args.refine,
-                       field_prior=args.field_prior)
+                       field_prior=args.field_prior, with_classical=args.with_classical)
         return
     if args.out is None:
         raise CliError("give --out (JSON and overlays), --rerun FILE.rrd or --rerun-connect HOST:PORT")

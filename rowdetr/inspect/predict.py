@@ -57,14 +57,16 @@ def predict_frames(
     overlays: bool = True,
     refine: bool = False,
     field_prior: bool = False,
+    with_classical: bool = False,
 ) -> int:
     """Predict every frame; log it to the recording (if any) and write its JSON (if out_dir). Returns frames.
 
-    `refine` and `field_prior` change the rows; the recorded intermediates are the network's own.
+    `refine`, `with_classical` and `field_prior` change the rows; the recorded intermediates are the network's own.
     """
     from .recording import RecordingWriter
 
-    predictor = Predictor.from_checkpoint(checkpoint or default_checkpoint(), refine=refine, field_prior=field_prior)
+    predictor = Predictor.from_checkpoint(checkpoint or default_checkpoint(), refine=refine, field_prior=field_prior,
+                                          with_classical=with_classical)
     writer = RecordingWriter(rerun_path, rerun_connect) if (rerun_path or rerun_connect) else None
     if out_dir is not None:
         (out_dir / "labels").mkdir(parents=True, exist_ok=True)
