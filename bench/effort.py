@@ -585,6 +585,8 @@ def main() -> None:
     parser.add_argument("--truth-height", type=float, default=0.4,
                         help="the labeled line's height, as a share of the plants' (0: the planting line)")
     parser.add_argument("--headed", action="store_true", help="show the browser (needs a display)")
+    parser.add_argument("--with-classical", action="store_true",
+                        help="the server merges its pre-labels with the classical detector's rows (rowdetr.fusion)")
     parser.add_argument("--verbose", action="store_true", help="print each image's actions by tool")
     add_docs_arguments(parser)
     args = parser.parse_args()
@@ -611,7 +613,7 @@ def main() -> None:
     results: list[Result] = []
     errors: list[str] = []
     with tempfile.TemporaryDirectory() as tmp:
-        server = LiveServer(Path(tmp) / "data").start()
+        server = LiveServer(Path(tmp) / "data", *(["--with-classical"] if args.with_classical else [])).start()
         try:
             with server.client() as admin, sync_playwright() as playwright:
                 model_version = admin.get("/api/health").json()["model_version"]
