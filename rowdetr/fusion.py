@@ -16,14 +16,13 @@ photo's plant evidence backs:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-import cv2
 import numpy as np
 
-from rowdetr.classical import WORK_WIDTH, detect_rows
-from rowdetr.geometry import RowCurve, RowGeometryError, clip_polyline, fit_row
-from rowdetr.inference import FUSION_VERSION, POLYLINE_STEP_PX, ModelImage
+from rowdetr.classical import ClassicalDetector, detect_rows
+from rowdetr.geometry import RowGeometryError, fit_row
+from rowdetr.inference import FUSION_VERSION, row_polyline
 from rowdetr.vegetation import PlantEvidence
 
 _LOWER_HALF_SAMPLES = 20  # image rows, over the lower half, at which two rows' gap is measured
@@ -58,12 +57,6 @@ class _Line:
         return float(np.nanmean(self.xs)) if np.isfinite(self.xs).any() else np.nan
 
 
-def _polyline(coeffs: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
-    curve = RowCurve(coeffs=np.asarray(coeffs, dtype=np.float64), width=size[0], height=size[1])
-    polyline = clip_polyline(curve.resample_px(POLYLINE_STEP_PX), *size)
-    return polyline if polyline is not None and len(polyline) >= 2 else None
-
-
 def evidence_along(evidence: PlantEvidence, polyline: np.ndarray, size: tuple[int, int], samples: int) -> float:
     """Mean plant evidence at `samples` points evenly spaced along a polyline in the original image's pixels."""
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(polyline, axis=0).T))])
@@ -76,11 +69,8 @@ def evidence_along(evidence: PlantEvidence, polyline: np.ndarray, size: tuple[in
 
 def classical_rows(evidence: PlantEvidence, size: tuple[int, int]) -> list[tuple[np.ndarray, float, np.ndarray]]:
     """The classical detector's rows on the photo the evidence was read from: (coeffs, score, polyline)."""
-    pixels = evidence.pixels
-    if pixels.shape[1] > WORK_WIDTH:
-        pixels = cv2.resize(pixels, (WORK_WIDTH, max(1, round(pixels.shape[0] * WORK_WIDTH / pixels.shape[1]))),
-                            interpolation=cv2.INTER_AREA)
-    rows = detect_rows(ModelImage(pixels=pixels, width=size[0], height=size[1]))
+    at_work_width = ClassicalDetector().prepare(evidence.pixels)  # sized as the detector works on a photo
+    rows = detect_rows(replace(at_work_width, width=size[0], height=size[1]))
     return [(row.coeffs, row.score, row.polyline) for row in rows]
 
 
@@ -114,7 +104,7 @@ def classical_selected(curves: np.ndarray, scores: np.ndarray, queries: list[int
     settings = settings or FusionSettings()
     degree = curves.shape[2] - 1
     network = {q: polyline for q in queries if scores[q] >= threshold
-               and (polyline := _polyline(curves[q], size)) is not None}
+               and (polyline := row_polyline(curves[q], *size)) is not None}
     network_lines = {q: _Line.of(polyline, size[1]) for q, polyline in network.items()}
     spacing = _row_spacing(list(network_lines.values()))
     if spacing is None or spacing <= 0:

@@ -301,18 +301,24 @@ def to_original_frame(curves: np.ndarray, input_size: tuple[int, int], original_
     return shifted
 
 
+def row_polyline(coeffs: np.ndarray, width: int, height: int) -> np.ndarray | None:
+    """A curve's polyline in the image's pixels, clipped to it; None where the whole curve lies outside."""
+    curve = RowCurve(coeffs=np.asarray(coeffs, dtype=np.float64), width=width, height=height)
+    polyline = clip_polyline(curve.resample_px(POLYLINE_STEP_PX), width, height)
+    return polyline if polyline is not None and len(polyline) >= 2 else None
+
+
 def rows_from_curves(
     curves: np.ndarray, scores: np.ndarray, queries: list[int], width: int, height: int,
     evidence: dict[int, float] | None = None,
 ) -> list[PredictedRow]:
     rows = []
     for q in queries:
-        curve = RowCurve(coeffs=curves[q].astype(np.float64), width=width, height=height)
-        polyline = clip_polyline(curve.resample_px(POLYLINE_STEP_PX), width, height)
-        if polyline is None or len(polyline) < 2:
-            continue  # the whole curve lies outside the image
-        rows.append(PredictedRow(coeffs=curve.coeffs, score=float(scores[q]), polyline=polyline, query=q,
-                                 evidence=None if evidence is None else evidence.get(q)))
+        polyline = row_polyline(curves[q], width, height)
+        if polyline is None:
+            continue
+        rows.append(PredictedRow(coeffs=curves[q].astype(np.float64), score=float(scores[q]), polyline=polyline,
+                                 query=q, evidence=None if evidence is None else evidence.get(q)))
     return rows
 
 
