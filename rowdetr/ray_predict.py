@@ -16,7 +16,9 @@ This module imports Ray; nothing else in the library does, so Ray stays an optio
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import json
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -32,6 +34,7 @@ from rowdetr.inference import ImageDecodeError, ModelImage, decode_image, prepar
 from rowdetr.inspect.frames import is_video, video_frames
 from rowdetr.predict_files import collect_images, overlay_jpeg, prediction_labels
 from rowdetr.predictors import TORCH, load_predictor
+from rowdetr.vegetation import EvidenceRule, PlantEvidence
 
 if TYPE_CHECKING:
     from rowdetr.predictors import RowPredictor
@@ -111,7 +114,7 @@ def decode_source(item: dict[str, Any], prepare: Callable[[np.ndarray], ModelIma
 
     def row(name: str, image: np.ndarray | None, error: str = "") -> dict[str, Any]:
         return {"name": name, "path": str(path), "error": error,
-                "model_image": None if image is None else prepare(image),
+                **model_image_columns(None if image is None else prepare(image)),
                 "image": image if overlays else None}
 
     if not item["video"]:
@@ -129,6 +132,28 @@ def decode_source(item: dict[str, Any], prepare: Callable[[np.ndarray], ModelIma
                 yield row(frame.name, frame.image)
     except ValueError as error:  # OpenCV cannot open it
         yield row(path.stem, None, str(error))
+
+
+NO_PIXELS = np.zeros((0, 0, 3), dtype=np.uint8)  # an image that could not be read: arrays keep one column type
+
+
+def model_image_columns(model_image: ModelImage | None) -> dict[str, Any]:
+    """A prepared image as columns Arrow holds natively (arrays, numbers, text), so Ray moves it between processes
+    without pickling it."""
+    if model_image is None:
+        return {"pixels": NO_PIXELS, "width": 0, "height": 0, "evidence_pixels": NO_PIXELS, "evidence_rule": ""}
+    evidence = model_image.evidence
+    return {"pixels": model_image.pixels, "width": model_image.width, "height": model_image.height,
+            "evidence_pixels": NO_PIXELS if evidence is None else evidence.pixels,
+            "evidence_rule": "" if evidence is None else json.dumps(dataclasses.asdict(evidence.rule))}
+
+
+def model_image_of(batch: dict[str, np.ndarray], i: int) -> ModelImage:
+    """The prepared image in row `i` of a batch of `model_image_columns`."""
+    rule = batch["evidence_rule"][i]
+    evidence = PlantEvidence(batch["evidence_pixels"][i], EvidenceRule(**json.loads(rule))) if rule else None
+    return ModelImage(pixels=batch["pixels"][i], width=int(batch["width"][i]), height=int(batch["height"][i]),
+                      evidence=evidence)
 
 
 class PredictorActor:
@@ -154,7 +179,7 @@ class PredictorActor:
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         names, errors = list(batch["name"]), list(batch["error"])
         good = [i for i, error in enumerate(errors) if not error]
-        predictions = dict(zip(good, self.predictor.predict_batch([batch["model_image"][i] for i in good],
+        predictions = dict(zip(good, self.predictor.predict_batch([model_image_of(batch, i) for i in good],
                                                                   self.threshold, batch_size=max(1, len(good))),
                                strict=True))
         texts, overlays = [], []
