@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import secrets
 from collections import defaultdict
+from collections.abc import Sequence
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -718,11 +719,13 @@ class Store:
                 raise NotFound(f"image {iid} has no version {version}")
             return _annotation(record)
 
-    def model_changes(self, pid: int) -> list[ModelChanges]:
+    def model_changes(self, pid: int, unsaved_predictions: Sequence[tuple[int, PredictResponse]] = ()
+                      ) -> list[ModelChanges]:
         """Per model version, how much people changed its rows on the project's submitted and reviewed images.
 
-        Read from what the store keeps anyway: every revision with its rows, the cached predictions,
-        and each image's active seconds while it was with its labelers.
+        Read from what the store keeps anyway: every revision with its rows, the cached predictions (and
+        `unsaved_predictions`, (image id, prediction) the model has answered but not yet cached), and each
+        image's active seconds while it was with its labelers.
         """
         with self._read() as s:
             project = self._project_record(s, pid)
@@ -735,6 +738,9 @@ class Store:
                                       .order_by(RevisionRecord.version)):
                 revisions[revision.image_id].append(revision)
             predictions = defaultdict(list)
+            for iid, prediction in unsaved_predictions:
+                if iid in images:
+                    predictions[iid].append(prediction)
             for record in s.scalars(select(PredictionRecord).where(PredictionRecord.image_id.in_(list(images)))
                                     .order_by(PredictionRecord.created_at.desc())):
                 predictions[record.image_id].append(_prediction(record))

@@ -230,13 +230,14 @@ class ModelService:
         return await asyncio.wrap_future(self._submit(self._predict_file, image_id, path, version))
 
     def known_predictions(self, image_id: int) -> list[PredictResponse]:
-        """Every prediction this server has made of an image, of any model version, computing nothing.
-
-        The pending one is read before the cache: a prediction leaves `_pending` only after it is
-        written, so it is found in one or the other.
-        """
-        pending = [response for (iid, _), response in list(self._pending.items()) if iid == image_id]
+        """Every prediction this server has made of an image, of any model version, computing nothing."""
+        pending = [response for iid, response in self.pending_predictions() if iid == image_id]
         return [*pending, *self.store.all_predictions(image_id)]
+
+    def pending_predictions(self) -> list[tuple[int, PredictResponse]]:
+        """(image id, prediction) of every answer not yet in the store's cache. Read it before the store: a
+        prediction leaves `_pending` only after it is written, so it is found in one or the other."""
+        return [(iid, response) for (iid, _), response in list(self._pending.items())]
 
     def _submit(self, fn: Callable[..., T], *args: Any, priority: int = INTERACTIVE) -> Future[T]:
         future: Future[T] = Future()

@@ -7,12 +7,14 @@ import time
 
 import pytest
 
-from annotations.schemas import ProjectCreate
+from annotations.rows import make_rows
+from annotations.schemas import ProjectCreate, RowInput, RowSource, Status
 from annotations.store import NotFound, Store
 from app import model_service
 from app.model_service import ModelService
+from app.routes import projects
 from rowdetr.data.synthetic import generate
-from rowdetr.inference import encode_image
+from rowdetr.inference import DEFAULT_THRESHOLD, encode_image
 from rowdetr.weights import default_checkpoint
 
 
@@ -106,3 +108,24 @@ def test_a_persons_request_goes_before_a_jobs_queued_batches(store):
         assert finished == ["person", "job 2", "job 3"]
     finally:
         model.close()
+
+
+def test_a_reviewers_changes_count_answers_the_model_has_not_cached_yet(store, monkeypatch):
+    """GET /changes right after a labeler saved a pre-labeled image: its answer may still wait to be cached."""
+    monkeypatch.setattr(model_service, "CACHE_IDLE_S", 3600.0)  # only close() writes
+    pid = store.create_project(ProjectCreate(name="changes")).id
+    iid = store.add_image(pid, "0.jpg", encode_image(generate("mixed", 0, (320, 192)).image, ".jpg")).id
+    model = ModelService(default_checkpoint(), store, torch_threads=1)
+    try:
+        prediction = asyncio.run(model.predict_image(iid))
+        assert store.get_prediction(iid, model.model_version) is None  # answered, not cached
+        accepted = make_rows([RowInput(points=row.polyline[::4] + [row.polyline[-1]], score=row.score,
+                                       source=RowSource.model)  # as the editor sends them back
+                              for row in prediction.rows if row.score >= DEFAULT_THRESHOLD], 320, 192)
+        assert accepted, "the demo model finds the rows of a mixed image"
+        store.save_annotation(iid, 0, accepted, Status.submitted, "ana", seconds_spent=20.0)
+        [changes] = projects.model_changes(pid, store, model, None)
+    finally:
+        model.close()
+    assert changes.model_version == prediction.model_version, "the image counts as pre-labeled"
+    assert (changes.images, changes.offered, changes.accepted, changes.added) == (1, len(accepted), len(accepted), 0)

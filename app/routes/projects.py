@@ -125,9 +125,10 @@ def next_image(pid: Id, store: StoreDep, settings: SettingsDep, model: ModelDep,
 
 
 @router.get("/{pid}/changes", response_model=list[ModelChanges])
-def model_changes(pid: Id, store: StoreDep, _: ProjectReviewer) -> list[ModelChanges]:
-    """Per model version, how much labelers changed its rows on the submitted and reviewed images."""
-    return store.model_changes(pid)
+def model_changes(pid: Id, store: StoreDep, model: ModelDep, _: ProjectReviewer) -> list[ModelChanges]:
+    """Per model version, how much labelers changed its rows on the submitted and reviewed images (the model's
+    answers not yet cached count too: an image predicted a moment ago is not an image without pre-labels)."""
+    return store.model_changes(pid, unsaved_predictions=model.pending_predictions())
 
 
 @router.get("/{pid}/members", response_model=list[Member])
