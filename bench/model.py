@@ -9,7 +9,8 @@ and for the whole model (`overhead` = whole / backbone − 1: what the encoder a
 Every model is measured as `Predictor` runs it: BatchNorm folded and RepVGG blocks re-parameterized
 (`fuse_for_inference`). `NAME` rows use the paper's sizes (preset "full"), `NAME-fast` rows the
 "fast" preset's slimmer encoder and decoder. The demo row runs the real `Predictor` (resize, forward,
-row extraction) on a synthetic image three ways, taking turns run by run: the network's rows alone,
+row extraction) on 8 held-out synthetic `mixed` images (a run predicts all 8; the table gives ms per image)
+three ways, taking turns run by run: the network's rows alone,
 refined on the plants (`refined ms`, what `rowdetr predict` and the server run by default), and
 refined with the optional field prior too (`+prior ms`).
 
@@ -42,6 +43,9 @@ DOCS_HEADING = "Model latency and size: `bench/model.py`"  # its section of docs
 PRINT_WIDTHS = ("<14", ">8", ">8", ">9", ">9", ">8", ">8", ">8", ">8", ">9", ">10")  # every column but the paper's
 DOCS_HEADER = ("model", "input", "params (M)", "backbone params (M)", "backbone ms", "model ms", "predict ms",
                "refined ms", "+prior ms", "encoder+decoder overhead", "extra RSS MB", "paper")
+# The demo's predicts run over this many `mixed` images: refinement's work grows with the rows an image has.
+PREDICT_IMAGES = 8
+HELD_OUT_SEED = 3_000_000  # the held-out seeds of scripts/evaluate_presets.py, never trained on
 REFINE_TARGET = 0.30  # refinement and the field prior may add this much to a demo predict
 
 
@@ -98,9 +102,9 @@ def measure(name: str, runs: int, threads: int) -> Measurement:
         predictors = [Predictor.from_checkpoint(default_checkpoint(), refine=refine, field_prior=prior)
                       for refine, prior in ((False, False), (True, False), (True, True))]
         model, config = predictors[0].model, predictors[0].config
-        image = generate("mixed", 0, (640, 384)).image
-        predict_ms, refined_ms, prior_ms = interleaved_median_ms(
-            [lambda p=predictor: p.predict(image) for predictor in predictors], runs)
+        images = [generate("mixed", HELD_OUT_SEED + i, (640, 384)).image for i in range(PREDICT_IMAGES)]
+        predict_ms, refined_ms, prior_ms = (ms / len(images) for ms in interleaved_median_ms(
+            [lambda p=predictor: [p.predict(image) for image in images] for predictor in predictors], runs))
     else:
         backbone, _, variant = name.partition("-")
         config = get_config(variant or "full", backbone=backbone)

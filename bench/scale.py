@@ -12,7 +12,9 @@ Three measurements, each ratio taken within this run so that a drifting VM reach
   blocks (predicted with no decode beside them) after it. The end-to-end rate, start-up included, is
   printed beside it. The pipeline decodes in tasks beside its actors, on the cores they leave free, so one
   actor can beat the bare predictor, which decodes in its own thread.
-  Targets: 1 actor ≥ 0.9 × the bare rate, 2 actors ≥ 0.9 × 2 × the bare rate (0.9× per core).
+  Targets: 1 actor ≥ 0.9 × the bare rate, 2 actors ≥ 0.9 × 2 × the bare rate (0.9× per core). Two bare
+  predictors in two processes at once, nothing else running, show what the machine's cores give two actors
+  at best.
 - memory: one pipeline of `--images` images with 2 actors, the resident memory of this process (the driver,
   which writes the files) and of Ray's worker processes (`ray::...`) sampled meanwhile; growth is the median
   over the last quarter of the time images were written over the median over its first quarter (target
@@ -151,6 +153,25 @@ def ray_worker_processes():
     return workers
 
 
+def wait_for_ray_to_exit(timeout: float = 60.0) -> None:
+    """Until the local Ray's processes (workers, raylet, GCS) have gone: those still exiting after
+    `ray.shutdown()` would take the cores from the servers timed next."""
+    import psutil
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        left = []
+        for child in psutil.Process().children(recursive=True):
+            try:
+                if "ray" in " ".join(child.cmdline()[:2]):
+                    left.append(child)
+            except psutil.Error:  # gone meanwhile
+                continue
+        if not left:
+            return
+        time.sleep(0.2)
+
+
 def resident_mb() -> tuple[float, float]:
     """(this process's RSS, the sum of Ray's worker processes' RSS), in MB."""
     import psutil
@@ -225,16 +246,49 @@ def bare_rate(predictor, paths: list[Path], batch_size: int) -> float:
     return len(paths) / (time.perf_counter() - began)
 
 
+def _bare_process(paths: list[Path], batch_size: int, start, rates) -> None:
+    """One of `parallel_bare_rate`'s processes: the bare predictor of 1 thread, timed from a common start."""
+    import torch
+
+    from rowdetr.predictors import load_predictor
+
+    torch.set_num_threads(1)
+    predictor = load_predictor(None, refine=True, threads=1)
+    bare_rate(predictor, paths[:2 * batch_size], batch_size)  # warm-up
+    start.wait()
+    rates.put(bare_rate(predictor, paths, batch_size))
+
+
+def parallel_bare_rate(paths: list[Path], batch_size: int, processes: int = 2) -> float:
+    """The summed images/s of `processes` bare predictors running at once, each in its own process over
+    `paths`: what the machine's cores give when nothing but prediction runs on them, the ceiling a
+    pipeline of that many actors on this machine can reach."""
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")  # a fresh interpreter, as an actor is
+    start, rates = context.Barrier(processes), context.Queue()
+    workers = [context.Process(target=_bare_process, args=(paths, batch_size, start, rates))
+               for _ in range(processes)]
+    for worker in workers:
+        worker.start()
+    total = sum(rates.get(timeout=600) for _ in workers)
+    for worker in workers:
+        worker.join()
+    return total
+
+
 @dataclass
 class Throughput:
     bare: list[float]
+    parallel_bare: list[float]  # two bare predictors in two processes at once, summed
     one_actor: list[PipelineRun]
     two_actors: list[PipelineRun]
     stolen: float | None
 
 
 def measure_throughput(folder: Path, paths: list[Path], rounds: int, batch_size: int, interval: float) -> Throughput:
-    """Round by round: the bare predictor, the pipeline with 1 actor, with 2 actors (after a warm-up of each)."""
+    """Round by round: the bare predictor, two of them in two processes, the pipeline with 1 actor, with 2 actors
+    (after a warm-up of each)."""
     import torch
 
     from rowdetr.predictors import load_predictor
@@ -244,13 +298,15 @@ def measure_throughput(folder: Path, paths: list[Path], rounds: int, batch_size:
     bare_rate(predictor, paths[:2 * batch_size], batch_size)
     out = folder / "out"
     run_pipeline(folder / "warm-up", out / "warm-up", 2, batch_size, interval)  # Ray's worker processes start
-    result = Throughput([], [], [], None)
+    result = Throughput([], [], [], [], None)
     meter = StolenTime()
     for r in range(rounds):
         result.bare.append(bare_rate(predictor, paths, batch_size))
+        result.parallel_bare.append(parallel_bare_rate(paths, batch_size))
         result.one_actor.append(run_pipeline(folder / "images", out / f"1-{r}", 1, batch_size, interval))
         result.two_actors.append(run_pipeline(folder / "images", out / f"2-{r}", 2, batch_size, interval))
-        print(f"  round {r + 1}: bare {result.bare[-1]:.1f}, 1 actor {result.one_actor[-1].rate:.1f}, "
+        print(f"  round {r + 1}: bare {result.bare[-1]:.1f}, 2 bare processes {result.parallel_bare[-1]:.1f}, "
+              f"1 actor {result.one_actor[-1].rate:.1f}, "
               f"2 actors {result.two_actors[-1].rate:.1f} images/s", flush=True)
     result.stolen = meter.share()
     return result
@@ -420,15 +476,18 @@ def main() -> None:
                               memory=True)
         memory_stolen = meter.share()
         ray.shutdown()
+        wait_for_ray_to_exit()
         print("API latency ...", flush=True)
         latencies = api_latencies(args, folder / "api")
 
     bare = statistics.median(throughput.bare)
+    parallel = statistics.median(throughput.parallel_bare)
     one = statistics.median(r.rate for r in throughput.one_actor)
     two = statistics.median(r.rate for r in throughput.two_actors)
     one_ratio, two_ratio = per_core_ratios(bare, one, two)
     rate_rows = [
         ("bare Predictor, 1 thread", f"{bare:.1f}", "-", "1.00x"),
+        ("2 bare Predictors, 2 processes", f"{parallel:.1f}", "-", f"{parallel / (2 * bare):.2f}x"),
         ("Ray pipeline, 1 actor x 1 thread", f"{one:.1f}",
          f"{statistics.median(r.images / r.seconds for r in throughput.one_actor):.1f}", f"{one_ratio:.2f}x"),
         ("Ray pipeline, 2 actors x 1 thread", f"{two:.1f}",
