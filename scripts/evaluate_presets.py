@@ -34,6 +34,7 @@ ABLATION = {
     "+ refinement": ("--refine",),
     "+ refinement + field prior": ("--refine", "--field-prior"),
     "+ refinement + classical rows": ("--refine", "--with-classical"),
+    "+ refinement + classical rows + field prior": ("--refine", "--with-classical", "--field-prior"),
     "classical": ("--model", "classical"),
 }
 
