@@ -158,17 +158,14 @@ def wait_for_ray_to_exit(timeout: float = 60.0) -> None:
     `ray.shutdown()` would take the cores from the servers timed next."""
     import psutil
 
+    def is_ray(process: psutil.Process) -> bool:
+        try:
+            return "ray" in " ".join(process.cmdline()[:2])
+        except psutil.Error:  # gone meanwhile
+            return False
+
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        left = []
-        for child in psutil.Process().children(recursive=True):
-            try:
-                if "ray" in " ".join(child.cmdline()[:2]):
-                    left.append(child)
-            except psutil.Error:  # gone meanwhile
-                continue
-        if not left:
-            return
+    while time.monotonic() < deadline and any(is_ray(child) for child in psutil.Process().children(recursive=True)):
         time.sleep(0.2)
 
 
@@ -246,15 +243,21 @@ def bare_rate(predictor, paths: list[Path], batch_size: int) -> float:
     return len(paths) / (time.perf_counter() - began)
 
 
-def _bare_process(paths: list[Path], batch_size: int, start, rates) -> None:
-    """One of `parallel_bare_rate`'s processes: the bare predictor of 1 thread, timed from a common start."""
+def warm_bare_predictor(paths: list[Path], batch_size: int):
+    """The predictor each actor loads (1 thread, refined), warmed up on the first images."""
     import torch
 
     from rowdetr.predictors import load_predictor
 
     torch.set_num_threads(1)
     predictor = load_predictor(None, refine=True, threads=1)
-    bare_rate(predictor, paths[:2 * batch_size], batch_size)  # warm-up
+    bare_rate(predictor, paths[:2 * batch_size], batch_size)
+    return predictor
+
+
+def _bare_process(paths: list[Path], batch_size: int, start, rates) -> None:
+    """One of `parallel_bare_rate`'s processes: the bare predictor of 1 thread, timed from a common start."""
+    predictor = warm_bare_predictor(paths, batch_size)
     start.wait()
     rates.put(bare_rate(predictor, paths, batch_size))
 
@@ -289,13 +292,7 @@ class Throughput:
 def measure_throughput(folder: Path, paths: list[Path], rounds: int, batch_size: int, interval: float) -> Throughput:
     """Round by round: the bare predictor, two of them in two processes, the pipeline with 1 actor, with 2 actors
     (after a warm-up of each)."""
-    import torch
-
-    from rowdetr.predictors import load_predictor
-
-    torch.set_num_threads(1)
-    predictor = load_predictor(None, refine=True, threads=1)  # what each actor loads
-    bare_rate(predictor, paths[:2 * batch_size], batch_size)
+    predictor = warm_bare_predictor(paths, batch_size)
     out = folder / "out"
     run_pipeline(folder / "warm-up", out / "warm-up", 2, batch_size, interval)  # Ray's worker processes start
     result = Throughput([], [], [], [], None)
