@@ -10,8 +10,10 @@ Three measurements, each ratio taken within this run so that a drifting VM reach
   The three take turns round by round. A pipeline's rate is taken over its middle half of images, watching
   its `predicted.tsv` grow: its actors' start-up (and the images decoded meanwhile) before it, the last
   blocks (predicted with no decode beside them) after it. The end-to-end rate, start-up included, is
-  printed beside it. The pipeline decodes in tasks beside its actors, on the cores they leave free, so one
-  actor can beat the bare predictor, which decodes in its own thread.
+  printed beside it. With 1 actor the pipeline decodes in tasks beside it, on the core it leaves free, so it
+  can beat the bare predictor, which decodes in its own thread; 2 actors take both cores and decode their
+  own images (`--ray-decode auto`), and a third pipeline of 2 actors with decode tasks beside them shows
+  what that saves.
   Targets: 1 actor ≥ 0.9 × the bare rate, 2 actors ≥ 0.9 × 2 × the bare rate (0.9× per core). Two bare
   predictors in two processes at once, nothing else running, show what the machine's cores give two actors
   at best.
@@ -219,16 +221,17 @@ class PipelineRun:
 
 
 def run_pipeline(images: Path, out: Path, actors: int, batch_size: int, interval: float,
-                 memory: bool = False) -> PipelineRun:
-    """`rowdetr predict --ray` on `images` into the new folder `out`, with `actors` actors of 1 thread."""
+                 memory: bool = False, decode: str = "auto") -> PipelineRun:
+    """`rowdetr predict --ray` on `images` into the new folder `out`, with `actors` actors of 1 thread, decoding
+    where `decode` says (`--ray-decode`)."""
     from rowdetr.ray_predict import DONE_LOG, RayOptions, predict_on_ray
 
     sampler = Sampler(out / DONE_LOG, interval, memory)
     sampler.start()
     began = time.perf_counter()
     try:
-        written, _ = predict_on_ray([str(images)], out, RayOptions(actors=actors, threads=1), threshold=THRESHOLD,
-                                    batch_size=batch_size, overlays=False)
+        written, _ = predict_on_ray([str(images)], out, RayOptions(actors=actors, threads=1, decode=decode),
+                                    threshold=THRESHOLD, batch_size=batch_size, overlays=False)
     finally:
         samples = sampler.stop()
     seconds = time.perf_counter() - began
@@ -285,26 +288,29 @@ class Throughput:
     bare: list[float]
     parallel_bare: list[float]  # two bare predictors in two processes at once, summed
     one_actor: list[PipelineRun]
-    two_actors: list[PipelineRun]
+    two_actors: list[PipelineRun]  # decoding in the actors, as `--ray-decode auto` does on 2 cores
+    two_actors_decode_tasks: list[PipelineRun]
     stolen: float | None
 
 
 def measure_throughput(folder: Path, paths: list[Path], rounds: int, batch_size: int, interval: float) -> Throughput:
-    """Round by round: the bare predictor, two of them in two processes, the pipeline with 1 actor, with 2 actors
-    (after a warm-up of each)."""
+    """Round by round: the bare predictor, two of them in two processes, the pipeline with 1 actor, with 2 actors,
+    with 2 actors and decode tasks beside them (after a warm-up of each)."""
     predictor = warm_bare_predictor(paths, batch_size)
     out = folder / "out"
     run_pipeline(folder / "warm-up", out / "warm-up", 2, batch_size, interval)  # Ray's worker processes start
-    result = Throughput([], [], [], [], None)
+    result = Throughput([], [], [], [], [], None)
     meter = StolenTime()
     for r in range(rounds):
         result.bare.append(bare_rate(predictor, paths, batch_size))
         result.parallel_bare.append(parallel_bare_rate(paths, batch_size))
         result.one_actor.append(run_pipeline(folder / "images", out / f"1-{r}", 1, batch_size, interval))
         result.two_actors.append(run_pipeline(folder / "images", out / f"2-{r}", 2, batch_size, interval))
+        result.two_actors_decode_tasks.append(run_pipeline(folder / "images", out / f"2t-{r}", 2, batch_size,
+                                                           interval, decode="tasks"))
         print(f"  round {r + 1}: bare {result.bare[-1]:.1f}, 2 bare processes {result.parallel_bare[-1]:.1f}, "
-              f"1 actor {result.one_actor[-1].rate:.1f}, "
-              f"2 actors {result.two_actors[-1].rate:.1f} images/s", flush=True)
+              f"1 actor {result.one_actor[-1].rate:.1f}, 2 actors {result.two_actors[-1].rate:.1f}, "
+              f"2 actors with decode tasks {result.two_actors_decode_tasks[-1].rate:.1f} images/s", flush=True)
     result.stolen = meter.share()
     return result
 
@@ -481,21 +487,26 @@ def main() -> None:
     parallel = statistics.median(throughput.parallel_bare)
     one = statistics.median(r.rate for r in throughput.one_actor)
     two = statistics.median(r.rate for r in throughput.two_actors)
+    two_tasks = statistics.median(r.rate for r in throughput.two_actors_decode_tasks)
     one_ratio, two_ratio = per_core_ratios(bare, one, two)
+
+    def pipeline_row(name: str, rate: float, runs: list[PipelineRun], ratio: float) -> tuple[str, ...]:
+        return (name, f"{rate:.1f}", f"{statistics.median(r.images / r.seconds for r in runs):.1f}", f"{ratio:.2f}x")
+
     rate_rows = [
         ("bare Predictor, 1 thread", f"{bare:.1f}", "-", "1.00x"),
         ("2 bare Predictors, 2 processes", f"{parallel:.1f}", "-", f"{parallel / (2 * bare):.2f}x"),
-        ("Ray pipeline, 1 actor x 1 thread", f"{one:.1f}",
-         f"{statistics.median(r.images / r.seconds for r in throughput.one_actor):.1f}", f"{one_ratio:.2f}x"),
-        ("Ray pipeline, 2 actors x 1 thread", f"{two:.1f}",
-         f"{statistics.median(r.images / r.seconds for r in throughput.two_actors):.1f}", f"{two_ratio:.2f}x"),
+        pipeline_row("Ray, 1 actor x 1 thread, decode tasks", one, throughput.one_actor, one_ratio),
+        pipeline_row("Ray, 2 actors x 1 thread, decode in actors", two, throughput.two_actors, two_ratio),
+        pipeline_row("Ray, 2 actors x 1 thread, decode tasks", two_tasks, throughput.two_actors_decode_tasks,
+                     per_core_ratios(bare, one, two_tasks)[1]),
     ]
     rate_header = ("pipeline", "images/s", "images/s end to end", "per core / bare")
     print(f"\nthroughput: medians of {args.rounds} rounds of {args.rate_images} images, batches of "
           f"{args.batch_size} (stolen {percent(throughput.stolen)})")
-    print(aligned(rate_header, ("<34", ">9", ">20", ">16")))
+    print(aligned(rate_header, ("<44", ">9", ">20", ">16")))
     for row in rate_rows:
-        print(aligned(row, ("<34", ">9", ">20", ">16")))
+        print(aligned(row, ("<44", ">9", ">20", ">16")))
 
     memory_rows = []
     for name, mb in (("driver", lambda s: s.driver_mb), ("Ray workers", lambda s: s.workers_mb),

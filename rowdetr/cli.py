@@ -153,7 +153,7 @@ def run_predict_on_ray(args: argparse.Namespace) -> None:
             raise
         raise CliError(f"--ray needs Ray ({error.name} is missing): pip install 'rowdetr[ray]'") from None
     options = RayOptions(address=address or None, actors=args.ray_actors, threads=args.ray_threads,
-                         gpus=args.ray_gpus)
+                         gpus=args.ray_gpus, decode=args.ray_decode)
     predict_on_ray(sources, Path(args.out), options, checkpoint=args.model, threshold=args.threshold,
                    batch_size=args.batch_size, overlays=not args.no_overlays, refine=args.refine,
                    field_prior=args.field_prior, runtime=args.runtime, every=args.every,
@@ -342,6 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
     predict.add_argument("--ray-threads", type=int, default=1, metavar="T", help="--ray: CPU threads per predictor")
     predict.add_argument("--ray-gpus", type=float, default=0.0, metavar="G",
                          help="--ray: GPUs per predictor (default 0: predict on the CPU)")
+    predict.add_argument("--ray-decode", choices=("auto", "tasks", "actors"), default="auto",  # ray_predict's
+                         help="--ray: decode images in tasks beside the actors or in the actors themselves "
+                              "(default auto: in the actors where they take every CPU)")
     predict.set_defaults(handler=run_predict)
 
     inspect = commands.add_parser("inspect", help="look inside the model on images (viser view)")

@@ -1,10 +1,14 @@
 """`rowdetr predict --ray [ADDRESS]`: the same per-image JSON (and overlays) as `rowdetr predict`, from a Ray Data
 pipeline that can spread over a cluster.
 
-Sources (image files, folders, `.txt` lists of paths, videos) become one item per image or per video; Ray tasks
-read and decode them and make the model's input (`prepare_image`), a pool of actors that each hold a predictor
+Sources (image files, folders, `.txt` lists of paths, videos) become one item per image or per video; they are
+read and decoded and made the model's input (`prepare_image`), a pool of actors that each hold a predictor
 runs the network, and this process writes the files. Ray Data streams: only the blocks in flight are in memory,
 whatever the number of images, so a season of drives goes through at a fixed size.
+
+Decoding runs in Ray tasks beside the actors where the cluster has CPUs the actors leave free, or the actors are
+on GPUs; otherwise inside the actors' own processes, since handing a decoded image from one process to another
+costs about as much CPU as decoding it (`RayOptions.decode`).
 
 Resuming: `OUT/predicted.tsv` lists every image written and the model version that wrote it, one line each,
 appended after the image's files are in place. A rerun skips an image whose JSON exists and whose last line names
@@ -20,6 +24,7 @@ import dataclasses
 import functools
 import json
 import math
+import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,15 +52,41 @@ LOCAL_OBJECT_STORE_BYTES = 256 * 2**20  # enough for a few blocks of decoded ima
 ITEMS_PER_DECODE_TASK = 32
 
 
+DECODE_AUTO, DECODE_IN_TASKS, DECODE_IN_ACTORS = "auto", "tasks", "actors"
+DECODE_PLACES = (DECODE_AUTO, DECODE_IN_TASKS, DECODE_IN_ACTORS)
+
+
 @dataclass(frozen=True)
 class RayOptions:
     """Where and how wide the pipeline runs: `address` None starts a local Ray; `actors` predictors, each with
-    `threads` CPU threads and `gpus` GPUs (0: on the CPU)."""
+    `threads` CPU threads and `gpus` GPUs (0: on the CPU); `decode` in tasks, in the actors, or `auto`
+    (`decode_in_actors`)."""
 
     address: str | None = None
     actors: int = 1
     threads: int = 1
     gpus: float = 0.0
+    decode: str = DECODE_AUTO
+
+    def __post_init__(self) -> None:
+        if self.decode not in DECODE_PLACES:
+            raise ValueError(f"decode: {self.decode!r} is none of {', '.join(DECODE_PLACES)}")
+
+
+def decode_in_actors(options: RayOptions, cluster_cpus: float) -> bool:
+    """Whether the actors decode their own images: asked for, or (`auto`) CPU actors that take every one of the
+    cluster's `cluster_cpus` CPUs, so that decode tasks would only take turns with them."""
+    if options.decode != DECODE_AUTO:
+        return options.decode == DECODE_IN_ACTORS
+    return not options.gpus and cluster_cpus <= options.actors * options.threads
+
+
+def cluster_cpus(address: str | None) -> float:
+    """The CPUs the pipeline can use: this machine's cores for a local Ray (which counts a decode task's slot
+    beyond them), the cluster's CPUs when joining one."""
+    if address:
+        return float(ray.cluster_resources().get("CPU", 0.0))
+    return float(len(os.sched_getaffinity(0)))
 
 
 def connect(address: str | None, num_cpus: int = LOCAL_CPUS) -> None:
@@ -134,6 +165,32 @@ def decode_source(item: dict[str, Any], prepare: Callable[[np.ndarray], ModelIma
         yield row(path.stem, None, str(error))
 
 
+def decode_sources(items: dict[str, np.ndarray], prepare: Callable[[np.ndarray], ModelImage], every: int,
+                   overlays: bool, per_batch: int) -> Iterator[dict[str, np.ndarray]]:
+    """`decode_source` over a batch of items, its images handed on `per_batch` at a time (a video's frames
+    stream)."""
+    rows: list[dict[str, Any]] = []
+    for path, video, skip in zip(items["path"], items["video"], items["skip"], strict=True):
+        for row in decode_source({"path": path, "video": bool(video), "skip": list(skip)}, prepare, every, overlays):
+            rows.append(row)
+            if len(rows) == per_batch:
+                yield as_columns(rows)
+                rows = []
+    if rows:
+        yield as_columns(rows)
+
+
+def as_columns(rows: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """Rows as a batch: one object array per key, which holds images of any size (or none) side by side."""
+    columns = {}
+    for key in rows[0]:
+        column = np.empty(len(rows), dtype=object)
+        for i, row in enumerate(rows):
+            column[i] = row[key]
+        columns[key] = column
+    return columns
+
+
 NO_PIXELS = np.zeros((0, 0, 3), dtype=np.uint8)  # an image that could not be read: arrays keep one column type
 
 
@@ -192,6 +249,19 @@ class PredictorActor:
                 "labels": np.array(texts, dtype=object), "overlay": np.array(overlays, dtype=object)}
 
 
+class DecodingPredictorActor(PredictorActor):
+    """A predictor that decodes its own sources: a batch of items in, their images' results out a batch at a
+    time, so that a video's frames stream through."""
+
+    def __init__(self, decoding: dict[str, Any], batch_size: int, **predictor: Any):
+        super().__init__(**predictor)
+        self.decoding, self.batch_size = decoding, batch_size
+
+    def __call__(self, items: dict[str, np.ndarray]) -> Iterator[dict[str, np.ndarray]]:
+        for batch in decode_sources(items, per_batch=self.batch_size, **self.decoding):
+            yield super().__call__(batch)
+
+
 def predict_on_ray(
     inputs: list[str],
     out_dir: Path,
@@ -228,16 +298,19 @@ def predict_on_ray(
         context.enable_progress_bars = False  # the bar below counts images written, which is what a user waits for
         images = sum(not item["video"] for item in items)
         blocks = max(1, math.ceil(len(items) / ITEMS_PER_DECODE_TASK))
-        dataset = (ray.data.from_items(items, override_num_blocks=blocks)
-                   .flat_map(decode_source, fn_kwargs={"prepare": preparer_of(local), "every": every,
-                                                       "overlays": overlays})
-                   .map_batches(PredictorActor, batch_size=batch_size, num_cpus=options.threads,
-                                num_gpus=options.gpus or None, concurrency=options.actors,
-                                fn_constructor_kwargs={"checkpoint": checkpoint, "refine": refine,
-                                                       "field_prior": field_prior, "runtime": runtime,
-                                                       "threads": options.threads, "gpus": options.gpus,
-                                                       "threshold": threshold, "overlays": overlays,
-                                                       "with_classical": with_classical}))
+        sources = ray.data.from_items(items, override_num_blocks=blocks)
+        decoding = {"prepare": preparer_of(local), "every": every, "overlays": overlays}
+        actors = {"batch_size": batch_size, "num_cpus": options.threads, "num_gpus": options.gpus or None,
+                  "compute": ray.data.ActorPoolStrategy(size=options.actors)}
+        predictor = {"checkpoint": checkpoint, "refine": refine, "field_prior": field_prior, "runtime": runtime,
+                     "threads": options.threads, "gpus": options.gpus, "threshold": threshold, "overlays": overlays,
+                     "with_classical": with_classical}
+        if decode_in_actors(options, cluster_cpus(options.address)):
+            dataset = sources.map_batches(DecodingPredictorActor, **actors, fn_constructor_kwargs={
+                "decoding": decoding, "batch_size": batch_size, **predictor})
+        else:
+            dataset = (sources.flat_map(decode_source, fn_kwargs=decoding)
+                       .map_batches(PredictorActor, **actors, fn_constructor_kwargs=predictor))
         with (out_dir / DONE_LOG).open("a", encoding="utf-8") as log, \
                 tqdm(total=images if images == len(items) else None, desc="predict (ray)", unit="img") as bar:
             for row in dataset.iter_rows():

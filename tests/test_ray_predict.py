@@ -15,6 +15,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import cv2
 import pytest
 import ray
 from live_server import LiveServer
@@ -27,11 +28,13 @@ from app.model_service import ModelService
 from app.ray_prelabel import RAY_NAMESPACE
 from rowdetr.cli import main
 from rowdetr.data.synthetic import write_dataset
+from rowdetr.inspect.frames import video_frames
 from rowdetr.predict_files import predict_files
-from rowdetr.ray_predict import DONE_LOG, connect, done_images
+from rowdetr.ray_predict import DONE_LOG, RayOptions, connect, decode_in_actors, done_images
 from rowdetr.weights import default_checkpoint
 
 IMAGES = 200
+VIDEO_FRAMES = 40
 SIZE = (96, 64)  # small: the model's work is not what is tested
 REPO = Path(__file__).resolve().parent.parent
 
@@ -72,13 +75,37 @@ def ray_predict_args(address: str, images: Path, checkpoint: Path, out: Path, *e
             "--threshold", "0.3", *extra]
 
 
-def test_the_ray_pipeline_writes_what_predict_writes(ray_address, field, tmp_path):
+@pytest.mark.parametrize("decode", ["tasks", "actors"])
+def test_the_ray_pipeline_writes_what_predict_writes(ray_address, field, tmp_path, decode):
     images, checkpoint, reference = field
-    assert main(ray_predict_args(ray_address, images, checkpoint, tmp_path, "--ray-actors", "2")) == 0
+    assert main(ray_predict_args(ray_address, images, checkpoint, tmp_path, "--ray-actors", "2",
+                                 "--ray-decode", decode)) == 0
     labels = files_of(tmp_path / "labels")
     assert len(labels) == IMAGES
     assert labels == files_of(reference / "labels")  # byte for byte
     assert files_of(tmp_path / "overlays") == files_of(reference / "overlays")
+
+
+def test_actors_that_decode_a_video_write_every_kept_frame_as_predict_writes_its_image(ray_address, field,
+                                                                                        tmp_path):
+    images, checkpoint, _ = field
+    video = tmp_path / "drive.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, SIZE)
+    for path in sorted(images.iterdir())[:VIDEO_FRAMES]:
+        writer.write(cv2.imread(str(path)))
+    writer.release()
+    frames = tmp_path / "frames"  # the frames as the pipeline decodes them, as lossless images
+    frames.mkdir()
+    for frame in video_frames(video, every=2):
+        cv2.imwrite(str(frames / f"{frame.name}.png"), cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
+    predict_files([str(frames)], tmp_path / "reference", checkpoint=checkpoint, threshold=0.3, overlays=False)
+
+    out = tmp_path / "out"
+    assert main(ray_predict_args(ray_address, video, checkpoint, out, "--every", "2", "--no-overlays",
+                                 "--ray-decode", "actors")) == 0
+    labels = files_of(out / "labels")
+    assert len(labels) == VIDEO_FRAMES // 2  # more than one batch of decoded frames
+    assert labels == files_of(tmp_path / "reference" / "labels")
 
 
 def test_a_killed_pipeline_resumes_without_redoing_finished_images(ray_address, field, tmp_path, capsys):
@@ -210,3 +237,12 @@ def test_a_rerun_redoes_what_another_model_wrote_or_a_kill_cut_short(tmp_path):
     (tmp_path / DONE_LOG).write_text("a\tv2\nb\tv1\nc\tv1\nc\tv2\ne\tv2\nd")  # d: the line a kill cut short
     assert done_images(tmp_path, "v2") == {"a", "c"}  # b by another model; e has no JSON
     assert done_images(tmp_path, "v1") == {"b"}  # c was written again by v2
+
+
+def test_actors_decode_their_own_images_only_where_they_take_every_cpu():
+    assert decode_in_actors(RayOptions(actors=2, threads=1), cluster_cpus=2)
+    assert decode_in_actors(RayOptions(actors=1, threads=2), cluster_cpus=2)
+    assert not decode_in_actors(RayOptions(actors=1, threads=1), cluster_cpus=2)  # a core for decode tasks
+    assert not decode_in_actors(RayOptions(actors=8, threads=1, gpus=1.0), cluster_cpus=8)  # GPUs wait for no decode
+    assert decode_in_actors(RayOptions(actors=1, decode="actors"), cluster_cpus=16)
+    assert not decode_in_actors(RayOptions(actors=4, decode="tasks"), cluster_cpus=4)
