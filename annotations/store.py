@@ -295,7 +295,7 @@ class Store:
     def user_for_token(self, token: str) -> User | None:
         """Authenticate a request: the user whose unrevoked token hashes to the stored hash, else None.
 
-        One indexed read, made for every request a bearer token sends: no cache can outlive a revocation.
+        One indexed read; the server remembers its answer for at most `--token-cache-seconds`.
         """
         if not token:
             return None

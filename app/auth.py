@@ -1,11 +1,13 @@
 """Who a request comes from: a bearer token (pipelines) or a browser session (the login cookie).
 
 The login cookie holds a random session id, never the token: logging out or revoking a user ends the
-session on the server, and a stolen cookie dies with its session (idle and absolute limits). A valid
-credential is checked against the database on every request (one indexed read), so a
-revocation, made by this process, another server process or the `rowdetr users` command, is refused
-at the very next request. Only refusals are remembered, for a few seconds: a client repeating a bad
-token costs the database nothing, and no cache can let a revoked one through.
+session on the server, and a stolen cookie dies with its session (idle and absolute limits). A session is
+checked against the database on every request (one indexed read, which may renew it). A bearer token's
+user is remembered for `token_cache_seconds` (1 s by default): a pipeline sends tens of requests a
+second, and that read on the event loop was what kept /api/fit from its latency target (bench/scale.py).
+So a revocation made by another server process or the `rowdetr users` command is refused everywhere
+within that bound; one made through this process forgets every remembered token at once. Refusals are
+remembered for a few seconds: a client repeating a bad token costs the database nothing.
 """
 
 from __future__ import annotations
@@ -55,18 +57,20 @@ def request_credential(headers: Headers) -> Credential | None:
 
 
 REFUSED_FOR_S = 5.0  # how long a refused credential is answered from memory
-MAX_REFUSED = 10_000  # refusals remembered at most (then forgotten all at once, rather than grow)
+MAX_REMEMBERED = 10_000  # refusals, and tokens' users, remembered at most (then forgotten all at once)
 
 
 class Authenticator:
-    """Credentials to users, with the session limits of the server's settings. Each call is one indexed
-    read, and a session's may renew it (a write); the memory of refusals
-    is a dict the GIL keeps whole, so any thread may call it."""
+    """Credentials to users, with the session limits of the server's settings. A call is at most one indexed
+    read, and a session's may renew it (a write); the memories of refusals and of tokens' users are dicts
+    the GIL keeps whole, so any thread may call it."""
 
-    def __init__(self, store: Store, idle_seconds: float):
+    def __init__(self, store: Store, idle_seconds: float, token_cache_seconds: float = 0.0):
         self.store = store
         self.idle_seconds = idle_seconds
+        self.token_cache_seconds = token_cache_seconds
         self._refused: dict[str, float] = {}  # credential's hash -> when its refusal is forgotten
+        self._token_users: dict[str, tuple[User, float]] = {}  # token's hash -> its user, until when
 
     def user(self, credential: Credential) -> User | None:
         key = hashlib.sha256(f"{credential.kind}:{credential.secret}".encode()).hexdigest()
@@ -74,14 +78,27 @@ class Authenticator:
         if self._refused.get(key, 0.0) > now:
             return None
         if credential.kind == CredentialKind.bearer:
+            remembered = self._token_users.get(key)
+            if remembered is not None and remembered[1] > now:
+                return remembered[0]
             user = self.store.user_for_token(credential.secret)
+            if user is not None and self.token_cache_seconds > 0:
+                _remember(self._token_users, key, (user, now + self.token_cache_seconds))
         else:
             user = self.store.user_for_session(credential.secret, self.idle_seconds)
         if user is None:
-            if len(self._refused) >= MAX_REFUSED:
-                self._refused.clear()
-            self._refused[key] = now + REFUSED_FOR_S
+            _remember(self._refused, key, now + REFUSED_FOR_S)
         return user
+
+    def forget_tokens(self) -> None:
+        """After this process revoked or replaced a token: every token is read again at its next request."""
+        self._token_users.clear()
+
+
+def _remember(memory: dict, key: str, value) -> None:
+    if len(memory) >= MAX_REMEMBERED:
+        memory.clear()
+    memory[key] = value
 
 
 class FailedLogins:

@@ -58,6 +58,8 @@ def run_serve(args: argparse.Namespace) -> None:
                        "so that a page whose DNS name points at this machine cannot reach the server")
     if args.session_idle_hours <= 0 or args.session_max_days <= 0:
         raise CliError("--session-idle-hours and --session-max-days must be positive")
+    if args.token_cache_seconds < 0:
+        raise CliError(f"--token-cache-seconds {args.token_cache_seconds}: must be at least 0")
     if args.prelabel_batch < 1:
         raise CliError(f"--prelabel-batch {args.prelabel_batch}: must be at least 1")
     if args.threads < 1:
@@ -76,6 +78,7 @@ def run_serve(args: argparse.Namespace) -> None:
     settings.allowed_hosts = tuple(args.allowed_host)
     settings.session_idle_seconds = args.session_idle_hours * HOURS
     settings.session_max_seconds = args.session_max_days * DAYS
+    settings.token_cache_seconds = args.token_cache_seconds
     settings.job_lease_seconds = args.job_lease
     from .ray_prelabel import parse_prelabel_backend
 
@@ -278,6 +281,9 @@ def add_server_commands(commands: argparse._SubParsersAction) -> None:
                        help="a browser session ends after this long without a request (default 12)")
     serve.add_argument("--session-max-days", type=float, default=7.0,
                        help="... and this long after its login, whatever the activity (default 7)")
+    serve.add_argument("--token-cache-seconds", type=float, default=Settings.token_cache_seconds, metavar="S",
+                       help="a token revoked by another server process or `rowdetr users` is refused within S "
+                            "seconds (default 1; 0 reads every request's token from the database)")
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(handler=run_serve)
 

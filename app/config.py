@@ -59,6 +59,8 @@ class Settings:
     allowed_hosts: tuple[str, ...] = ()  # further names clients reach the server by (Host header)
     session_idle_seconds: float = 12 * 3600  # a browser session ends after this long without a request
     session_max_seconds: float = 7 * 24 * 3600  # ... and this long after its login, whatever the activity
+    #: A bearer token's user is read again after this long: another process's revocation is refused within it.
+    token_cache_seconds: float = 1.0
     login_attempts_per_minute: int = 10  # failed logins per client address, then 429 for the minute
     #: How long a job's lease lasts unless renewed: a dead server process's job goes on elsewhere after it.
     job_lease_seconds: float = 30.0

@@ -185,9 +185,9 @@ class RequestGuard:
         await self.app(scope, receive, send)
 
     async def _user(self, credential: Credential) -> User | None:
-        """A token's user is one indexed read, made on the loop: the thread pool's hop alone took /api/fit
-        past its p99 target in bench/server.py. A session may be renewed (a write, which can wait for
-        SQLite's lock), so it is looked up in the thread pool."""
+        """A token's user is remembered, or one indexed read made on the loop: the thread pool's hop alone
+        took /api/fit past its p99 target in bench/server.py. A session may be renewed (a write, which can
+        wait for SQLite's lock), so it is looked up in the thread pool."""
         if credential.kind == CredentialKind.bearer:
             return self._auth().user(credential)
         return await run_in_threadpool(self._auth().user, credential)

@@ -100,7 +100,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.registry, app.state.train_jobs, app.state.trainer = registry, train_jobs, trainer
         runner = prelabel_runner(settings, store, model, registry)
         app.state.settings, app.state.store, app.state.model, app.state.runner = settings, store, model, runner
-        app.state.auth = Authenticator(store, idle_seconds=settings.session_idle_seconds)
+        app.state.auth = Authenticator(store, idle_seconds=settings.session_idle_seconds,
+                                       token_cache_seconds=settings.token_cache_seconds)
         app.state.label_studio = LabelStudioBackend(
             store, model, Options.from_environment(settings.allow_remote), own_url=settings.public_url,
             start_training=lambda pid: trainer.start_job(pid, TrainRequest(base_model_version=model.version_for(pid)),

@@ -24,9 +24,11 @@ from pathlib import Path
 import httpx
 import pytest
 from browser import launch_chromium, logged_in_page
-from live_server import LiveServer
+from live_server import LiveServer, run_cli
 from samples import synthetic_png
 from users import new_user
+
+from app.config import Settings
 
 ROWS = [{"points": [[100.0, 380.0], [120.0, 200.0], [140.0, 10.0]]}]
 
@@ -197,7 +199,7 @@ def test_a_revoked_token_and_its_sessions_are_refused_at_once(server, admin):
         assert listed[user["name"]]["token_revoked_at"] is None
 
 
-def test_revoking_on_the_command_line_reaches_a_running_server_at_once(tmp_path):
+def test_revoking_on_the_command_line_reaches_a_running_server_within_the_token_bound(tmp_path):
     live = LiveServer(tmp_path / "data").start()
     try:
         with live.client() as admin:
@@ -207,12 +209,20 @@ def test_revoking_on_the_command_line_reaches_a_running_server_at_once(tmp_path)
             done = subprocess.run([sys.executable, "-m", "app.cli", "users", "revoke", "carla", "--data",
                                    str(live.data_dir)], capture_output=True, text=True, timeout=60)
             assert done.returncode == 0 and "revoked" in done.stdout, done.stderr
+            time.sleep(Settings.token_cache_seconds)
             assert carla.get("/api/me").status_code == 401
         listing = subprocess.run([sys.executable, "-m", "app.cli", "users", "list", "--data", str(live.data_dir)],
                                  capture_output=True, text=True, timeout=60)
         assert re.search(r"carla\tlabeler\trevoked", listing.stdout), listing.stdout
     finally:
         live.stop()
+
+
+def test_a_negative_token_bound_is_refused_before_the_server_makes_anything(tmp_path):
+    done = run_cli("serve", "--data", str(tmp_path / "data"), "--token-cache-seconds", "-1", timeout=60)
+    assert done.returncode != 0
+    assert "--token-cache-seconds -1.0: must be at least 0" in done.stderr, done.stderr
+    assert not (tmp_path / "data").exists()
 
 
 def test_the_old_login_link_logs_nobody_in_and_the_log_never_shows_a_token(tmp_path):
@@ -547,26 +557,45 @@ def test_the_role_in_the_project_decides_what_a_save_may_do(server, admin):
         assert refused.status_code == 403 and f"labeler in project {other_pid}" in refused.json()["detail"]
 
 
-def test_a_refused_token_is_answered_from_memory_and_a_good_one_is_always_checked(tmp_path):
+def test_a_refused_token_is_answered_from_memory_and_a_good_one_is_read_again_after_its_bound(tmp_path):
     import sqlalchemy as sa
 
     from annotations.schemas import Role
     from annotations.store import Store
     from app.auth import Authenticator, Credential, CredentialKind
 
+    bound = 0.3
     store = Store(f"sqlite:///{tmp_path / 'auth.db'}", tmp_path / "images")
     statements: list[str] = []
     sa.event.listen(store.engine, "before_cursor_execute", lambda *args: statements.append(args[2]))
+
+    def reads() -> int:
+        return sum("FROM users" in s for s in statements)
+
     try:
-        auth = Authenticator(store, idle_seconds=3600)
+        auth = Authenticator(store, idle_seconds=3600, token_cache_seconds=bound)
         guess = Credential(CredentialKind.bearer, "not-a-token")
         assert [auth.user(guess) for _ in range(10)] == [None] * 10
-        assert sum("FROM users" in s for s in statements) == 1  # ten guesses, one read
-        new = store.add_user("rita", Role.labeler)
-        good = Credential(CredentialKind.bearer, new.token)
-        assert auth.user(good).name == "rita"
-        store.revoke_token("rita")
-        assert auth.user(good) is None  # checked again: no memory of a good answer
+        assert reads() == 1  # ten guesses, one read
+        good = Credential(CredentialKind.bearer, store.add_user("rita", Role.labeler).token)
+        statements.clear()
+        assert [auth.user(good).name for _ in range(10)] == ["rita"] * 10
+        assert reads() == 1  # ten requests, one read
+        store.revoke_token("rita")  # as another server process or `rowdetr users revoke` does
+        time.sleep(bound)
+        assert auth.user(good) is None  # read again once the bound has passed
+
+        other = Credential(CredentialKind.bearer, store.add_user("ria", Role.labeler).token)
+        assert auth.user(other).name == "ria"
+        store.revoke_token("ria")
+        auth.forget_tokens()  # what a revocation through this process does
+        assert auth.user(other) is None
+
+        every_time = Authenticator(store, idle_seconds=3600, token_cache_seconds=0)  # --token-cache-seconds 0
+        last = Credential(CredentialKind.bearer, store.add_user("rosa", Role.labeler).token)
+        assert every_time.user(last).name == "rosa"
+        store.revoke_token("rosa")
+        assert every_time.user(last) is None
     finally:
         store.close()
 

@@ -17,6 +17,8 @@ from live_server import LiveServer, run_cli
 from models import tiny_checkpoint
 from samples import synthetic_png
 
+from app.config import Settings
+
 LEASE_S = 2.0  # --job-lease of both servers; renewed every third of it
 
 
@@ -114,14 +116,17 @@ def test_twenty_clients_saving_through_both_processes_lose_no_update(servers):
     assert final["comment"] == f"client {last_client}" and final["rows"][0]["points"][0][0] == 10.0 + last_client
 
 
-def test_a_token_revoked_through_one_process_is_refused_by_the_other(servers):
+def test_a_token_revoked_through_one_process_is_refused_by_it_at_once_and_by_the_other_within_the_bound(servers):
     a, b = servers
     with a.client() as admin:
         token = admin.post("/api/users", json={"name": "leaver", "role": "labeler"}).json()["token"]
-        with b.client(token) as leaver:
-            assert leaver.get("/api/projects").status_code == 200
+        with a.client(token) as here, b.client(token) as there:
+            assert here.get("/api/projects").status_code == 200
+            assert there.get("/api/projects").status_code == 200
             assert admin.post("/api/users/leaver/revoke").status_code == 200
-            assert leaver.get("/api/projects").status_code == 401, "refused at the very next request"
+            assert here.get("/api/projects").status_code == 401, "the revoking process refuses the next request"
+            time.sleep(Settings.token_cache_seconds)
+            assert there.get("/api/projects").status_code == 401, "the other refuses it within the bound"
 
 
 def test_a_model_activated_through_one_process_predicts_in_the_other(servers, tmp_path):

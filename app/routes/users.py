@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Request, status
 
 from annotations.schemas import NewUser, Role, User, UserCreate
 
@@ -32,15 +32,21 @@ def add_user(body: UserCreate, store: StoreDep, _: AdminDep) -> NewUser:
 
 
 @router.post("/{name}/revoke", response_model=User)
-def revoke(name: str, store: StoreDep, admin: AdminDep) -> User:
-    """The user's token and every session of theirs stop working from the next request, on every server."""
+def revoke(name: str, request: Request, store: StoreDep, admin: AdminDep) -> User:
+    """The user's token and every session of theirs stop working: on this server from the next request, on
+    the others within their `--token-cache-seconds`."""
     if name == admin.name:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, "name: an admin cannot revoke their own token "
                             "(another admin can, or `rowdetr users revoke`)")
-    return store.revoke_token(name)
+    revoked = store.revoke_token(name)
+    request.app.state.auth.forget_tokens()
+    return revoked
 
 
 @router.post("/{name}/token", response_model=NewUser)
-def new_token(name: str, store: StoreDep, _: AdminDep) -> NewUser:
-    """A fresh token for the user, shown once; the old one stops working and their sessions end."""
-    return store.new_token(name)
+def new_token(name: str, request: Request, store: StoreDep, _: AdminDep) -> NewUser:
+    """A fresh token for the user, shown once; the old one stops working (as a revoked one does) and their
+    sessions end."""
+    created = store.new_token(name)
+    request.app.state.auth.forget_tokens()
+    return created
