@@ -342,7 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     predict.add_argument("--ray-threads", type=int, default=1, metavar="T", help="--ray: CPU threads per predictor")
     predict.add_argument("--ray-gpus", type=float, default=0.0, metavar="G",
                          help="--ray: GPUs per predictor (default 0: predict on the CPU)")
-    predict.add_argument("--ray-decode", choices=("auto", "tasks", "actors"), default="auto",  # ray_predict's
+    # rowdetr.ray_predict.DECODE_PLACES, spelled out: that module imports Ray, an optional extra.
+    predict.add_argument("--ray-decode", choices=("auto", "tasks", "actors"), default="auto",
                          help="--ray: decode images in tasks beside the actors or in the actors themselves "
                               "(default auto: in the actors where they take every CPU)")
     predict.set_defaults(handler=run_predict)

@@ -82,8 +82,8 @@ def decode_in_actors(options: RayOptions, cluster_cpus: float) -> bool:
 
 
 def cluster_cpus(address: str | None) -> float:
-    """The CPUs the pipeline can use: this machine's cores for a local Ray (which counts a decode task's slot
-    beyond them), the cluster's CPUs when joining one."""
+    """The CPUs the pipeline's work shares: this machine's cores for a local Ray (whose logical CPUs `connect`
+    sets one above the actors'), the cluster's CPUs when joining one."""
     if address:
         return float(ray.cluster_resources().get("CPU", 0.0))
     return float(len(os.sched_getaffinity(0)))

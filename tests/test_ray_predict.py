@@ -246,3 +246,14 @@ def test_actors_decode_their_own_images_only_where_they_take_every_cpu():
     assert not decode_in_actors(RayOptions(actors=8, threads=1, gpus=1.0), cluster_cpus=8)  # GPUs wait for no decode
     assert decode_in_actors(RayOptions(actors=1, decode="actors"), cluster_cpus=16)
     assert not decode_in_actors(RayOptions(actors=4, decode="tasks"), cluster_cpus=4)
+
+
+def test_the_command_line_offers_every_decode_place_the_pipeline_knows():
+    import argparse
+
+    from rowdetr.cli import build_parser
+    from rowdetr.ray_predict import DECODE_PLACES
+
+    [commands] = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    [decode] = [a for a in commands.choices["predict"]._actions if a.dest == "ray_decode"]
+    assert tuple(decode.choices) == DECODE_PLACES
