@@ -46,10 +46,12 @@ POLL_S = 0.5  # how often a job's thread reads the run's progress
 LOG_TAIL_CHARS = 1500  # of a failed run's log, kept as its error
 REPO_ROOT = Path(__file__).resolve().parent.parent
 #: Settings of a fine-tune on a project's images that the request does not choose. A fine-tune runs a few
-#: hundred steps at most: the demo preset's 300 warm-up steps and slow EMA (0.999) would leave the new
-#: weights next to the base's, so both are shortened; last.pt every minute keeps a restart's loss small.
+#: few thousand steps at most: the demo preset's 300 warm-up steps and slow EMA (0.999) would leave the
+#: new weights next to the base's, so both are shortened; last.pt every minute keeps a restart's loss
+#: small; epochs of tens of images take seconds, so they are validated every quarter of a minute.
 FINE_TUNE_SETTINGS = {"preset": "demo", "batch_size": 4, "workers": 0, "warmup_steps": 20, "ema_decay": 0.99,
-                      "ema_warmup_steps": 20, "checkpoint_minutes": 1.0, "val_limit": 100}
+                      "ema_warmup_steps": 20, "checkpoint_minutes": 1.0, "val_limit": 100,
+                      "val_every_minutes": 0.25}
 
 
 def _child_setup() -> None:

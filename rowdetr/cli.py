@@ -64,7 +64,7 @@ def run_train(args: argparse.Namespace) -> None:
     overrides = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "workers": args.workers,
                  "checkpoint_minutes": args.checkpoint_minutes, "freeze": args.freeze,
                  "freeze_epochs": args.freeze_epochs, "mix": args.mix, "max_minutes": args.max_minutes,
-                 "val_fraction": args.val_fraction}
+                 "val_fraction": args.val_fraction, "val_every_minutes": args.val_every_minutes}
     for key, value in overrides.items():
         if value is not None:
             setattr(config, key, value)
@@ -308,7 +308,11 @@ def build_parser() -> argparse.ArgumentParser:
                          help="add N new synthetic images of that `rowdetr synth` preset to every epoch, against "
                               "forgetting (never to validation), e.g. field:32")
     trainer.add_argument("--max-minutes", type=float, metavar="M",
-                         help="stop cleanly after M minutes: last.pt (resumable) and the best.pt so far")
+                         help="stop cleanly after M minutes: last.pt (resumable) and the best.pt so far; the "
+                              "learning rate anneals to its floor by then")
+    trainer.add_argument("--val-every-minutes", type=float, metavar="M",
+                         help="validate and plot at most every M minutes (and always after the last epoch), for "
+                              "epochs of a few images that take seconds (default 0: after every epoch)")
     trainer.add_argument("--val-fraction", type=float, metavar="F",
                          help="without --val: hold out this share of the labeled images for validation "
                               "(seeded; listed in OUT/split.json), best.pt by its metrics")

@@ -93,6 +93,8 @@ def check_settings(config: TrainConfig) -> None:
     parse_mix(config.mix)
     if config.max_minutes is not None and not config.max_minutes > 0:
         raise SettingError("max_minutes", config.max_minutes, "must be more than 0")
+    if not config.val_every_minutes >= 0:
+        raise SettingError("val_every_minutes", config.val_every_minutes, "must be 0 (every epoch) or more")
     if config.val_fraction is not None and not 0 < config.val_fraction < 1:
         raise SettingError("val_fraction", config.val_fraction, "must lie strictly between 0 and 1")
 

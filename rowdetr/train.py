@@ -5,13 +5,15 @@
 What it does, top to bottom: scan the data (bad files stop it, or are skipped with --skip-bad);
 build the model and AdamW with a lower backbone learning rate and no weight decay on norms and
 biases; warm-up then cosine schedule; per step the set criterion, gradient clipping, an EMA of
-the weights; mixed precision on a GPU; after every epoch validation metrics with the EMA
-weights, `last.pt`, `best.pt` (by TuSimple F1, then LPD), `history.json` and `training.png`.
+the weights; mixed precision on a GPU; after every epoch `last.pt` and `history.json`, and (every
+epoch, or every `val_every_minutes`) validation metrics with the EMA weights, `best.pt` (by TuSimple
+F1, then LPD) and `training.png`.
 `--resume OUT/last.pt` continues with the same optimizer, schedule, EMA and RNG state; `last.pt` is
 also written within an epoch every `checkpoint_minutes`, so an interrupted run resumes mid-epoch.
 A fine-tune (`--init CKPT`, see rowdetr.finetune) may freeze part of the model for its first epochs,
 mix synthetic images into every epoch, hold out a share of its labeled images for validation, and
-stop after `max_minutes` with a last.pt that resumes where it stopped.
+stop after `max_minutes` (its learning rate annealed by then) with a last.pt that resumes where it
+stopped.
 """
 
 from __future__ import annotations
@@ -78,7 +80,8 @@ class TrainConfig:
     freeze: str | None = None  # "backbone" or "all-but-heads": held fixed for the first freeze_epochs epochs
     freeze_epochs: int = 0
     mix: str | None = None  # "PRESET:N": N new synthetic images of that preset in every epoch, against forgetting
-    max_minutes: float | None = None  # stop cleanly after this long (checked between batches)
+    max_minutes: float | None = None  # stop cleanly after this long (checked between batches); the schedule fits it
+    val_every_minutes: float = 0.0  # validate (and plot) at most this often, and always at the end; 0: every epoch
     val_fraction: float | None = None  # without a validation folder: hold out this share of the labeled images
 
     def model_config(self) -> RowDetrConfig:
@@ -167,11 +170,14 @@ def build_optimizer(model: RowDetr, config: TrainConfig) -> torch.optim.AdamW:
     return torch.optim.AdamW(param_groups, lr=config.lr, betas=(0.9, 0.999))
 
 
-def lr_factor(step: int, total_steps: int, config: TrainConfig) -> float:
-    """Linear warm-up, then cosine from 1 down to min_lr_factor."""
+def lr_factor(step: int, total_steps: int, config: TrainConfig, time_spent: float = 0.0) -> float:
+    """Linear warm-up, then cosine from 1 down to min_lr_factor by the last step or by the end of the
+    time budget, whichever comes first: `time_spent` is the budget's share used so far (0 without one).
+    A run that stops on its budget thus ends annealed, not at its highest rate."""
     if step < config.warmup_steps:
         return (step + 1) / config.warmup_steps
-    progress = min((step - config.warmup_steps) / max(total_steps - config.warmup_steps, 1), 1.0)
+    by_steps = (step - config.warmup_steps) / max(total_steps - config.warmup_steps, 1)
+    progress = min(max(by_steps, time_spent), 1.0)
     return config.min_lr_factor + (1 - config.min_lr_factor) * 0.5 * (1 + math.cos(math.pi * progress))
 
 
@@ -325,6 +331,7 @@ def train(
     steps_per_epoch = len(loader)
     total_steps = steps_per_epoch * config.epochs
     start_epoch, step, resumed_batches = 0, 0, 0
+    seconds_before = 0.0  # of the run's earlier parts, when it resumes
     epoch_shuffle = None  # the loader's RNG state at the start of an epoch cut short by a checkpoint
     history: list[dict[str, Any]] = []
     best: dict[str, float] | None = None
@@ -340,6 +347,7 @@ def train(
         scaler.load_state_dict(state["scaler"])
         start_epoch, step, history, best = state["epoch"], state["step"], state["history"], state["best"]
         initialized_from = state.get("initialized_from")
+        seconds_before = state.get("seconds_trained", 0.0)
         torch.set_rng_state(state["torch_rng"])
         generator.set_state(state["loader_rng"])
         resumed_batches = state.get("batches_done", 0)
@@ -349,7 +357,12 @@ def train(
 
     best_path, last_path = out_dir / "best.pt", out_dir / "last.pt"
     deadline = started + 60 * config.max_minutes if config.max_minutes is not None else math.inf
+    budget_seconds = seconds_before + 60 * config.max_minutes if config.max_minutes is not None else math.inf
     stop_reason: str | None = None
+    last_reported = -math.inf  # when the last validation and plot were made
+
+    def seconds_trained() -> float:
+        return seconds_before + time.monotonic() - started
 
     def training_state(epochs_done: int, batches_done: int, loader_rng: torch.Tensor,
                        epoch_loader_rng: torch.Tensor | None) -> dict[str, Any]:
@@ -367,6 +380,7 @@ def train(
             "best": best,
             "train_config": dataclasses.asdict(config),
             "initialized_from": initialized_from,
+            "seconds_trained": seconds_trained(),
             "torch_rng": torch.get_rng_state(),
             "loader_rng": loader_rng,
         }
@@ -393,7 +407,7 @@ def train(
         bar = tqdm(batches, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch", dynamic_ncols=True,
                    total=steps_per_epoch, initial=skip)
         for batch_index, (images, targets) in enumerate(bar, start=skip):
-            factor = lr_factor(step, total_steps, config)
+            factor = lr_factor(step, total_steps, config, seconds_trained() / budget_seconds)
             for group, base_lr in zip(optimizer.param_groups, base_lrs, strict=True):
                 group["lr"] = base_lr * factor
             images = normalize_images(images.to(device, non_blocking=True))
@@ -443,7 +457,11 @@ def train(
             "seconds": time.perf_counter() - began,
             "images_per_second": len(dataset) / max(time.perf_counter() - began, 1e-9),
         }
-        if val_samples:
+        # Epochs of a few labeled images last seconds: validating and plotting each of them would take
+        # as long as training it, so they wait for val_every_minutes, and the last epoch always has them.
+        report = (epoch + 1 == config.epochs or stop_reason is not None
+                  or time.monotonic() - last_reported >= 60 * config.val_every_minutes)
+        if report and val_samples:
             record["val"] = validate(ema.module, model_config, val_samples, config.threshold, device)
         history.append(record)
         log(json.dumps(record))
@@ -457,7 +475,9 @@ def train(
             save_checkpoint(best_path, ema.module, model_config, config.name, state)
             log(f"saved {best_path} ({version})")
         (out_dir / "history.json").write_text(json.dumps(history, indent=1))
-        plot_history(history, out_dir / "training.png")
+        if report:
+            plot_history(history, out_dir / "training.png")
+            last_reported = time.monotonic()
         if stop_reason is not None:
             log(stop_reason)
             break

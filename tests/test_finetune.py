@@ -140,6 +140,32 @@ def test_max_minutes_later_in_a_run_keeps_its_best_checkpoint(start, labeled, tm
     assert best["best"] in (best_before, history[1]["val"])
 
 
+def test_a_run_that_stops_on_its_time_budget_ends_at_its_lowest_learning_rate(start, labeled, tmp_path, capsys):
+    out, settings = tmp_path / "run", tmp_path / "train.toml"
+    settings.write_text('preset = "tiny"\nwarmup_steps = 1\nmin_lr_factor = 0.05\n')
+    args = finetune_args(start, labeled, out, "--epochs", "1000", "--max-minutes", "0.05")
+    args[args.index("--preset"):args.index("--preset") + 2] = ["--config", str(settings)]
+    assert main(args) == 0
+    assert "stopped: --max-minutes 0.05 reached" in capsys.readouterr().out
+    state = read_checkpoint(out / "last.pt")["training"]
+    assert state["step"] > 10, "it trained for a few seconds"
+    head_group = max(state["optimizer"]["param_groups"], key=lambda group: group["lr"])
+    # 1000 planned epochs are barely begun: a schedule that followed the steps alone would still be near 4e-4.
+    assert head_group["lr"] < 0.1 * 4e-4, "annealed to its floor (0.05 of 4e-4) by the end of the budget"
+    assert state["seconds_trained"] >= 3.0
+
+
+def test_val_every_minutes_validates_quick_epochs_less_often_and_always_the_last(start, labeled, tmp_path):
+    out = tmp_path / "run"
+    assert main(finetune_args(start, labeled, out, "--epochs", "3", "--val-fraction", "0.34",
+                              "--val-every-minutes", "60")) == 0
+    history = json.loads((out / "history.json").read_text())
+    assert [h["epoch"] for h in history] == [1, 2, 3]
+    assert ["val" in h for h in history] == [True, False, True], "the first epoch, then not before 60 minutes, the last"
+    assert read_checkpoint(out / "best.pt")["training"]["epoch"] in (1, 3), "the best of the validated epochs"
+    assert (out / "training.png").exists()
+
+
 def test_the_best_checkpoint_is_the_one_that_did_best_on_the_held_out_split(tmp_path):
     data = tmp_path / "labeled"
     write_dataset("easy", 6, 11, (320, 192), data, progress=False)
@@ -180,6 +206,7 @@ def test_the_best_checkpoint_is_the_one_that_did_best_on_the_held_out_split(tmp_
         (["--freeze", "backbone"], "--freeze-epochs 0: --freeze backbone needs the number of epochs it lasts"),
         (["--freeze-epochs", "2"], "--freeze-epochs 2: needs --freeze backbone or all-but-heads"),
         (["--max-minutes", "0"], "--max-minutes 0.0: must be more than 0"),
+        (["--val-every-minutes", "-1"], "--val-every-minutes -1.0: must be 0 (every epoch) or more"),
     ],
 )
 def test_bad_fine_tuning_values_are_refused_before_anything_is_written(start, labeled, tmp_path, capsys, extra,

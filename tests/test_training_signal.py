@@ -183,6 +183,16 @@ def test_lr_factor_warms_up_linearly_then_follows_a_cosine_down_to_its_floor():
         assert lr_factor(step, total, config) == pytest.approx(value, abs=1e-7), f"step {step}"
 
 
+def test_lr_factor_follows_the_time_budget_when_it_runs_out_before_the_steps():
+    config = TrainConfig(warmup_steps=4, min_lr_factor=0.05)
+    total = 1004  # a long plan that a short budget cuts off
+    assert lr_factor(2, total, config, time_spent=0.9) == pytest.approx(0.75), "the warm-up counts steps"
+    assert lr_factor(4, total, config, time_spent=0.5) == pytest.approx(0.05 + 0.95 * 0.5), "halfway through the time"
+    assert lr_factor(4, total, config, time_spent=1.0) == pytest.approx(0.05), "the floor when the time is up"
+    assert lr_factor(504, total, config, time_spent=0.1) == pytest.approx(0.05 + 0.95 * 0.5), "steps, when ahead"
+    assert lr_factor(504, total, config) == lr_factor(504, total, config, time_spent=0.0), "no budget: steps alone"
+
+
 def test_model_ema_follows_the_weights_with_its_warm_up_and_copies_counters():
     model = nn.Sequential(nn.Linear(2, 1), nn.BatchNorm1d(1))
     with torch.no_grad():
