@@ -48,10 +48,11 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 #: Settings of a fine-tune on a project's images that the request does not choose. A fine-tune runs a few
 #: few thousand steps at most: the demo preset's 300 warm-up steps and slow EMA (0.999) would leave the
 #: new weights next to the base's, so both are shortened; last.pt every minute keeps a restart's loss
-#: small; epochs of tens of images take seconds, so they are validated every quarter of a minute.
+#: small; epochs of tens of images take seconds, so they are validated every quarter of a minute. A new
+#: field's soil, light and camera are what the backbone sees first, so it trains at the heads' rate.
 FINE_TUNE_SETTINGS = {"preset": "demo", "batch_size": 4, "workers": 0, "warmup_steps": 20, "ema_decay": 0.99,
                       "ema_warmup_steps": 20, "checkpoint_minutes": 1.0, "val_limit": 100,
-                      "val_every_minutes": 0.25}
+                      "val_every_minutes": 0.25, "backbone_lr_factor": 1.0}
 
 
 def _child_setup() -> None:
