@@ -40,6 +40,7 @@ from report import add_docs_arguments, aligned, markdown_table, write_section  #
 
 from annotations.schemas import DEFAULT_THRESHOLD  # noqa: E402
 from rowdetr.data.synthetic import generate  # noqa: E402
+from rowdetr.geometry import curve_from_coeffs  # noqa: E402
 from rowdetr.inference import encode_image  # noqa: E402
 from rowdetr.metrics import EvalImage, EvalRow, evaluate  # noqa: E402
 
@@ -149,7 +150,10 @@ def scored(admin, eval_pid: int, eval_ids: list[int], held_out: list[Field], ver
             raise RuntimeError(f"predicted with {predicted['model_version']}, not the activated {version}")
         rows = [r for r in predicted["rows"] if r["score"] >= DEFAULT_THRESHOLD]
         polylines = [np.asarray(r["polyline"], dtype=float) for r in rows]
-        pred = [EvalRow(points=p, score=r["score"]) for p, r in zip(polylines, rows, strict=True)]
+        # The exact curve, as `rowdetr eval` scores RowDetr's files: a row clipped to a sliver of the image
+        # has too few points for a polyline fit.
+        pred = [EvalRow(points=p, score=r["score"], curve=curve_from_coeffs(np.array([r["u"], r["v"]]), *SIZE))
+                for p, r in zip(polylines, rows, strict=True)]
         images.append(EvalImage(img_id=str(iid), width=SIZE[0], height=SIZE[1],
                                 gt=[EvalRow(points=t) for t in field.truth], pred=pred))
         refs = [Reference.of(t, *SIZE) for t in field.truth]
