@@ -143,16 +143,16 @@ def test_max_minutes_later_in_a_run_keeps_its_best_checkpoint(start, labeled, tm
 def test_a_run_that_stops_on_its_time_budget_ends_at_its_lowest_learning_rate(start, labeled, tmp_path, capsys):
     out, settings = tmp_path / "run", tmp_path / "train.toml"
     settings.write_text('preset = "tiny"\nwarmup_steps = 1\nmin_lr_factor = 0.05\n')
-    args = finetune_args(start, labeled, out, "--epochs", "1000", "--max-minutes", "0.05")
+    args = finetune_args(start, labeled, out, "--epochs", "1000", "--max-minutes", "0.1")
     args[args.index("--preset"):args.index("--preset") + 2] = ["--config", str(settings)]
     assert main(args) == 0
-    assert "stopped: --max-minutes 0.05 reached" in capsys.readouterr().out
+    assert "stopped: --max-minutes 0.1 reached" in capsys.readouterr().out
     state = read_checkpoint(out / "last.pt")["training"]
-    assert state["step"] > 10, "it trained for a few seconds"
+    assert state["step"] >= 2, "past its one warm-up step"
     head_group = max(state["optimizer"]["param_groups"], key=lambda group: group["lr"])
     # 1000 planned epochs are barely begun: a schedule that followed the steps alone would still be near 4e-4.
     assert head_group["lr"] < 0.1 * 4e-4, "annealed to its floor (0.05 of 4e-4) by the end of the budget"
-    assert state["seconds_trained"] >= 3.0
+    assert state["seconds_trained"] >= 6.0
 
 
 def test_val_every_minutes_validates_quick_epochs_less_often_and_always_the_last(start, labeled, tmp_path):

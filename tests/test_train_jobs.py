@@ -109,7 +109,9 @@ def test_a_job_trains_on_the_submitted_images_and_registers_its_model_without_ac
     done = wait_for(admin, job["id"], finished)
     assert done["status"] == "done", done
     assert [e["epoch"] for e in done["history"]] == [1, 2, 3] and done["epoch"] == 3
-    assert all(set(e["val"]) >= {"tusimple_f1", "crda", "lpd_fraction"} for e in done["history"])
+    validated = [e for e in done["history"] if e["val"] is not None]
+    assert validated[0]["epoch"] == 1 and validated[-1]["epoch"] == 3, "validated first, at most every 15 s, and last"
+    assert all(set(e["val"]) >= {"tusimple_f1", "crda", "lpd_fraction"} for e in validated)
     assert done["loss"] == done["history"][-1]["train_loss"]
 
     models = {m["model_version"]: m for m in admin.get("/api/models").json()}
