@@ -357,7 +357,7 @@ def train(
 
     best_path, last_path = out_dir / "best.pt", out_dir / "last.pt"
     deadline = started + 60 * config.max_minutes if config.max_minutes is not None else math.inf
-    budget_seconds = seconds_before + 60 * config.max_minutes if config.max_minutes is not None else math.inf
+    budget_seconds = seconds_before + (deadline - started)  # the whole run's, earlier parts included
     stop_reason: str | None = None
     last_reported = -math.inf  # when the last validation and plot were made
 
