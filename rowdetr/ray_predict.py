@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import cv2
 import numpy as np
 import ray
 from tqdm import tqdm
@@ -221,6 +222,7 @@ class PredictorActor:
         import torch
 
         torch.set_num_threads(threads)
+        cv2.setNumThreads(threads)  # decode, resize and refinement stay on the actor's CPUs, off its neighbours'
         if gpus > 0:
             from rowdetr.inference import Predictor
             from rowdetr.weights import default_checkpoint
@@ -313,15 +315,18 @@ def predict_on_ray(
                        .map_batches(PredictorActor, **actors, fn_constructor_kwargs=predictor))
         with (out_dir / DONE_LOG).open("a", encoding="utf-8") as log, \
                 tqdm(total=images if images == len(items) else None, desc="predict (ray)", unit="img") as bar:
-            for row in dataset.iter_rows():
-                if row["error"]:
-                    raise LabelFileError(row["path"], row["error"])
-                write_atomically(out_dir / "labels" / f"{row['name']}.json", row["labels"])
-                if overlays:
-                    write_atomically(out_dir / "overlays" / f"{row['name']}.jpg", row["overlay"])
-                log.write(f"{row['name']}\t{version}\n")
-                log.flush()  # in the kernel's hands once written: a killed run keeps it
-                written += 1
-                bar.update()
+            for batch in dataset.iter_batches(batch_size=None, batch_format="numpy"):  # blocks as they come
+                for name, path, error, labels, overlay in zip(batch["name"], batch["path"], batch["error"],
+                                                              batch["labels"], batch["overlay"], strict=True):
+                    if error:
+                        raise LabelFileError(path, error)
+                    write_atomically(out_dir / "labels" / f"{name}.json", labels)
+                    if overlays:
+                        write_atomically(out_dir / "overlays" / f"{name}.jpg", overlay)
+                # logged once the block's files are in place, and in the kernel's hands: a killed run keeps it
+                log.write("".join(f"{name}\t{version}\n" for name in batch["name"]))
+                log.flush()
+                written += len(batch["name"])
+                bar.update(len(batch["name"]))
     print(f"{written} predictions ({version}, Ray), {len(done)} already done, in {out_dir}")
     return written, len(done)

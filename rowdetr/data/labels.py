@@ -65,20 +65,19 @@ class ImageLabels:
     rows: list[RowLabel] = field(default_factory=list)
 
     def to_json(self) -> dict:
-        labels = []
-        for row in self.rows:
-            entry: dict = {
-                "name": row.name,
-                "x": [round(float(x), 3) for x in row.xs],
-                "y": [round(float(y), 3) for y in row.ys],
-            }
-            if row.score is not None:
-                entry["score"] = round(float(row.score), 5)
-            if row.coeffs is not None:
-                entry["u"] = [float(c) for c in row.coeffs[0]]
-                entry["v"] = [float(c) for c in row.coeffs[1]]
-            labels.append(entry)
-        return {"img_id": self.img_id, "width": self.width, "height": self.height, "labels": labels}
+        return {"img_id": self.img_id, "width": self.width, "height": self.height,
+                "labels": [row_json(row) for row in self.rows]}
+
+
+def row_json(row: RowLabel) -> dict:
+    """One row of the file: pixels to a thousandth, the score to five places, the curve as it is."""
+    entry: dict = {"name": row.name, "x": np.round(row.xs, 3).tolist(), "y": np.round(row.ys, 3).tolist()}
+    if row.score is not None:
+        entry["score"] = round(float(row.score), 5)
+    if row.coeffs is not None:
+        entry["u"] = np.asarray(row.coeffs[0], dtype=np.float64).tolist()
+        entry["v"] = np.asarray(row.coeffs[1], dtype=np.float64).tolist()
+    return entry
 
 
 def _number_list(value: object, path: Path, what: str) -> list[float]:
@@ -159,8 +158,13 @@ def read_labels(path: Path | str) -> ImageLabels:
 
 
 def labels_text(labels: ImageLabels) -> str:
-    """The file's text, so that a process that cannot reach the folder can make it (`rowdetr.ray_predict`)."""
-    return json.dumps(labels.to_json(), indent=1)
+    """The file's text, one row a line, so that a process that cannot reach the folder can make it
+    (`rowdetr.ray_predict`). Each line comes from json's C encoder: an indented dump takes its pure-Python
+    path, which costs more than a tenth of a demo model's prediction."""
+    header = json.dumps({"img_id": labels.img_id, "width": labels.width, "height": labels.height})
+    rows = ",\n".join(json.dumps(row_json(row)) for row in labels.rows)
+    return f'{header[:-1]}, "labels": [\n{rows}\n]}}\n' if rows else f'{header[:-1]}, "labels": []}}\n'
+
 
 
 def write_atomically(path: Path | str, data: str | bytes) -> None:
