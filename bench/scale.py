@@ -247,12 +247,15 @@ def bare_rate(predictor, paths: list[Path], batch_size: int) -> float:
 
 
 def warm_bare_predictor(paths: list[Path], batch_size: int):
-    """The predictor each actor loads (1 thread, refined), warmed up on the first images."""
+    """The predictor each actor loads (1 thread, refined), warmed up on the first images. OpenCV is held to one
+    thread too, as in an actor: otherwise its decode and resize would borrow the other core."""
+    import cv2
     import torch
 
     from rowdetr.predictors import load_predictor
 
     torch.set_num_threads(1)
+    cv2.setNumThreads(1)
     predictor = load_predictor(None, refine=True, threads=1)
     bare_rate(predictor, paths[:2 * batch_size], batch_size)
     return predictor
