@@ -7,7 +7,10 @@ Three measurements, each ratio taken within this run so that a drifting VM reach
 - throughput: `rowdetr predict --ray`'s pipeline (`predict_on_ray`, a local Ray started here) over
   `--rate-images` synthetic JPEGs with 1 and with 2 actors of 1 torch thread, against the bare `Predictor`'s
   `predict_batch` at 1 thread in this process on the same files (decode included, as `rowdetr predict` does).
-  The three take turns round by round. A pipeline's rate is taken over its middle half of images, watching
+  They take turns round by round, and the bare predictor runs (on half the images) before, between and after
+  the others: each run's ratio is over the mean of the bare rates just before and just after it, and the table
+  gives the median of those ratios over the rounds, so that a machine whose speed drifts within a round reaches a
+  run and its reference alike. A pipeline's rate is taken over its middle half of images, watching
   its `predicted.tsv` grow: its actors' start-up (and the images decoded meanwhile) before it, the last
   blocks (predicted with no decode beside them) after it. The end-to-end rate, start-up included, is
   printed beside it. With 1 actor the pipeline decodes in tasks beside it, on the core it leaves free, so it
@@ -33,6 +36,7 @@ through `--postgres` (a role that may CREATE DATABASE; by default the tests' ROW
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import secrets
 import statistics
@@ -111,11 +115,6 @@ def quarter_growth(samples: Sequence[Sample], mb: Callable[[Sample], float]) -> 
     first = [mb(s) for s in writing if s.seconds <= began + quarter]
     last = [mb(s) for s in writing if s.seconds >= ended - quarter]
     return statistics.median(last) / statistics.median(first) - 1
-
-
-def per_core_ratios(bare_rate: float, one_actor_rate: float, two_actor_rate: float) -> tuple[float, float]:
-    """Each pipeline's rate over what its actors would do at the bare predictor's rate each."""
-    return one_actor_rate / bare_rate, two_actor_rate / (2 * bare_rate)
 
 
 def write_images(folder: Path, count: int, distinct: int) -> list[Path]:
@@ -288,32 +287,58 @@ def parallel_bare_rate(paths: list[Path], batch_size: int, processes: int = 2) -
 
 @dataclass
 class Throughput:
-    bare: list[float]
+    bare: list[float]  # every bare rate measured, five a round
     parallel_bare: list[float]  # two bare predictors in two processes at once, summed
     one_actor: list[PipelineRun]
     two_actors: list[PipelineRun]  # decoding in the actors, as `--ray-decode auto` does on 2 cores
     two_actors_decode_tasks: list[PipelineRun]
+    references: list[list[float]]  # per round, the bare rate around each of the four runs above (`bracketed`)
     stolen: float | None
+
+    def ratios(self) -> dict[str, float]:
+        """Each run's rate per core over its own reference, the median over the rounds."""
+        runs = {"parallel": self.parallel_bare, "one": [r.rate for r in self.one_actor],
+                "two": [r.rate for r in self.two_actors], "two_tasks": [r.rate for r in self.two_actors_decode_tasks]}
+        per_core = {"parallel": 2, "one": 1, "two": 2, "two_tasks": 2}
+        return {name: statistics.median(rate / (per_core[name] * refs[i])
+                                        for rate, refs in zip(rates, self.references, strict=True))
+                for i, (name, rates) in enumerate(runs.items())}
+
+
+def bracketed(bare_rates: Sequence[float]) -> list[float]:
+    """The reference of each of n runs from the n + 1 bare rates measured before, between and after them: the
+    mean of the two around it, so that a machine that slows down or speeds up within a round reaches a run and
+    its reference alike."""
+    return [(before + after) / 2 for before, after in itertools.pairwise(bare_rates)]
 
 
 def measure_throughput(folder: Path, paths: list[Path], rounds: int, batch_size: int, interval: float) -> Throughput:
-    """Round by round: the bare predictor, two of them in two processes, the pipeline with 1 actor, with 2 actors,
-    with 2 actors and decode tasks beside them (after a warm-up of each)."""
+    """Round by round: two bare predictors in two processes, the pipeline with 1 actor, with 2 actors, with 2
+    actors and decode tasks beside them (after a warm-up of each), with the bare predictor before, between and
+    after them on half the images."""
     predictor = warm_bare_predictor(paths, batch_size)
+    bare_paths = paths[:max(len(paths) // 2, 4 * batch_size)]
     out = folder / "out"
     run_pipeline(folder / "warm-up", out / "warm-up", 2, batch_size, interval)  # Ray's worker processes start
-    result = Throughput([], [], [], [], [], None)
+    result = Throughput([], [], [], [], [], [], None)
     meter = StolenTime()
     for r in range(rounds):
-        result.bare.append(bare_rate(predictor, paths, batch_size))
+        bare = [bare_rate(predictor, bare_paths, batch_size)]
         result.parallel_bare.append(parallel_bare_rate(paths, batch_size))
+        bare.append(bare_rate(predictor, bare_paths, batch_size))
         result.one_actor.append(run_pipeline(folder / "images", out / f"1-{r}", 1, batch_size, interval))
+        bare.append(bare_rate(predictor, bare_paths, batch_size))
         result.two_actors.append(run_pipeline(folder / "images", out / f"2-{r}", 2, batch_size, interval))
+        bare.append(bare_rate(predictor, bare_paths, batch_size))
         result.two_actors_decode_tasks.append(run_pipeline(folder / "images", out / f"2t-{r}", 2, batch_size,
                                                            interval, decode="tasks"))
-        print(f"  round {r + 1}: bare {result.bare[-1]:.1f}, 2 bare processes {result.parallel_bare[-1]:.1f}, "
-              f"1 actor {result.one_actor[-1].rate:.1f}, 2 actors {result.two_actors[-1].rate:.1f}, "
-              f"2 actors with decode tasks {result.two_actors_decode_tasks[-1].rate:.1f} images/s", flush=True)
+        bare.append(bare_rate(predictor, bare_paths, batch_size))
+        result.bare += bare
+        result.references.append(bracketed(bare))
+        print(f"  round {r + 1}: bare {', '.join(f'{b:.1f}' for b in bare)}; 2 bare processes "
+              f"{result.parallel_bare[-1]:.1f}, 1 actor {result.one_actor[-1].rate:.1f}, 2 actors "
+              f"{result.two_actors[-1].rate:.1f}, 2 actors with decode tasks "
+              f"{result.two_actors_decode_tasks[-1].rate:.1f} images/s", flush=True)
     result.stolen = meter.share()
     return result
 
@@ -491,22 +516,23 @@ def main() -> None:
     one = statistics.median(r.rate for r in throughput.one_actor)
     two = statistics.median(r.rate for r in throughput.two_actors)
     two_tasks = statistics.median(r.rate for r in throughput.two_actors_decode_tasks)
-    one_ratio, two_ratio = per_core_ratios(bare, one, two)
+    ratios = throughput.ratios()
+    one_ratio, two_ratio = ratios["one"], ratios["two"]
 
     def pipeline_row(name: str, rate: float, runs: list[PipelineRun], ratio: float) -> tuple[str, ...]:
         return (name, f"{rate:.1f}", f"{statistics.median(r.images / r.seconds for r in runs):.1f}", f"{ratio:.2f}x")
 
     rate_rows = [
         ("bare Predictor, 1 thread", f"{bare:.1f}", "-", "1.00x"),
-        ("2 bare Predictors, 2 processes", f"{parallel:.1f}", "-", f"{parallel / (2 * bare):.2f}x"),
+        ("2 bare Predictors, 2 processes", f"{parallel:.1f}", "-", f"{ratios['parallel']:.2f}x"),
         pipeline_row("Ray, 1 actor x 1 thread, decode tasks", one, throughput.one_actor, one_ratio),
         pipeline_row("Ray, 2 actors x 1 thread, decode in actors", two, throughput.two_actors, two_ratio),
         pipeline_row("Ray, 2 actors x 1 thread, decode tasks", two_tasks, throughput.two_actors_decode_tasks,
-                     per_core_ratios(bare, one, two_tasks)[1]),
+                     ratios["two_tasks"]),
     ]
     rate_header = ("pipeline", "images/s", "images/s end to end", "per core / bare")
     print(f"\nthroughput: medians of {args.rounds} rounds of {args.rate_images} images, batches of "
-          f"{args.batch_size} (stolen {percent(throughput.stolen)})")
+          f"{args.batch_size}, each run over the bare rates around it (stolen {percent(throughput.stolen)})")
     print(aligned(rate_header, ("<44", ">9", ">20", ">16")))
     for row in rate_rows:
         print(aligned(row, ("<44", ">9", ">20", ">16")))
@@ -550,9 +576,10 @@ def main() -> None:
                                  [(name, value, "yes" if ok else "NO") for name, value, ok in checks], align="lrl")]
         write_section(DOCS_HEADING, tables,
                       f"demo model refined, local Ray, actors of 1 torch thread, batches of {args.batch_size}, "
-                      f"{args.rounds} alternating rounds of {args.rate_images} images (stolen "
-                      f"{percent(throughput.stolen)}), memory over {memory.images} images; API on 2 `rowdetr serve` "
-                      f"over one PostgreSQL, {args.clients} clients of bench/loadgen.py", args.docs)
+                      f"{args.rounds} alternating rounds of {args.rate_images} images, each run over the bare rates "
+                      f"around it (stolen {percent(throughput.stolen)}), memory over {memory.images} images; "
+                      f"API on 2 `rowdetr serve` over one PostgreSQL, {args.clients} clients of bench/loadgen.py",
+                      args.docs)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
 
 import scale  # noqa: E402  (bench/scale.py)
-from scale import Sample, middle_rate, parse_args, per_core_ratios, quarter_growth  # noqa: E402
+from scale import PipelineRun, Sample, Throughput, bracketed, middle_rate, parse_args, quarter_growth  # noqa: E402
 
 
 def blocks(landings: list[tuple[float, int]], mb: list[float] | None = None) -> list[Sample]:
@@ -44,8 +44,21 @@ def test_memory_growth_compares_the_last_quarter_of_writing_with_the_first():
     assert growth > scale.MEMORY_GROWTH_TARGET, growth  # 1000 -> 1350 MB over the writing time
 
 
-def test_per_core_ratios_divide_two_actors_by_twice_the_bare_rate():
-    assert per_core_ratios(40.0, 38.0, 70.0) == pytest.approx((0.95, 0.875))
+def run_at(rate: float) -> PipelineRun:
+    """A pipeline run whose middle half went at `rate` images/s."""
+    return PipelineRun(2, 100, 10.0, blocks([(0.0, 0), (1.0, 25), (1.0 + 50 / rate, 75), (10.0, 100)]))
+
+
+def test_each_run_is_divided_by_the_bare_rates_around_it_and_two_actors_by_twice_that():
+    # The machine slows from 40 to 30 images/s over the round: each run is judged against its own moment.
+    bare = [40.0, 38.0, 36.0, 32.0, 30.0]
+    assert bracketed(bare) == pytest.approx([39.0, 37.0, 34.0, 31.0])
+    throughput = Throughput(bare, [70.2], [run_at(33.3)], [run_at(61.2)], [run_at(31.0)], [bracketed(bare)], None)
+    ratios = throughput.ratios()
+    assert ratios["parallel"] == pytest.approx(70.2 / 78.0)
+    assert ratios["one"] == pytest.approx(33.3 / 37.0)
+    assert ratios["two"] == pytest.approx(0.9)  # 61.2 / (2 x 34): the same run against the round's first rate: 0.78
+    assert ratios["two_tasks"] == pytest.approx(0.5)
 
 
 @pytest.mark.parametrize(("args", "named"), [
