@@ -18,6 +18,8 @@ from pathlib import Path
 import httpx
 
 ADMIN_TOKEN = "local-admin-token-0123456789"  # only ever used on loopback
+PORT_ATTEMPTS = 3
+PORT_TAKEN = "address already in use"  # uvicorn's log line when it cannot bind
 
 
 def _die_with_parent() -> None:
@@ -56,6 +58,30 @@ class LiveServer:
         self.log_path = data_dir.parent / f"{data_dir.name}-server.log"
 
     def start(self, timeout: float = 60.0) -> LiveServer:
+        """Launch the server and wait until it answers. Tests run side by side, so another test's server can
+        bind the port `free_port` gave this one first: then this one starts again on a new port."""
+        deadline = time.monotonic() + timeout
+        for _attempt in range(PORT_ATTEMPTS):
+            self._launch()
+            while time.monotonic() < deadline:
+                if self.process.poll() is not None:
+                    if PORT_TAKEN in self.log():
+                        break
+                    raise RuntimeError(f"server exited with {self.process.returncode}:\n{self.log()}")
+                try:
+                    # A 200 from another test's server on this port must not count: only this process's socket.
+                    if httpx.get(f"{self.url}/api/health", timeout=1.0).status_code == 200 and self.listening():
+                        return self
+                except httpx.TransportError:
+                    pass
+                time.sleep(0.1)
+            else:
+                raise RuntimeError(f"server did not answer within {timeout} s:\n{self.log()}")
+            self.port = free_port()
+            self.url = f"http://127.0.0.1:{self.port}"
+        raise RuntimeError(f"server found its port taken {PORT_ATTEMPTS} times:\n{self.log()}")
+
+    def _launch(self) -> None:
         env = dict(os.environ)
         for name in ("ROWDETR_ADMIN_TOKEN", "OMP_NUM_THREADS"):
             env.pop(name, None)
@@ -70,17 +96,18 @@ class LiveServer:
         log = open(self.log_path, "ab")  # noqa: SIM115 - the server process owns it
         self.process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
                                         cwd=Path(__file__).resolve().parent.parent, preexec_fn=_die_with_parent)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.process.poll() is not None:
-                raise RuntimeError(f"server exited with {self.process.returncode}:\n{self.log()}")
-            try:
-                if httpx.get(f"{self.url}/api/health", timeout=1.0).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                pass
-            time.sleep(0.1)
-        raise RuntimeError(f"server did not answer within {timeout} s:\n{self.log()}")
+
+    def listening(self) -> bool:
+        """Whether this server's process holds the socket that listens on its port (Linux's /proc)."""
+        inodes = set()
+        for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A" and int(fields[1].rsplit(":", 1)[1], 16) == self.port:  # 0A: LISTEN
+                inodes.add(f"socket:[{fields[9]}]")
+        try:
+            return any(os.readlink(fd) in inodes for fd in Path(f"/proc/{self.process.pid}/fd").iterdir())
+        except OSError:  # the process is gone, or a descriptor closed while being read
+            return False
 
     def log(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
