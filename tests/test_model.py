@@ -465,7 +465,9 @@ def test_normalize_images():
     assert x.shape == (1, 3, 4, 4)
     want = (1 - torch.tensor([0.485, 0.456, 0.406])) / torch.tensor([0.229, 0.224, 0.225])
     assert torch.allclose(x[0, :, 0, 0], want)
-    assert torch.allclose(normalize_images(torch.ones(2, 3, 4, 4)), x.expand(2, 3, 4, 4))
+    floats = torch.ones(2, 3, 4, 4)
+    assert torch.allclose(normalize_images(floats), x.expand(2, 3, 4, 4))
+    assert torch.equal(floats, torch.ones(2, 3, 4, 4)), "the caller's float images were changed in place"
     with pytest.raises(ValueError):
         normalize_images(torch.ones(1, 4, 4, 4))
 

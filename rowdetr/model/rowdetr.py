@@ -33,10 +33,14 @@ def normalize_images(images: Tensor) -> Tensor:
         images = images[None]
     if images.dim() != 4 or images.shape[1] != 3:
         raise ValueError(f"expected (B, 3, H, W) or (3, H, W) RGB images, got shape {tuple(images.shape)}")
-    x = images.float() / 255.0 if images.dtype == torch.uint8 else images.float()
+    # One new tensor, the same arithmetic in place: each fresh full-size tensor costs page faults, which
+    # weigh on a predictor as much as the arithmetic does.
+    x = images.to(torch.float32, copy=True)
+    if images.dtype == torch.uint8:
+        x.div_(255.0)
     mean = torch.tensor(IMAGENET_MEAN, device=x.device).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD, device=x.device).view(1, 3, 1, 1)
-    return (x - mean) / std
+    return x.sub_(mean).div_(std)
 
 
 @dataclass
