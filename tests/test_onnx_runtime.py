@@ -79,8 +79,11 @@ def assert_same_predictions(expected: list[Prediction], actual: list[Prediction]
         assert isinstance(onnx_prediction, Prediction)
         assert (onnx_prediction.width, onnx_prediction.height) == (torch_prediction.width, torch_prediction.height)
         assert onnx_prediction.model_version == torch_prediction.model_version
-        assert [row.query for row in onnx_prediction.rows] == [row.query for row in torch_prediction.rows]
-        for torch_row, onnx_row in zip(torch_prediction.rows, onnx_prediction.rows, strict=True):
+        # The same queries; two whose scores tie within the tolerance may come in either order.
+        assert sorted(row.query for row in onnx_prediction.rows) == sorted(row.query for row in torch_prediction.rows)
+        by_query = {row.query: row for row in onnx_prediction.rows}
+        for torch_row in torch_prediction.rows:
+            onnx_row = by_query[torch_row.query]
             assert curve_gap(onnx_row.coeffs, torch_row.coeffs) <= CURVE_TOLERANCE
             assert abs(onnx_row.score - torch_row.score) <= SCORE_TOLERANCE
             assert (onnx_row.evidence is None) == (torch_row.evidence is None)
