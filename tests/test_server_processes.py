@@ -20,6 +20,9 @@ from samples import synthetic_png
 from app.config import Settings
 
 LEASE_S = 2.0  # --job-lease of both servers; renewed every third of it
+# The killed job's images: enough that A is still at work after 1.5 leases on a fast machine (200 were done
+# in under 3 s), few enough that B finishes them in well under a minute on a slow one.
+JOB_IMAGES = 500
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +151,7 @@ def test_a_killed_process_job_is_finished_by_the_other_after_its_lease_writing_e
     a, b = servers
     with a.client() as client:
         pid = new_project(client, "takeover")
-        images = upload(client, pid, 200, seed=300)
+        images = upload(client, pid, JOB_IMAGES, seed=300)
         job = client.post(f"/api/projects/{pid}/prelabel", json={}).json()
     with b.client() as watcher:
         # A holds the job while it lives: B, polling for free leases meanwhile, must not take it.
@@ -162,14 +165,14 @@ def test_a_killed_process_job_is_finished_by_the_other_after_its_lease_writing_e
             time.sleep(0.02)
         a.kill()
         killed_at = time.monotonic()
-        assert progress["done"] < progress["total"] == 200, "killed mid-job"
+        assert progress["done"] < progress["total"] == JOB_IMAGES, "killed mid-job"
         taken_over_at = None
         while (progress := watcher.get(f"/api/jobs/{job['id']}").json())["status"] in ("queued", "running"):
             if taken_over_at is None and runner_pid(progress) == b.pid:
                 taken_over_at = time.monotonic()
-            assert time.monotonic() - killed_at < 40, progress
+            assert time.monotonic() - killed_at < 90, progress
             time.sleep(0.02)
-        assert progress["status"] == "done" and progress["done"] == 200 and progress["errors"] == 0, progress
+        assert progress["status"] == "done" and progress["done"] == JOB_IMAGES and progress["errors"] == 0, progress
         assert runner_pid(progress) == b.pid
         assert taken_over_at is not None and taken_over_at - killed_at >= LEASE_S / 2, "only after A's lease expired"
         for image in images:
