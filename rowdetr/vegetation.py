@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import cv2
+import numba
 import numpy as np
 
 # Each index as weights on the chromatic (r, g, b); larger is greener.
@@ -101,27 +102,63 @@ def _chromatic_indices(rgb: np.ndarray, *weights: tuple[float, float, float]) ->
     return indices
 
 
-def otsu_separability(values: np.ndarray) -> tuple[float, float]:
-    """(threshold, η) of Otsu's split of `values`: η is the between-class share of the variance."""
-    flat = values.ravel()
-    low, high = float(flat.min()), float(flat.max())
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _otsu(values: np.ndarray, bins: int) -> tuple[float, float]:
+    """(threshold, η) of Otsu's split of `values` over `bins` equal bins: η is the between-class share of
+    the variance."""
+    low, high = values.min(), values.max()
     if high - low < 1e-6:
-        return low, 0.0
-    width = (high - low) / HISTOGRAM_BINS
-    bins = np.minimum(((flat - low) * (1.0 / width)).astype(np.intp), HISTOGRAM_BINS - 1)
-    counts = np.bincount(bins, minlength=HISTOGRAM_BINS)  # np.histogram's bins, a fraction of its cost
-    edges = low + width * np.arange(HISTOGRAM_BINS + 1)
-    centres = (edges[:-1] + edges[1:]) / 2
-    p = counts / counts.sum()
-    omega = np.cumsum(p)
-    mu = np.cumsum(p * centres)
-    mu_total = mu[-1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        between = (mu_total * omega - mu) ** 2 / (omega * (1.0 - omega))
-    between = np.nan_to_num(between[:-1], nan=0.0, posinf=0.0)
-    best = int(np.argmax(between))
-    variance = float(np.sum(p * (centres - mu_total) ** 2))
-    return float(edges[best + 1]), float(between[best] / variance) if variance > 0 else 0.0
+        return float(low), 0.0
+    width = (high - low) / bins
+    counts = np.zeros(bins)
+    for v in values:
+        counts[min(int((v - low) * (1.0 / width)), bins - 1)] += 1
+    p = counts / len(values)
+    centres = low + width * (np.arange(bins) + 0.5)
+    mu_total = np.sum(p * centres)
+    omega, mu, best, best_between = 0.0, 0.0, 0, -1.0
+    for k in range(bins - 1):  # a split after bin k
+        omega += p[k]
+        mu += p[k] * centres[k]
+        denominator = omega * (1.0 - omega)
+        between = (mu_total * omega - mu) ** 2 / denominator if denominator > 0 else 0.0
+        if between > best_between:
+            best, best_between = k, between
+    variance = np.sum(p * (centres - mu_total) ** 2)
+    return float(low + width * (best + 1)), float(best_between / variance) if variance > 0 else 0.0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _rule_statistics(rgb: np.ndarray, weights: np.ndarray, green: np.ndarray, dark_sum: float, bins: int,
+                     soil_percentile: float) -> tuple[int, float, float, float, float]:
+    """For RGB uint8 pixels (h, w, 3): which of the indices `weights` (K, 3) Otsu separates best, its η,
+    the mean index below and above its threshold, and the `soil_percentile` of the index `green`."""
+    pixels = rgb.reshape(-1, 3)
+    count, kinds = pixels.shape[0], weights.shape[0]
+    values, greenness = np.empty((kinds, count), dtype=np.float32), np.empty(count, dtype=np.float32)
+    for i in range(count):
+        r, g, b = np.float32(pixels[i, 0]), np.float32(pixels[i, 1]), np.float32(pixels[i, 2])
+        total = r + g + b
+        inverse = np.float32(1.0) / max(total, np.float32(1.0))
+        for k in range(kinds + 1):
+            w = weights[k] if k < kinds else green
+            value = (np.float32(w[0]) * r + np.float32(w[1]) * g + np.float32(w[2]) * b) * inverse
+            if total < dark_sum:  # chromatic coordinates of dark pixels are noise: grey
+                value = np.float32((w[0] + w[1] + w[2]) / 3.0)
+            if k < kinds:
+                values[k, i] = value
+            else:
+                greenness[i] = value
+    best, best_threshold, best_separability = 0, 0.0, -1.0
+    for k in range(kinds):
+        threshold, separability = _otsu(values[k], bins)
+        if separability > best_separability:
+            best, best_threshold, best_separability = k, threshold, separability
+    chosen = values[best]
+    below, above = chosen[chosen < best_threshold], chosen[chosen >= best_threshold]
+    soil = below.astype(np.float64).mean() if below.size else best_threshold
+    plant = above.astype(np.float64).mean() if above.size else best_threshold
+    return best, best_separability, soil, plant, float(np.percentile(greenness, soil_percentile))
 
 
 def evidence_rule(rgb: np.ndarray, index: str | None = None) -> EvidenceRule:
@@ -134,15 +171,11 @@ def evidence_rule(rgb: np.ndarray, index: str | None = None) -> EvidenceRule:
     scale = SELECTION_SIDE / max(rgb.shape[:2])
     small = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else rgb
     names = list(INDEX_WEIGHTS) if index is None else [index]
-    *candidates, greenness = _chromatic_indices(small, *(INDEX_WEIGHTS[n] for n in names), INDEX_WEIGHTS["exg"])
-    splits = [otsu_separability(values) for values in candidates]
-    best = max(range(len(names)), key=lambda i: splits[i][1])
-    values, (threshold, separability) = candidates[best], splits[best]
-    below, above = values[values < threshold], values[values >= threshold]
-    return EvidenceRule(index=names[best], separability=float(separability),
-                        soil_level=float(below.mean()) if below.size else threshold,
-                        plant_level=float(above.mean()) if above.size else threshold,
-                        soil_green=float(np.percentile(greenness, SOIL_PERCENTILE)))
+    best, separability, soil, plant, soil_green = _rule_statistics(
+        np.ascontiguousarray(small), np.array([INDEX_WEIGHTS[n] for n in names]), np.array(INDEX_WEIGHTS["exg"]),
+        DARK_SUM, HISTOGRAM_BINS, SOIL_PERCENTILE)
+    return EvidenceRule(index=names[best], separability=separability, soil_level=soil, plant_level=plant,
+                        soil_green=soil_green)
 
 
 def plant_evidence(rgb: np.ndarray, index: str | None = None) -> PlantEvidence:
@@ -150,5 +183,4 @@ def plant_evidence(rgb: np.ndarray, index: str | None = None) -> PlantEvidence:
     return PlantEvidence(np.ascontiguousarray(rgb), evidence_rule(rgb, index))
 
 
-__all__ = ["INDEX_WEIGHTS", "EvidenceRule", "PlantEvidence", "evidence_rule", "otsu_separability",
-           "plant_evidence"]
+__all__ = ["INDEX_WEIGHTS", "EvidenceRule", "PlantEvidence", "evidence_rule", "plant_evidence"]
