@@ -414,18 +414,20 @@ def _sample(evidence: PlantEvidence, x: np.ndarray, y: np.ndarray) -> np.ndarray
     """`evidence.sample` of any number of points, in blocks of `_SAMPLE_SIDE` (points past the end read nothing)."""
     count = x.size
     side = _SAMPLE_SIDE * int(np.ceil(count / _SAMPLE_SIDE))
-    flat = [np.pad(v.ravel().astype(np.float32), (0, side - count), constant_values=-1e4).reshape(-1, _SAMPLE_SIDE)
-            for v in (x, y)]
-    return evidence.sample(flat[0], flat[1]).ravel()[:count].reshape(x.shape)
+    flat = np.full((2, side), -1e4, dtype=np.float32)  # far outside the photo: reads nothing
+    flat[0, :count], flat[1, :count] = x.ravel(), y.ravel()
+    return evidence.sample(flat[0].reshape(-1, _SAMPLE_SIDE), flat[1].reshape(-1, _SAMPLE_SIDE)).ravel()[:count] \
+        .reshape(x.shape)
 
 
 def _running_mean(values: np.ndarray, steps: int) -> np.ndarray:
     """Mean of the known values within ± steps // 2 along the last axis; unknown (NaN) stays unknown."""
     known = np.isfinite(values)
     reach = steps // 2
-    pad = [(0, 0)] * (values.ndim - 1) + [(reach + 1, reach)]
-    total = np.cumsum(np.pad(np.where(known, values, 0.0), pad), axis=-1)
-    count = np.cumsum(np.pad(known.astype(float), pad), axis=-1)
+    padded = np.zeros((2, *values.shape[:-1], values.shape[-1] + steps))  # reach + 1 zeros before, reach after
+    padded[0, ..., reach + 1: reach + 1 + values.shape[-1]] = np.where(known, values, 0.0)
+    padded[1, ..., reach + 1: reach + 1 + values.shape[-1]] = known
+    total, count = np.cumsum(padded, axis=-1)
     window = lambda c: c[..., steps:] - c[..., :-steps]  # noqa: E731
     return np.where(known, window(total) / np.maximum(window(count), 1.0), np.nan)
 
