@@ -62,7 +62,7 @@ def worker_server() -> ASGIApp:
 def prepare_database(settings: Settings) -> None:
     """What every worker's start would otherwise do at the same moment: done here once, in order."""
     from annotations.store import Store
-    from rowdetr import row_kernels
+    from rowdetr import refine_kernels, row_kernels
 
     from .bootstrap import ensure_admin, seed_demo_project
 
@@ -79,3 +79,4 @@ def prepare_database(settings: Settings) -> None:
     finally:
         store.close()
     row_kernels.warm_up()
+    refine_kernels.warm_up()

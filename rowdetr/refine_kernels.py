@@ -7,7 +7,8 @@ numpy array operations, refinement spent most of its time in the overhead of a f
 calls an image. The rules are those of the array version (numpy's `interp`, `gradient` and
 `linalg.solve`, scipy's `nearest` edges and its order of a symmetric kernel's sum), so results match it to rounding.
 
-Compiled once per machine and cached beside this file, as `rowdetr.row_kernels` is.
+Compiled once per machine and cached beside this file, as `rowdetr.row_kernels` is; the server loads
+them at start (`warm_up`), so that no labeler's first pre-label waits for a compiler.
 """
 
 from __future__ import annotations
@@ -278,7 +279,11 @@ def move_rows(units: np.ndarray, band: np.ndarray, points: np.ndarray, row_norma
 
 
 def warm_up() -> None:
-    """Compile every kernel for the types `rowdetr.refine` calls them with (or load them from the cache)."""
+    """Compile every kernel for the types `rowdetr.refine` calls them with, and the evidence rule's that
+    refinement reads through (or load them from the cache)."""
+    from rowdetr.vegetation import evidence_rule
+
+    evidence_rule(np.random.default_rng(0).integers(0, 256, (16, 24, 3), dtype=np.uint8))
     curves = np.array([[[0.0, 0.1, 0.3], [0.0, -1.0, 1.0]], [[0.0, 0.1, 0.6], [0.0, -1.0, 1.0]]])
     points = sample_rows(curves, 640.0, 384.0, 1.0, 1.0, 48)
     bounds = neighbour_bounds(points, 32.0, 0.35)
