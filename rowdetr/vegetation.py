@@ -87,19 +87,28 @@ class PlantEvidence:
         return self.rule.strength(rgb)  # black (outside) is dark: soil
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _chromatic(pixels: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(K, N) float32: Σ weight·channel / Σ channels of RGB uint8 pixels (N, 3), for each set of weights
+    (K, 3); dark pixels count as grey, since their chromatic coordinates are noise."""
+    values = np.empty((weights.shape[0], pixels.shape[0]), dtype=np.float32)
+    for i in range(pixels.shape[0]):
+        r, g, b = np.float32(pixels[i, 0]), np.float32(pixels[i, 1]), np.float32(pixels[i, 2])
+        total = r + g + b
+        inverse = np.float32(1.0) / max(total, np.float32(1.0))
+        for k in range(weights.shape[0]):
+            w = weights[k]
+            if total < DARK_SUM:
+                values[k, i] = np.float32((w[0] + w[1] + w[2]) / 3.0)
+            else:
+                values[k, i] = (np.float32(w[0]) * r + np.float32(w[1]) * g + np.float32(w[2]) * b) * inverse
+    return values
+
+
 def _chromatic_indices(rgb: np.ndarray, *weights: tuple[float, float, float]) -> list[np.ndarray]:
-    """Σ weight·channel / Σ channels per pixel for each set of weights, float32; dark pixels count as grey."""
-    mix = np.array([*weights, (1.0, 1.0, 1.0)], dtype=np.float32)
-    planes = cv2.split(cv2.transform(rgb.astype(np.float32), mix))
-    total = planes[-1]
-    dark = total < DARK_SUM
-    inverse = 1.0 / np.maximum(total, 1.0)
-    indices = []
-    for plane, w in zip(planes[:-1], weights, strict=True):
-        index = plane * inverse
-        index[dark] = sum(w) / 3.0
-        indices.append(index)
-    return indices
+    """`_chromatic` of RGB uint8 pixels (..., 3), one array of the pixels' shape per set of weights."""
+    values = _chromatic(np.ascontiguousarray(rgb, dtype=np.uint8).reshape(-1, 3), np.array(weights))
+    return [plane.reshape(rgb.shape[:-1]) for plane in values]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -129,26 +138,13 @@ def _otsu(values: np.ndarray, bins: int) -> tuple[float, float]:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _rule_statistics(rgb: np.ndarray, weights: np.ndarray, green: np.ndarray, dark_sum: float, bins: int,
+def _rule_statistics(rgb: np.ndarray, weights: np.ndarray, green: np.ndarray, bins: int,
                      soil_percentile: float) -> tuple[int, float, float, float, float]:
     """For RGB uint8 pixels (h, w, 3): which of the indices `weights` (K, 3) Otsu separates best, its η,
     the mean index below and above its threshold, and the `soil_percentile` of the index `green`."""
-    pixels = rgb.reshape(-1, 3)
-    count, kinds = pixels.shape[0], weights.shape[0]
-    values, greenness = np.empty((kinds, count), dtype=np.float32), np.empty(count, dtype=np.float32)
-    for i in range(count):
-        r, g, b = np.float32(pixels[i, 0]), np.float32(pixels[i, 1]), np.float32(pixels[i, 2])
-        total = r + g + b
-        inverse = np.float32(1.0) / max(total, np.float32(1.0))
-        for k in range(kinds + 1):
-            w = weights[k] if k < kinds else green
-            value = (np.float32(w[0]) * r + np.float32(w[1]) * g + np.float32(w[2]) * b) * inverse
-            if total < dark_sum:  # chromatic coordinates of dark pixels are noise: grey
-                value = np.float32((w[0] + w[1] + w[2]) / 3.0)
-            if k < kinds:
-                values[k, i] = value
-            else:
-                greenness[i] = value
+    kinds = weights.shape[0]
+    values = _chromatic(rgb.reshape(-1, 3), np.vstack((weights, green.reshape(1, 3))))
+    greenness = values[kinds]
     best, best_threshold, best_separability = 0, 0.0, -1.0
     for k in range(kinds):
         threshold, separability = _otsu(values[k], bins)
@@ -173,7 +169,7 @@ def evidence_rule(rgb: np.ndarray, index: str | None = None) -> EvidenceRule:
     names = list(INDEX_WEIGHTS) if index is None else [index]
     best, separability, soil, plant, soil_green = _rule_statistics(
         np.ascontiguousarray(small), np.array([INDEX_WEIGHTS[n] for n in names]), np.array(INDEX_WEIGHTS["exg"]),
-        DARK_SUM, HISTOGRAM_BINS, SOIL_PERCENTILE)
+        HISTOGRAM_BINS, SOIL_PERCENTILE)
     return EvidenceRule(index=names[best], separability=separability, soil_level=soil, plant_level=plant,
                         soil_green=soil_green)
 
