@@ -281,9 +281,9 @@ def move_rows(units: np.ndarray, band: np.ndarray, points: np.ndarray, row_norma
 def warm_up() -> None:
     """Compile every kernel for the types `rowdetr.refine` calls them with, and the evidence rule's that
     refinement reads through (or load them from the cache)."""
-    from rowdetr.vegetation import evidence_rule
+    from rowdetr.vegetation import plant_evidence
 
-    evidence_rule(np.random.default_rng(0).integers(0, 256, (16, 24, 3), dtype=np.uint8))
+    plant_evidence(np.random.default_rng(0).integers(0, 256, (16, 24, 3), dtype=np.uint8)).strength  # noqa: B018
     curves = np.array([[[0.0, 0.1, 0.3], [0.0, -1.0, 1.0]], [[0.0, 0.1, 0.6], [0.0, -1.0, 1.0]]])
     points = sample_rows(curves, 640.0, 384.0, 1.0, 1.0, 48)
     bounds = neighbour_bounds(points, 32.0, 0.35)
