@@ -21,7 +21,7 @@ from fastapi_offline import FastAPIOffline
 from annotations.registry import ModelRegistry
 from annotations.store import Store
 from annotations.train_jobs import TrainJobStore, TrainRequest
-from rowdetr import refine_kernels, row_kernels
+from rowdetr import compiled
 from rowdetr.weights import default_checkpoint
 
 from .auth import Authenticator
@@ -106,10 +106,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             store, model, Options.from_environment(settings.allow_remote), own_url=settings.public_url,
             start_training=lambda pid: trainer.start_job(pid, TrainRequest(base_model_version=model.version_for(pid)),
                                                          "label-studio"))
-        # The row fit's and refinement's compiled kernels load from their cache now (or compile, which takes
-        # a while, if it is missing or stale), not during a labeler's first fit, save or pre-label.
-        row_kernels.warm_up()
-        refine_kernels.warm_up()
+        # The compiled kernels load from their cache now (or compile, which takes a while, if it is missing
+        # or stale), not during a labeler's first fit, save or pre-label.
+        compiled.warm_up()
         runner.start()
         trainer.start()
         log.info("serving model %s on %s (%s)", model.model_version, store.kind, settings.data_dir)

@@ -62,7 +62,7 @@ def worker_server() -> ASGIApp:
 def prepare_database(settings: Settings) -> None:
     """What every worker's start would otherwise do at the same moment: done here once, in order."""
     from annotations.store import Store
-    from rowdetr import refine_kernels, row_kernels
+    from rowdetr import compiled
 
     from .bootstrap import ensure_admin, seed_demo_project
 
@@ -78,5 +78,4 @@ def prepare_database(settings: Settings) -> None:
         seed_demo_project(store, settings)
     finally:
         store.close()
-    row_kernels.warm_up()
-    refine_kernels.warm_up()
+    compiled.warm_up()

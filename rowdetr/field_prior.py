@@ -39,22 +39,15 @@ from enum import StrEnum
 
 import numpy as np
 
+from rowdetr import prior_kernels as kernels
 from rowdetr.geometry import RowCurve, RowGeometryError, fit_row
 from rowdetr.refine import RefineSettings, refine_curves
 from rowdetr.vegetation import PlantEvidence
 
 PRIOR_VERSION = "prior1"  # appended to the model version of predictions the prior worked on (caches tell them apart)
-_A_DEGREE = 4  # a(y): enough for a field's gentle bend across the image height
-_B_DEGREE = 1  # b(y): the spacing vanishes linearly towards the horizon
-_GAMMA_REACH = 0.1  # |γ|: up to 10 % change in spacing per row, more than a few degrees of roll make
-_GAMMA_STEPS = 9  # γ is searched on this grid, then on as fine a one around the best
-# γ must earn its place: it is taken only where it lowers the mean squared offset by more than
-# (γ / _GAMMA_SCALE)², so it cannot warp the law around a ghost half a spacing off at the field's edge.
-_GAMMA_SCALE = 0.2
 _SAMPLE_SIDE = 1024  # evidence is sampled in blocks this wide (OpenCV's remap takes < 2^15 rows)
-_DOUBTFUL_GAP = 0.3  # spacings off a whole number: the rows beside such a gap sit out the first fit
 _FIT_ROUNDS = 4  # of fitting the law and moving rows to their nearest index
-_ACROSS = 5  # evidence is read at this many points across a path ...
+_ACROSS = np.linspace(-1.0, 1.0, 5)  # evidence is read at these points across a path, in half windows ...
 _SMOOTH_STEPS = 5  # ... and averaged over this many steps along it, so single plants and holes count little
 _EXTEND_SUPPORT = 0.6  # share of an extension's steps that must show plants, up to its end
 
@@ -166,15 +159,6 @@ def _warp(i: np.ndarray, gamma: float) -> np.ndarray:
     return i / np.maximum(1.0 + gamma * i, 0.2)
 
 
-def _nanmedian(values: np.ndarray) -> np.ndarray:
-    """Median over the last axis of the known (finite) values; NaN where there are none."""
-    ordered = np.sort(values, axis=-1)  # NaN sorts last
-    count = np.isfinite(values).sum(axis=-1)
-    low = np.take_along_axis(ordered, np.maximum((count - 1) // 2, 0)[..., None], axis=-1)[..., 0]
-    high = np.take_along_axis(ordered, np.maximum(count // 2, 0)[..., None], axis=-1)[..., 0]
-    return np.where(count > 0, 0.5 * (low + high), np.nan)
-
-
 def _nanmean(values: np.ndarray) -> np.ndarray:
     """Mean over the last axis of the known values; NaN where there are none."""
     known = np.isfinite(values)
@@ -211,149 +195,13 @@ def _crossings(curves: np.ndarray, size: tuple[int, int], ys: np.ndarray) -> np.
     return np.where((xs >= -0.5) & (xs <= width - 0.5), xs, np.nan)
 
 
-def _straight_extrapolation(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """Each row's crossings with its gaps and ends filled by its own least-squares line x = p + q·y."""
-    known = np.isfinite(x)
-    m = known.astype(float)
-    xv = np.where(known, x, 0.0)
-    s0, sy, sx = m.sum(axis=1), m @ ys, xv.sum(axis=1)
-    syy, sxy = m @ (ys * ys), xv @ ys
-    denominator = s0 * syy - sy * sy
-    with np.errstate(all="ignore"):
-        slope = np.where(denominator > 1e-9, (s0 * sxy - sy * sx) / denominator, 0.0)
-        offset = (sx - slope * sy) / s0
-    line = offset[:, None] + slope[:, None] * ys[None, :]
-    return np.where(known, x, line)
-
-
-def _left_to_right(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """Row order across the field: by how many other rows each lies right of, where they overlap (else extended)."""
-    extended = _straight_extrapolation(x, ys)
-    both = np.isfinite(x)[:, None, :] & np.isfinite(x)[None, :, :]
-    delta = extended[:, None, :] - extended[None, :, :]
-    measured = _nanmean(np.where(both, delta, np.nan))
-    right_of = np.where(np.isfinite(measured), measured, np.mean(delta, axis=2)) > 0
-    return np.argsort(right_of.sum(axis=1), kind="stable")
-
-
-def _initial_spacing(x: np.ndarray, ys: np.ndarray, height: int) -> np.ndarray | None:
-    """b(y) (n,) from the gaps between neighbouring rows (in left-to-right order), each counted in whole spacings.
-
-    Starts from the median gap of each image row (most gaps are one spacing) and refits a line in y
-    to the gaps that are close to a whole number of spacings, so a ghost between two rows does not
-    shrink the spacing.
-    """
-    gaps = np.diff(x, axis=0)  # (R-1, n), NaN where either row is absent
-    gaps = np.where(gaps > 0, gaps, np.nan)
-    known = np.isfinite(gaps)
-    if not known.any():
-        return None
-    t = _normalized(ys, height)
-    per_level = _nanmedian(gaps.T)
-    level_known = np.isfinite(per_level)
-    if level_known.sum() < 2:
-        return np.full(len(ys), float(np.median(gaps[known])))
-    spacing = np.maximum(_line_through(t[level_known], per_level[level_known], t), 1e-3)
-    for _ in range(2):
-        ratio = gaps / spacing
-        whole = known & (ratio >= 0.75) & (np.abs(ratio - np.round(ratio)) <= 0.25)
-        if len(np.unique(np.nonzero(whole)[1])) < 2:
-            break
-        per_gap = gaps / np.maximum(np.round(ratio), 1.0)
-        spacing = np.maximum(_line_through(np.broadcast_to(t, gaps.shape)[whole], per_gap[whole], t), 1e-3)
-    return spacing
-
-
-def _line_through(t: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """The least-squares line through (t, values), evaluated at `at`."""
-    t_mean, v_mean = t.mean(), values.mean()
-    spread = float(np.sum((t - t_mean) ** 2))
-    slope = float(np.sum((t - t_mean) * (values - v_mean))) / spread if spread > 0 else 0.0
-    return v_mean + slope * (at - t_mean)
-
-
-def _initial_indices(x: np.ndarray, ys: np.ndarray, spacing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Integer indices of the rows x (R, n), and which of them to trust in the first fit.
-
-    The gap between two rows, in spacings, is near a whole number when both stand on the lattice.
-    The anchor is the row with the most such gaps to the others (a ghost has few); from it, indices
-    are chained outwards, each row counted from the nearest trusted row before it. A row whose gap
-    is far from a whole number gets the nearest index but is not trusted, and is not chained from.
-    """
-    extended = _straight_extrapolation(x, ys)
-    both = np.isfinite(x)[:, None, :] & np.isfinite(x)[None, :, :]
-    measured = _nanmedian(np.where(both, x[None, :, :] - x[:, None, :], np.nan) / spacing)  # [j, k]: x_k − x_j
-    guessed = np.median((extended[None, :, :] - extended[:, None, :]) / spacing, axis=2)
-    ratio = np.where(np.isfinite(measured), measured, guessed)
-    whole = np.abs(ratio - np.round(ratio)) <= _DOUBTFUL_GAP
-    anchor = int(np.argmax(whole.sum(axis=1) + 1e-3 * np.isfinite(x).sum(axis=1) / x.shape[1]))
-    index, trusted = np.zeros(len(x), dtype=int), np.zeros(len(x), dtype=bool)
-    trusted[anchor] = True
-    for side in (ratio[anchor] > 0, (ratio[anchor] <= 0) & (np.arange(len(x)) != anchor)):
-        last = anchor
-        for k in sorted(np.flatnonzero(side), key=lambda k: abs(ratio[anchor, k])):
-            steps = ratio[last, k]
-            index[k] = index[last] + int(np.round(steps))
-            if abs(steps - np.round(steps)) <= _DOUBTFUL_GAP and index[k] != index[last]:
-                trusted[k], last = True, k
-    return index, trusted
-
-
 def _solve(x: np.ndarray, ys: np.ndarray, index: np.ndarray, weights: np.ndarray, scale: np.ndarray,
            height: int) -> FieldModel | None:
-    """The law's coefficients for given integer indices: weighted least squares for each γ of a grid, the best kept.
-
-    Residuals are weighed in spacings (divided by `scale`, the spacing per image row), so the far
-    rows count as much as the near ones; a small γ is preferred (`_GAMMA_SCALE`).
-    """
-    origin = int(np.round(np.median(index[weights > 0])))
-    t = _normalized(ys, height)
-    valid = np.isfinite(x) & (weights[:, None] > 0)
-    rows, levels = np.nonzero(valid)
-    if len(rows) < 2 * (_A_DEGREE + _B_DEGREE + 2):
+    """The law for given integer indices (`prior_kernels.solve_law`), or None with too few crossings to fit it."""
+    fitted, a, b, gamma, origin, y_low, y_high = kernels.solve_law(x, ys, index, weights, scale, height)
+    if not fitted:
         return None
-    w = np.sqrt(weights[rows]) / scale[levels]
-    pa = np.vander(t[levels], _A_DEGREE + 1) * w[:, None]  # (N, A)
-    pb = np.vander(t[levels], _B_DEGREE + 1) * w[:, None]  # (N, B)
-    target = x[rows, levels] * w
-    aa, a_target, energy = pa.T @ pa, pa.T @ target, float(target @ target)
-    ridge = 1e-9 * np.trace(aa) * np.eye(pa.shape[1] + pb.shape[1])
-
-    def best_of(gammas: np.ndarray) -> tuple[float, np.ndarray]:
-        s = _warp(index[rows][None, :] - origin, gammas[:, None])  # (G, N)
-        ab = np.einsum("ni,nj,gn->gij", pa, pb, s)
-        bb = np.einsum("ni,nj,gn->gij", pb, pb, s * s)
-        normal = np.concatenate([np.concatenate([np.broadcast_to(aa, ab.shape[:1] + aa.shape), ab], axis=2),
-                                 np.concatenate([ab.transpose(0, 2, 1), bb], axis=2)], axis=1) + ridge
-        rhs = np.concatenate([np.broadcast_to(a_target, (len(gammas), len(a_target))),
-                              np.einsum("ni,n,gn->gi", pb, target, s)], axis=1)
-        coeffs = np.linalg.solve(normal, rhs[..., None])[..., 0]
-        error = energy - np.einsum("gi,gi->g", coeffs, rhs) + len(rows) * (gammas / _GAMMA_SCALE) ** 2
-        best = int(np.argmin(error))
-        return float(gammas[best]), coeffs[best]
-
-    coarse = np.linspace(-_GAMMA_REACH, _GAMMA_REACH, _GAMMA_STEPS)
-    step = coarse[1] - coarse[0]
-    gamma, _ = best_of(coarse)
-    gamma, coeffs = best_of(np.linspace(gamma - step, gamma + step, _GAMMA_STEPS))
-    fitted_levels = ys[valid.any(axis=0)]
-    return FieldModel(a=coeffs[: _A_DEGREE + 1], b=coeffs[_A_DEGREE + 1:], gamma=gamma, origin=origin,
-                      y_low=float(fitted_levels.min()), y_high=float(fitted_levels.max()), height=height)
-
-
-def _nearest_indices(model: FieldModel, x: np.ndarray, ys: np.ndarray, around: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """Per row the integer index (within ±2 of `around`) whose lattice position it lies closest to, and
-    its median distance from it in spacings (NaN for a row with no crossing)."""
-    a, b = model.coefficients_at(ys)
-    candidates = around[:, None] + np.arange(-2, 3)[None, :]  # (R, 5)
-    i = (candidates - model.origin)[..., None].astype(np.float64)
-    expected = a + b * _warp(i, model.gamma)  # (R, 5, n)
-    spacing = np.abs(b * (_warp(i + 0.5, model.gamma) - _warp(i - 0.5, model.gamma)))
-    share = _nanmedian(np.abs(x[:, None, :] - expected) / np.maximum(spacing, 1e-6))  # NaN crossings stay NaN
-    best = np.argmin(np.nan_to_num(share, nan=np.inf), axis=1)
-    rows = np.arange(len(x))
-    return candidates[rows, best], share[rows, best]
+    return FieldModel(a=a, b=b, gamma=gamma, origin=origin, y_low=y_low, y_high=y_high, height=height)
 
 
 def fit_field(x: np.ndarray, ys: np.ndarray, height: int, settings: FieldPriorSettings) -> FieldFit | None:
@@ -362,16 +210,18 @@ def fit_field(x: np.ndarray, ys: np.ndarray, height: int, settings: FieldPriorSe
     Indices are chained from the gaps, the law fitted, every row moved to its nearest index and
     rows far off the law left out of the next fit, until nothing changes (a few rounds at most).
     """
-    spacing = _initial_spacing(x[_left_to_right(x, ys)], ys, height)
-    if spacing is None:
+    x, ys = np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(ys, dtype=np.float64)
+    spacing = kernels.initial_spacing(x[kernels.left_to_right(x, ys)], ys, height)
+    if spacing.size == 0:
         return None
-    index, trusted = _initial_indices(x, ys, spacing)
+    index, trusted = kernels.initial_indices(x, ys, spacing)
     weights = trusted.astype(float) if trusted.sum() >= settings.min_rows else np.ones(len(x))
     for _ in range(_FIT_ROUNDS):
         model = _solve(x, ys, index, weights, spacing, height)
         if model is None:
             return None
-        new_index, offset = _nearest_indices(model, x, ys, index)
+        a, b = model.coefficients_at(ys)
+        new_index, offset = kernels.nearest_indices(a, b, model.gamma, model.origin, x, index)
         new_weights = (np.nan_to_num(offset, nan=np.inf) <= settings.law_share).astype(float)
         settled = np.array_equal(new_index, index) and np.array_equal(new_weights, weights)
         index = new_index
@@ -397,45 +247,16 @@ class _Reader:
         Each point reads ± `window_share` of the local spacing across, so a row a few pixels off its
         plants still finds them.
         """
-        known = np.isfinite(xs)
-        ys = np.broadcast_to(ys, xs.shape)[known]
-        half = np.maximum(self.settings.window_share * np.abs(np.broadcast_to(spacing, xs.shape)[known]),
-                          self.settings.min_window_px)
-        across = np.linspace(-1.0, 1.0, _ACROSS)
-        gx = (xs[known][:, None] + half[:, None] * across + 0.5) * self.scale[0] - 0.5  # only where paths are
-        gy = np.repeat(((ys + 0.5) * self.scale[1] - 0.5)[:, None], _ACROSS, axis=1)
-        best = np.full(xs.shape, np.nan)
-        if len(gx):
-            best[known] = _sample(self.evidence, gx, gy).max(axis=1)
-        return _running_mean(best, _SMOOTH_STEPS)
-
-
-def _sample(evidence: PlantEvidence, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """`evidence.sample` of any number of points, in blocks of `_SAMPLE_SIDE` (points past the end read nothing)."""
-    count = x.size
-    side = _SAMPLE_SIDE * int(np.ceil(count / _SAMPLE_SIDE))
-    flat = np.full((2, side), -1e4, dtype=np.float32)  # far outside the photo: reads nothing
-    flat[0, :count], flat[1, :count] = x.ravel(), y.ravel()
-    return evidence.sample(flat[0].reshape(-1, _SAMPLE_SIDE), flat[1].reshape(-1, _SAMPLE_SIDE)).ravel()[:count] \
-        .reshape(x.shape)
-
-
-def _running_mean(values: np.ndarray, steps: int) -> np.ndarray:
-    """Mean of the known values within ± steps // 2 along the last axis; unknown (NaN) stays unknown."""
-    known = np.isfinite(values)
-    reach = steps // 2
-    padded = np.zeros((2, *values.shape[:-1], values.shape[-1] + steps))  # reach + 1 zeros before, reach after
-    padded[0, ..., reach + 1: reach + 1 + values.shape[-1]] = np.where(known, values, 0.0)
-    padded[1, ..., reach + 1: reach + 1 + values.shape[-1]] = known
-    total, count = np.cumsum(padded, axis=-1)
-    window = lambda c: c[..., steps:] - c[..., :-steps]  # noqa: E731
-    return np.where(known, window(total) / np.maximum(window(count), 1.0), np.nan)
-
-
-def _plants(on: np.ndarray, left: np.ndarray, right: np.ndarray, settings: FieldPriorSettings) -> np.ndarray:
-    """Where a path shows a row of plants: strong evidence, clearly stronger than half a spacing to either side."""
-    aside = np.nan_to_num(_nanmean(np.stack([left, right], axis=-1)), nan=0.0)
-    return (np.nan_to_num(on) >= settings.min_evidence) & (np.nan_to_num(on) - aside >= settings.min_contrast)
+        shape = xs.shape
+        paths = np.ascontiguousarray(xs, dtype=np.float64).reshape(-1, shape[-1])
+        if not np.isfinite(paths).any():
+            return np.full(shape, np.nan)
+        along = lambda values: np.ascontiguousarray(np.broadcast_to(values, shape), dtype=np.float64)  # noqa: E731
+        gx, gy = kernels.reading_points(paths, along(ys).reshape(paths.shape), along(spacing).reshape(paths.shape),
+                                        _ACROSS, self.settings.window_share, self.settings.min_window_px,
+                                        float(self.scale[0]), float(self.scale[1]), _SAMPLE_SIDE)
+        samples = self.evidence.sample(gx, gy).astype(np.float32, copy=False).ravel()
+        return kernels.smoothed_best(samples, paths, len(_ACROSS), _SMOOTH_STEPS).reshape(shape)
 
 
 def _crossing_pairs(x: np.ndarray, spacing: np.ndarray) -> np.ndarray:
@@ -572,14 +393,12 @@ def _fill(model: FieldModel, reader: _Reader, anchors: list[_Row], steps: np.nda
         candidates += [(i, left, right) for i in range(left.index + 1, right.index) if i not in taken]
     if not candidates:
         return []
-    index = np.array([c[0] for c in candidates], dtype=float)
+    index = np.array([i for i, _, _ in candidates], dtype=float)
+    lefts, rights = [left for _, left, _ in candidates], [right for _, _, right in candidates]
     spacing = model.spacing(index[:, None], steps[None, :])  # (C, m)
-    xs = np.empty_like(spacing)
-    for c, (i, left, right) in enumerate(candidates):
-        weight = (i - left.index) / (right.index - left.index)
-        share = [(row.path - model.position(row.index, steps)) / model.spacing(row.index, steps)
-                 for row in (left, right)]
-        xs[c] = model.position(i, steps) + ((1 - weight) * share[0] + weight * share[1]) * spacing[c]
+    weight = np.array([(i - left.index) / (right.index - left.index) for i, left, right in candidates])[:, None]
+    xs = model.position(index[:, None], steps[None, :]) + (
+        (1 - weight) * _offsets(model, lefts, steps) + weight * _offsets(model, rights, steps)) * spacing
     on, left_of, right_of = _read_beside(reader, xs, steps, spacing)
     mean_on, mean_aside = _nanmean(on), _nanmean(np.concatenate([left_of, right_of], axis=1))
     filled = []
@@ -599,44 +418,33 @@ def _fill(model: FieldModel, reader: _Reader, anchors: list[_Row], steps: np.nda
     return filled
 
 
+def _offsets(model: FieldModel, rows: list[_Row], steps: np.ndarray) -> np.ndarray:
+    """(R, m) each row's offset from its lattice position at each step, in spacings (NaN where it has no point)."""
+    index = np.array([row.index for row in rows], dtype=float)[:, None]
+    return (np.stack([row.path for row in rows]) - model.position(index, steps[None, :])) / model.spacing(index, steps)
+
+
 def _extend(model: FieldModel, reader: _Reader, rows: list[_Row], steps: np.ndarray, size: tuple[int, int],
             settings: FieldPriorSettings) -> None:
     """Extend rows beyond both ends along the law while their plants continue.
 
     Beyond its end a row keeps the offset from its lattice position it ends with. A step shows
-    plants by `_plants`; an extension reaches the farthest such step up to which `_EXTEND_SUPPORT`
-    of the steps showed plants (a gap in the plants is bridged, bare soil is not), inside the image
-    and where rows are still `min_spacing_px` apart.
+    plants where its evidence is strong and clearly stronger than half a spacing to either side; an
+    extension reaches the farthest such step up to which `_EXTEND_SUPPORT` of the steps showed plants
+    (a gap in the plants is bridged, bare soil is not), inside the image and where rows are still
+    `min_spacing_px` apart.
     """
     if not rows:
         return
     width, height = size
-    m = len(steps)
     index = np.array([row.index for row in rows], dtype=float)[:, None]
     position, spacing = model.position(index, steps[None, :]), model.spacing(index, steps[None, :])  # (R, m)
-    known = np.isfinite(np.stack([row.path for row in rows]))
-    rank = np.arange(m)
-    first = np.where(known.any(axis=1), np.argmax(known, axis=1), m)
-    last = np.where(known.any(axis=1), m - 1 - np.argmax(known[:, ::-1], axis=1), -1)
-    ends = np.stack([last, first])  # (2, R): downwards (towards the camera) from the last step, upwards from the first
-    sign = np.array([1, -1])[:, None, None]
-    level = ends[..., None] + (rank + 1) * sign  # (2, R, m): the steps beyond each end, nearest first
-    inside = (level >= 0) & (level < m) & (last >= first)[None, :, None]
-    level = np.clip(level, 0, m - 1)
-    near = np.clip(ends[..., None] - sign * np.arange(3), 0, m - 1)  # the row's own last three steps
-    offsets = (np.stack([row.path for row in rows]) - position) / spacing
-    share = _nanmean(np.take_along_axis(np.broadcast_to(offsets, (2, *offsets.shape)), near, axis=2))
-    local = np.take_along_axis(np.broadcast_to(spacing, (2, *spacing.shape)), level, axis=2)
-    xs = np.take_along_axis(np.broadcast_to(position, (2, *position.shape)), level, axis=2)
-    xs = xs + np.nan_to_num(share)[..., None] * local
-    inside &= (xs >= 0) & (xs <= width - 1) & (local >= settings.min_spacing_px)
-    reachable = np.cumprod(inside, axis=2).astype(bool)
-    xs = np.where(reachable, xs, np.nan)
+    xs, level, local = kernels.extension_paths(position, spacing, np.stack([row.path for row in rows]), width,
+                                               settings.min_spacing_px)
     ys = steps[level]
     read = reader.read(np.stack([xs, xs - 0.5 * local, xs + 0.5 * local]), ys, local)
-    plants = _plants(read[0], read[1], read[2], settings) & reachable
-    good = plants & (np.cumsum(plants, axis=2) / (rank + 1) >= _EXTEND_SUPPORT)
-    reach = np.where(good.any(axis=2), m - np.argmax(good[..., ::-1], axis=2), 0)  # steps up to the last good one
+    reach = kernels.extension_reach(read[0], read[1], read[2], xs, settings.min_evidence, settings.min_contrast,
+                                    _EXTEND_SUPPORT)
     long_enough = reach * (steps[1] - steps[0]) >= settings.min_extension_share * height
     gained = [[np.stack([xs[d, r, : reach[d, r]], ys[d, r, : reach[d, r]]], axis=1) for d in range(2)
                if long_enough[d, r]] for r in range(len(rows))]

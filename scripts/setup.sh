@@ -18,10 +18,9 @@ fi
 .venv/bin/python -m pip install --quiet -e ".[dev,ray]"
 
 .venv/bin/python -c "import torch, numpy, cv2, scipy; print('torch', torch.__version__, '| numpy', numpy.__version__)"
-# Compile the row fit's and refinement's kernels once into their on-disk cache, so that no test or server
-# pays for it.
-.venv/bin/python -m rowdetr.row_kernels
-.venv/bin/python -m rowdetr.refine_kernels
+# Compile the row fit's, refinement's and the field prior's kernels once into their on-disk cache, so that
+# no test or server pays for it.
+.venv/bin/python -m rowdetr.compiled
 
 # Label Studio, for the tests that use RowDetr as its ML backend: in a venv of its own (.lsvenv), since it
 # pins Django and dozens of libraries the project's venv must not share. Skipped when that version is there.

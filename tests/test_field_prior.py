@@ -99,6 +99,17 @@ def test_a_ghost_row_on_bare_soil_at_the_image_edge_is_dropped() -> None:
     assert [row.source for row in result.kept] == [0, 1, 2, 3, 4]
 
 
+@pytest.mark.parametrize("ghost_at", [-0.5, 2.5, 4.5])
+def test_a_ghost_handed_over_first_does_not_set_the_lattice(ghost_at: float) -> None:
+    image = render([0, 1, 2, 3, 4])  # the ghost lies half a spacing off the rows, on bare soil
+
+    result = run(image, [curve(ghost_at)] + [curve(i) for i in range(5)])
+
+    assert statuses(result) == [RowStatus.DROPPED] + [RowStatus.KEPT] * 5, [r.reason for r in result.rows]
+    indices = [row.lattice_index for row in result.rows[1:]]
+    assert np.all(np.diff(indices) == 1), f"the real rows are not on consecutive lattice positions: {indices}"
+
+
 def test_a_row_with_strong_evidence_off_the_spacing_law_is_kept() -> None:
     image = render([0, 1, 2, 2.5, 3, 4])  # a row of plants where the law has none
 

@@ -1,0 +1,404 @@
+"""The field prior's arithmetic, compiled with numba: fitting the spacing law to the rows' crossings,
+laying out the points where evidence is read, and walking rows beyond their ends.
+
+`rowdetr.field_prior` says what each step means and decides what happens to the rows. These are
+loops over a dozen rows of a few dozen image rows each: as numpy array operations the prior spent
+most of its time in the overhead of a few hundred small calls an image. The rules are those of the
+array version (medians of the known values, numpy's round half to even, stable orders), so results
+match it to rounding.
+
+Compiled once per machine and cached beside this file, as `rowdetr.refine_kernels` is; `warm_up`
+compiles them for the types the prior uses.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+_A_DEGREE = 4  # a(y): enough for a field's gentle bend across the image height
+_B_DEGREE = 1  # b(y): the spacing vanishes linearly towards the horizon
+_GAMMA_REACH = 0.1  # |γ|: up to 10 % change in spacing per row, more than a few degrees of roll make
+_GAMMA_STEPS = 9  # γ is searched on this grid, then on as fine a one around the best
+# γ must earn its place: it is taken only where it lowers the mean squared offset by more than
+# (γ / _GAMMA_SCALE)², so it cannot warp the law around a ghost half a spacing off at the field's edge.
+_GAMMA_SCALE = 0.2
+_DOUBTFUL_GAP = 0.3  # spacings off a whole number: the rows beside such a gap sit out the first fit
+_ENDS_READ = 3  # a row continues beyond an end with the mean offset of its last this many steps
+
+
+@_jit
+def warp(i: float, gamma: float) -> float:
+    """s(i) = i / (1 + γ i): where the spacing law puts row i, in spacings at the origin."""
+    return i / max(1.0 + gamma * i, 0.2)
+
+
+@_jit
+def _median_known(values: np.ndarray) -> float:
+    """Median of the finite values (the mean of the two middle ones for an even count); NaN for none."""
+    known = np.sort(values[np.isfinite(values)])
+    if known.size == 0:
+        return np.nan
+    return 0.5 * (known[(known.size - 1) // 2] + known[known.size // 2])
+
+
+@_jit
+def _normalized(ys: np.ndarray, height: int) -> np.ndarray:
+    return 2.0 * ys / height - 1.0
+
+
+@_jit
+def _straight_extrapolation(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Each row's crossings with its gaps and ends filled by its own least-squares line x = p + q·y."""
+    out = x.copy()
+    for r in range(x.shape[0]):
+        s0 = sy = sx = syy = sxy = 0.0
+        for j in range(x.shape[1]):
+            if np.isfinite(x[r, j]):
+                s0 += 1.0
+                sy += ys[j]
+                sx += x[r, j]
+                syy += ys[j] * ys[j]
+                sxy += x[r, j] * ys[j]
+        denominator = s0 * syy - sy * sy
+        slope = (s0 * sxy - sy * sx) / denominator if denominator > 1e-9 else 0.0
+        offset = (sx - slope * sy) / s0
+        for j in range(x.shape[1]):
+            if not np.isfinite(x[r, j]):
+                out[r, j] = offset + slope * ys[j]
+    return out
+
+
+@_jit
+def left_to_right(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Row order across the field: by how many other rows each lies right of, where they overlap (else extended)."""
+    extended = _straight_extrapolation(x, ys)
+    rows, levels = x.shape
+    right_of = np.zeros(rows, dtype=np.int64)
+    for j in range(rows):
+        for k in range(rows):
+            total, count, everywhere = 0.0, 0, 0.0
+            for n in range(levels):
+                delta = extended[j, n] - extended[k, n]
+                everywhere += delta
+                if np.isfinite(x[j, n]) and np.isfinite(x[k, n]):
+                    total += delta
+                    count += 1
+            mean = total / count if count > 0 else everywhere / levels
+            right_of[j] += mean > 0
+    return np.argsort(right_of, kind="mergesort")
+
+
+@_jit
+def _line_through(t: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """The least-squares line through (t, values), evaluated at `at`."""
+    t_mean, v_mean = t.mean(), values.mean()
+    spread = np.sum((t - t_mean) ** 2)
+    slope = np.sum((t - t_mean) * (values - v_mean)) / spread if spread > 0 else 0.0
+    return v_mean + slope * (at - t_mean)
+
+
+@_jit
+def initial_spacing(x: np.ndarray, ys: np.ndarray, height: int) -> np.ndarray:
+    """b(y) (n,) from the gaps between neighbouring rows x (R, n), in left-to-right order, each counted in
+    whole spacings; empty when no two rows overlap.
+
+    Starts from the median gap of each image row (most gaps are one spacing) and refits a line in y
+    to the gaps that are close to a whole number of spacings, so a ghost between two rows does not
+    shrink the spacing.
+    """
+    gaps = x[1:] - x[:-1]  # NaN where either row is absent
+    gaps = np.where(gaps > 0, gaps, np.nan)
+    known = np.isfinite(gaps)
+    if not known.any():
+        return np.empty(0)
+    levels = x.shape[1]
+    t = _normalized(ys, height)
+    per_level = np.array([_median_known(gaps[:, n]) for n in range(levels)])
+    level_known = np.isfinite(per_level)
+    if level_known.sum() < 2:
+        return np.full(levels, np.median(gaps.ravel()[known.ravel()]))
+    spacing = np.maximum(_line_through(t[level_known], per_level[level_known], t), 1e-3)
+    at, per_gap = np.empty(gaps.size), np.empty(gaps.size)
+    for _ in range(2):
+        whole, seen = 0, np.zeros(levels, dtype=np.bool_)
+        for g in range(gaps.shape[0]):
+            for n in range(levels):
+                ratio = gaps[g, n] / spacing[n]
+                if known[g, n] and ratio >= 0.75 and abs(ratio - np.rint(ratio)) <= 0.25:
+                    at[whole], per_gap[whole] = t[n], gaps[g, n] / max(np.rint(ratio), 1.0)
+                    seen[n] = True
+                    whole += 1
+        if seen.sum() < 2:
+            break
+        spacing = np.maximum(_line_through(at[:whole], per_gap[:whole], t), 1e-3)
+    return spacing
+
+
+@_jit
+def initial_indices(x: np.ndarray, ys: np.ndarray, spacing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Integer indices of the rows x (R, n), and which of them to trust in the first fit.
+
+    The gap between two rows, in spacings, is near a whole number when both stand on the lattice.
+    The anchor is the row with the most such gaps to the others (a ghost has few); from it, indices
+    are chained outwards, each row counted from the nearest trusted row before it. A row whose gap
+    is far from a whole number gets the nearest index but is not trusted, and is not chained from.
+    """
+    extended = _straight_extrapolation(x, ys)
+    rows, levels = x.shape
+    ratio = np.empty((rows, rows))
+    both = np.empty(levels)
+    for j in range(rows):
+        for k in range(rows):
+            for n in range(levels):
+                finite = np.isfinite(x[j, n]) and np.isfinite(x[k, n])
+                both[n] = (x[k, n] - x[j, n]) / spacing[n] if finite else np.nan
+            measured = _median_known(both)
+            if np.isfinite(measured):
+                ratio[j, k] = measured
+            else:
+                ratio[j, k] = np.median((extended[k] - extended[j]) / spacing)
+    whole = np.abs(ratio - np.rint(ratio)) <= _DOUBTFUL_GAP
+    support = whole.sum(axis=1) + 1e-3 * np.isfinite(x).sum(axis=1) / levels
+    anchor = int(np.argmax(support))
+    index, trusted = np.zeros(rows, dtype=np.int64), np.zeros(rows, dtype=np.bool_)
+    trusted[anchor] = True
+    for right in (True, False):
+        beyond = ratio[anchor] > 0 if right else ratio[anchor] <= 0
+        beyond[anchor] = False
+        side = np.flatnonzero(beyond)
+        last = anchor
+        for k in side[np.argsort(np.abs(ratio[anchor, side]), kind="mergesort")]:
+            steps = ratio[last, k]
+            index[k] = index[last] + int(np.rint(steps))
+            if abs(steps - np.rint(steps)) <= _DOUBTFUL_GAP and index[k] != index[last]:
+                trusted[k], last = True, k
+    return index, trusted
+
+
+@_jit
+def solve_law(x: np.ndarray, ys: np.ndarray, index: np.ndarray, weights: np.ndarray, scale: np.ndarray,
+              height: int) -> tuple[bool, np.ndarray, np.ndarray, float, int, float, float]:
+    """The law's coefficients for given integer indices: weighted least squares for each γ of a grid, the best kept.
+
+    Returns (fitted, a(ŷ)'s and b(ŷ)'s coefficients highest power first, γ, origin, the lowest and
+    highest image row fitted).
+    Residuals are weighed in spacings (divided by `scale`, the spacing per image row), so the far
+    rows count as much as the near ones; a small γ is preferred (`_GAMMA_SCALE`).
+    """
+    a_terms, b_terms = _A_DEGREE + 1, _B_DEGREE + 1
+    terms = a_terms + b_terms
+    origin = int(np.rint(np.median(index[weights > 0].astype(np.float64))))
+    t = _normalized(ys, height)
+    valid = np.isfinite(x) & (weights > 0).reshape(-1, 1)
+    count = int(valid.sum())
+    if count < 2 * terms:
+        return False, np.zeros(a_terms), np.zeros(b_terms), 0.0, origin, 0.0, 0.0
+    pa, pb = np.empty((count, a_terms)), np.empty((count, b_terms))
+    target, lattice = np.empty(count), np.empty(count)
+    n = 0
+    y_low, y_high = np.inf, -np.inf
+    for r in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            if not valid[r, j]:
+                continue
+            w = np.sqrt(weights[r]) / scale[j]
+            for p in range(a_terms):
+                pa[n, p] = t[j] ** (a_terms - 1 - p) * w
+            for p in range(b_terms):
+                pb[n, p] = t[j] ** (b_terms - 1 - p) * w
+            target[n], lattice[n] = x[r, j] * w, index[r] - origin
+            y_low, y_high = min(y_low, ys[j]), max(y_high, ys[j])
+            n += 1
+    aa, a_target, energy = pa.T @ pa, pa.T @ target, target @ target
+    ridge = 1e-9 * np.trace(aa)
+    best_gamma, best_coeffs = 0.0, np.zeros(terms)
+    gammas = np.linspace(-_GAMMA_REACH, _GAMMA_REACH, _GAMMA_STEPS)
+    step = gammas[1] - gammas[0]
+    for search in range(2):
+        best_error = np.inf
+        for gamma in gammas:
+            normal, rhs = np.zeros((terms, terms)), np.zeros(terms)
+            normal[:a_terms, :a_terms] = aa
+            rhs[:a_terms] = a_target
+            for m in range(count):
+                s = warp(lattice[m], gamma)
+                for p in range(b_terms):
+                    rhs[a_terms + p] += pb[m, p] * target[m] * s
+                    for q in range(a_terms):
+                        normal[q, a_terms + p] += pa[m, q] * pb[m, p] * s
+                    for q in range(b_terms):
+                        normal[a_terms + q, a_terms + p] += pb[m, q] * pb[m, p] * s * s
+            normal[a_terms:, :a_terms] = normal[:a_terms, a_terms:].T
+            for p in range(terms):
+                normal[p, p] += ridge
+            coeffs = np.linalg.solve(normal, rhs)
+            error = energy - coeffs @ rhs + count * (gamma / _GAMMA_SCALE) ** 2
+            if error < best_error:
+                best_error, best_gamma, best_coeffs = error, gamma, coeffs
+        if search == 0:
+            gammas = np.linspace(best_gamma - step, best_gamma + step, _GAMMA_STEPS)
+    return True, best_coeffs[:a_terms].copy(), best_coeffs[a_terms:].copy(), best_gamma, origin, y_low, y_high
+
+
+@_jit
+def nearest_indices(a: np.ndarray, b: np.ndarray, gamma: float, origin: int, x: np.ndarray, around: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Per row the integer index (within ±2 of `around`) whose lattice position it lies closest to, and
+    its median distance from it in spacings (NaN for a row with no crossing); a(y), b(y) at x's image rows."""
+    rows, levels = x.shape
+    best_index, best_share = np.empty(rows, dtype=np.int64), np.empty(rows)
+    distance = np.empty(levels)
+    for r in range(rows):
+        best = np.inf
+        best_index[r], best_share[r] = around[r] - 2, np.nan
+        for candidate in range(around[r] - 2, around[r] + 3):
+            i = float(candidate - origin)
+            s, width = warp(i, gamma), warp(i + 0.5, gamma) - warp(i - 0.5, gamma)
+            for n in range(levels):
+                distance[n] = abs(x[r, n] - (a[n] + b[n] * s)) / max(abs(b[n] * width), 1e-6)
+            share = _median_known(distance)
+            if share < best:  # NaN never is: a row with no crossing keeps the first candidate
+                best, best_index[r], best_share[r] = share, candidate, share
+    return best_index, best_share
+
+
+@_jit
+def reading_points(xs: np.ndarray, ys: np.ndarray, spacing: np.ndarray, across: np.ndarray, window_share: float,
+                   min_window_px: float, scale_x: float, scale_y: float, block: int
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Where evidence is read for paths xs (P, n) at image rows ys (P, n): ± `window_share` of the local
+    spacing across each known point, in evidence pixels, as float32 blocks `block` wide for OpenCV's
+    remap; the points of all known points in order, then far outside the photo (they read nothing)."""
+    points = np.isfinite(xs).sum() * across.size
+    blocks = max((points + block - 1) // block, 1)
+    gx = np.full(blocks * block, -1e4, dtype=np.float32)
+    gy = np.full(blocks * block, -1e4, dtype=np.float32)
+    k = 0
+    for p in range(xs.shape[0]):
+        for n in range(xs.shape[1]):
+            if not np.isfinite(xs[p, n]):
+                continue
+            half = max(window_share * abs(spacing[p, n]), min_window_px)
+            row = (ys[p, n] + 0.5) * scale_y - 0.5
+            for c in range(across.size):
+                gx[k] = (xs[p, n] + half * across[c] + 0.5) * scale_x - 0.5
+                gy[k] = row
+                k += 1
+    return gx.reshape(blocks, block), gy.reshape(blocks, block)
+
+
+@_jit
+def smoothed_best(samples: np.ndarray, xs: np.ndarray, across: int, steps: int) -> np.ndarray:
+    """Per known point of paths xs (P, n) the best of its `across` samples (in `reading_points`' order),
+    then the mean of the known values within ± steps // 2 along each path; NaN where xs is."""
+    best = np.full(xs.shape, np.nan)
+    k = 0
+    for p in range(xs.shape[0]):
+        for n in range(xs.shape[1]):
+            if np.isfinite(xs[p, n]):
+                best[p, n] = samples[k: k + across].max()
+                k += across
+    out = np.full(xs.shape, np.nan)
+    reach = steps // 2
+    for p in range(xs.shape[0]):
+        for n in range(xs.shape[1]):
+            if not np.isfinite(best[p, n]):
+                continue
+            total, count = 0.0, 0
+            for j in range(max(n - reach, 0), min(n + reach + 1, xs.shape[1])):
+                if np.isfinite(best[p, j]):
+                    total += best[p, j]
+                    count += 1
+            out[p, n] = total / count
+    return out
+
+
+@_jit
+def extension_paths(position: np.ndarray, spacing: np.ndarray, paths: np.ndarray, width: int,
+                    min_spacing_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The steps beyond both ends of each row along the law, nearest first: x (2, R, m) (NaN from the first
+    step outside the image or where rows come closer than `min_spacing_px`), each step's index (2, R, m)
+    and local spacing (2, R, m); [0] runs down from a row's last step, [1] up from its first.
+
+    Beyond its end a row keeps the mean offset from its lattice position (in spacings) of its last
+    `_ENDS_READ` steps. position, spacing: the row's lattice position and spacing at each step (R, m).
+    """
+    rows, m = paths.shape
+    xs = np.full((2, rows, m), np.nan)
+    level = np.zeros((2, rows, m), dtype=np.int64)
+    local = np.empty((2, rows, m))
+    for r in range(rows):
+        known = np.flatnonzero(np.isfinite(paths[r]))
+        first, last = (known[0], known[-1]) if known.size else (m, -1)
+        for d, (end, sign) in enumerate(((last, 1), (first, -1))):
+            total, count = 0.0, 0
+            for k in range(_ENDS_READ):
+                near = min(max(end - sign * k, 0), m - 1)
+                offset = (paths[r, near] - position[r, near]) / spacing[r, near]
+                if np.isfinite(offset):
+                    total += offset
+                    count += 1
+            share = total / count if count > 0 else 0.0
+            reachable = last >= first
+            for j in range(m):
+                step = end + (j + 1) * sign
+                inside = 0 <= step < m
+                step = min(max(step, 0), m - 1)
+                level[d, r, j], local[d, r, j] = step, spacing[r, step]
+                x = position[r, step] + share * spacing[r, step]
+                reachable = reachable and inside and 0 <= x <= width - 1 and spacing[r, step] >= min_spacing_px
+                if reachable:
+                    xs[d, r, j] = x
+    return xs, level, local
+
+
+@_jit
+def extension_reach(on: np.ndarray, left: np.ndarray, right: np.ndarray, xs: np.ndarray, min_evidence: float,
+                    min_contrast: float, support: float) -> np.ndarray:
+    """(2, R) how many steps each extension keeps: up to the farthest step that shows plants and up to which
+    `support` of the steps did. A step shows plants where its evidence `on` is at least `min_evidence` and
+    `min_contrast` above the mean of `left` and `right` (half a spacing aside); xs NaN: not reachable."""
+    sides, rows, m = xs.shape
+    reach = np.zeros((sides, rows), dtype=np.int64)
+    for d in range(sides):
+        for r in range(rows):
+            shown = 0
+            for j in range(m):
+                if not np.isfinite(xs[d, r, j]):
+                    continue
+                level = on[d, r, j] if np.isfinite(on[d, r, j]) else 0.0
+                aside_total, aside_count = 0.0, 0
+                for value in (left[d, r, j], right[d, r, j]):
+                    if np.isfinite(value):
+                        aside_total += value
+                        aside_count += 1
+                aside = aside_total / aside_count if aside_count else 0.0
+                if level >= min_evidence and level - aside >= min_contrast:
+                    shown += 1
+                    if shown / (j + 1) >= support:
+                        reach[d, r] = j + 1
+    return reach
+
+
+def warm_up() -> None:
+    """Compile every kernel for the types `rowdetr.field_prior` calls them with (or load them from the cache)."""
+    ys = np.linspace(0.0, 383.0, 48)
+    x = np.stack([100.0 + 40.0 * i + 0.1 * i * ys for i in range(5)])
+    x[0, :10] = np.nan
+    spacing = initial_spacing(x[left_to_right(x, ys)], ys, 384)
+    index, trusted = initial_indices(x, ys, spacing)
+    _, _, _, gamma, origin, _, _ = solve_law(x, ys, index, trusted.astype(np.float64), spacing, 384)
+    nearest_indices(np.zeros(48), np.ones(48), gamma, origin, x, index)
+    gx, _ = reading_points(x, np.broadcast_to(ys, x.shape).copy(), x, np.linspace(-1.0, 1.0, 5), 0.15, 1.5,
+                           1.0, 1.0, 1024)
+    smoothed_best(np.zeros(gx.size, dtype=np.float32), x, 5, 5)
+    paths, _, _ = extension_paths(x, np.full(x.shape, 40.0), x, 640, 8.0)
+    extension_reach(paths, paths, paths, paths, 0.5, 0.15, 0.6)
+
+
+if __name__ == "__main__":
+    warm_up()
+    print("field prior kernels compiled and cached")
