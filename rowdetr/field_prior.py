@@ -91,17 +91,8 @@ class FieldModel:
 
     def coefficients_at(self, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """a(y) and b(y), continued along their tangents outside the fitted rows."""
-        ys = np.asarray(ys, dtype=np.float64)
-        clipped = np.clip(ys, self.y_low, self.y_high)
-        t, dt = _normalized(clipped, self.height), (ys - clipped) * 2.0 / self.height
-        values = []
-        for poly in (self.a, self.b):
-            value, slope = np.zeros_like(t), np.zeros_like(t)
-            for c in poly:  # Horner's rule for the value and its derivative together
-                slope = slope * t + value
-                value = value * t + c
-            values.append(value + slope * dt)
-        return values[0], values[1]
+        ys = np.ascontiguousarray(ys, dtype=np.float64)
+        return kernels.law_coefficients(self.a, self.b, ys, self.y_low, self.y_high, self.height)
 
     def position(self, index: np.ndarray | float, ys: np.ndarray) -> np.ndarray:
         """x of (possibly fractional) lattice index at image rows y; broadcasts index against ys."""
@@ -150,10 +141,6 @@ class FieldFit:
     on_law: np.ndarray  # (R,) bool
 
 
-def _normalized(ys: np.ndarray, height: int) -> np.ndarray:
-    return 2.0 * np.asarray(ys, dtype=np.float64) / height - 1.0
-
-
 def _warp(i: np.ndarray, gamma: float) -> np.ndarray:
     """s(i) = i / (1 + γ i): where the spacing law puts row i, in spacings at the origin."""
     return i / np.maximum(1.0 + gamma * i, 0.2)
@@ -170,29 +157,14 @@ def _nanmean(values: np.ndarray) -> np.ndarray:
 def _crossings(curves: np.ndarray, size: tuple[int, int], ys: np.ndarray) -> np.ndarray:
     """(R, n) x where each row (R, 2, 3) first crosses the image rows ys (camera end first); NaN where it does not.
 
-    The quadratic V(λ) = y/H is solved for all rows at once, as `RowCurve.x_at_y` does for one;
-    other degrees go row by row.
+    Degree-2 rows are solved in `prior_kernels.crossings`; other degrees go row by row.
     """
     width, height = size
     if curves.shape[2] != 3:
         xs = np.stack([RowCurve(c, width, height).x_at_y(ys)[:, 0] for c in curves])
         return np.where((xs >= -0.5) & (xs <= width - 0.5), xs, np.nan)
-    a, b, c = (curves[:, 1, k][:, None] for k in range(3))
-    c = c - np.asarray(ys, dtype=np.float64)[None, :] / height
-    with np.errstate(all="ignore"):
-        disc = b * b - 4.0 * a * c
-        root = np.sqrt(np.where(disc >= 0, disc, np.nan))
-        q = -0.5 * (b + np.copysign(root, np.where(b == 0, 1.0, b)))
-        first, second = q / a, np.where(q != 0, c / q, np.nan)
-        linear = np.where(np.abs(b) > 1e-15, -c / b, np.nan)
-    flat = np.abs(a) < 1e-12
-    first, second = np.where(flat, linear, first), np.where(flat, np.nan, second)
-    inside = lambda lam: np.where((lam >= -1e-9) & (lam <= 1 + 1e-9), lam, np.inf)  # noqa: E731
-    lam = np.minimum(inside(first), inside(second))
-    lam = np.where(np.isfinite(lam), np.clip(lam, 0.0, 1.0), np.nan)
-    u = curves[:, 0]
-    xs = ((u[:, 0, None] * lam + u[:, 1, None]) * lam + u[:, 2, None]) * width
-    return np.where((xs >= -0.5) & (xs <= width - 0.5), xs, np.nan)
+    return kernels.crossings(np.ascontiguousarray(curves, dtype=np.float64), width, height,
+                             np.ascontiguousarray(ys, dtype=np.float64))
 
 
 def _solve(x: np.ndarray, ys: np.ndarray, index: np.ndarray, weights: np.ndarray, scale: np.ndarray,

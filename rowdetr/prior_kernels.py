@@ -196,23 +196,36 @@ def solve_law(x: np.ndarray, ys: np.ndarray, index: np.ndarray, weights: np.ndar
     count = int(valid.sum())
     if count < 2 * terms:
         return False, np.zeros(a_terms), np.zeros(b_terms), 0.0, origin, 0.0, 0.0
-    pa, pb = np.empty((count, a_terms)), np.empty((count, b_terms))
-    target, lattice = np.empty(count), np.empty(count)
-    n = 0
+    # The normal equations' sums: a's part is the same for every γ; b's terms change with γ only through
+    # s(i) of each row's index, so they are summed per row and weighed by s per γ.
+    rows = x.shape[0]
+    aa, a_target, energy = np.zeros((a_terms, a_terms)), np.zeros(a_terms), 0.0
+    row_ab, row_bb = np.zeros((rows, a_terms, b_terms)), np.zeros((rows, b_terms, b_terms))
+    row_b_target = np.zeros((rows, b_terms))
+    pa, pb = np.empty(a_terms), np.empty(b_terms)
     y_low, y_high = np.inf, -np.inf
-    for r in range(x.shape[0]):
+    for r in range(rows):
         for j in range(x.shape[1]):
             if not valid[r, j]:
                 continue
             w = np.sqrt(weights[r]) / scale[j]
             for p in range(a_terms):
-                pa[n, p] = t[j] ** (a_terms - 1 - p) * w
+                pa[p] = t[j] ** (a_terms - 1 - p) * w
             for p in range(b_terms):
-                pb[n, p] = t[j] ** (b_terms - 1 - p) * w
-            target[n], lattice[n] = x[r, j] * w, index[r] - origin
+                pb[p] = t[j] ** (b_terms - 1 - p) * w
+            target = x[r, j] * w
+            energy += target * target
+            for p in range(a_terms):
+                a_target[p] += pa[p] * target
+                for q in range(a_terms):
+                    aa[p, q] += pa[p] * pa[q]
+            for p in range(b_terms):
+                row_b_target[r, p] += pb[p] * target
+                for q in range(a_terms):
+                    row_ab[r, q, p] += pa[q] * pb[p]
+                for q in range(b_terms):
+                    row_bb[r, q, p] += pb[q] * pb[p]
             y_low, y_high = min(y_low, ys[j]), max(y_high, ys[j])
-            n += 1
-    aa, a_target, energy = pa.T @ pa, pa.T @ target, target @ target
     ridge = 1e-9 * np.trace(aa)
     best_gamma, best_coeffs = 0.0, np.zeros(terms)
     gammas = np.linspace(-_GAMMA_REACH, _GAMMA_REACH, _GAMMA_STEPS)
@@ -223,14 +236,14 @@ def solve_law(x: np.ndarray, ys: np.ndarray, index: np.ndarray, weights: np.ndar
             normal, rhs = np.zeros((terms, terms)), np.zeros(terms)
             normal[:a_terms, :a_terms] = aa
             rhs[:a_terms] = a_target
-            for m in range(count):
-                s = warp(lattice[m], gamma)
+            for r in range(rows):
+                s = warp(float(index[r] - origin), gamma)
                 for p in range(b_terms):
-                    rhs[a_terms + p] += pb[m, p] * target[m] * s
+                    rhs[a_terms + p] += row_b_target[r, p] * s
                     for q in range(a_terms):
-                        normal[q, a_terms + p] += pa[m, q] * pb[m, p] * s
+                        normal[q, a_terms + p] += row_ab[r, q, p] * s
                     for q in range(b_terms):
-                        normal[a_terms + q, a_terms + p] += pb[m, q] * pb[m, p] * s * s
+                        normal[a_terms + q, a_terms + p] += row_bb[r, q, p] * s * s
             normal[a_terms:, :a_terms] = normal[:a_terms, a_terms:].T
             for p in range(terms):
                 normal[p, p] += ridge
@@ -263,6 +276,65 @@ def nearest_indices(a: np.ndarray, b: np.ndarray, gamma: float, origin: int, x: 
             if share < best:  # NaN never is: a row with no crossing keeps the first candidate
                 best, best_index[r], best_share[r] = share, candidate, share
     return best_index, best_share
+
+
+@_jit
+def _horner_tangent(poly: np.ndarray, t: float, dt: float) -> float:
+    """poly (highest power first) at t, continued along its tangent by dt."""
+    value, slope = 0.0, 0.0
+    for c in poly:  # Horner's rule for the value and its derivative together
+        slope = slope * t + value
+        value = value * t + c
+    return value + slope * dt
+
+
+@_jit
+def law_coefficients(a: np.ndarray, b: np.ndarray, ys: np.ndarray, y_low: float, y_high: float, height: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """a(y) and b(y) of the law at image rows ys (any shape), continued along their tangents outside
+    [y_low, y_high], the image rows it was fitted on."""
+    flat = ys.ravel()
+    a_at, b_at = np.empty(flat.size), np.empty(flat.size)
+    for k in range(flat.size):
+        clipped = min(max(flat[k], y_low), y_high)
+        t, dt = 2.0 * clipped / height - 1.0, (flat[k] - clipped) * 2.0 / height
+        a_at[k], b_at[k] = _horner_tangent(a, t, dt), _horner_tangent(b, t, dt)
+    return a_at.reshape(ys.shape), b_at.reshape(ys.shape)
+
+
+@_jit
+def crossings(curves: np.ndarray, width: int, height: int, ys: np.ndarray) -> np.ndarray:
+    """(R, n) x where each degree-2 row (R, 2, 3) first crosses the image rows ys (the smallest λ in
+    [0, 1], camera end first); NaN where it does not cross one inside the image (±½ px).
+
+    V(λ) = y/H is solved as `RowCurve.x_at_y` solves it, with the numerically stable root pair.
+    """
+    rows = curves.shape[0]
+    xs = np.full((rows, ys.size), np.nan)
+    for r in range(rows):
+        a, b = curves[r, 1, 0], curves[r, 1, 1]
+        for n in range(ys.size):
+            c = curves[r, 1, 2] - ys[n] / height
+            if abs(a) < 1e-12:
+                first = -c / b if abs(b) > 1e-15 else np.nan
+                second = np.nan
+            else:
+                disc = b * b - 4.0 * a * c
+                root = np.sqrt(disc) if disc >= 0 else np.nan
+                q = -0.5 * (b + np.copysign(root, b if b != 0 else 1.0))
+                first = q / a
+                second = c / q if q != 0 else np.nan
+            lam = np.inf
+            for candidate in (first, second):
+                if candidate >= -1e-9 and candidate <= 1 + 1e-9:
+                    lam = min(lam, candidate)
+            if not np.isfinite(lam):
+                continue
+            lam = min(max(lam, 0.0), 1.0)
+            x = ((curves[r, 0, 0] * lam + curves[r, 0, 1]) * lam + curves[r, 0, 2]) * width
+            if -0.5 <= x <= width - 0.5:
+                xs[r, n] = x
+    return xs
 
 
 @_jit
@@ -397,6 +469,9 @@ def warm_up() -> None:
     smoothed_best(np.zeros(gx.size, dtype=np.float32), x, 5, 5)
     paths, _, _ = extension_paths(x, np.full(x.shape, 40.0), x, 640, 8.0)
     extension_reach(paths, paths, paths, paths, 0.5, 0.15, 0.6)
+    law_coefficients(np.zeros(5), np.ones(2), ys, 0.0, 383.0, 384)
+    law_coefficients(np.zeros(5), np.ones(2), x, 0.0, 383.0, 384)
+    crossings(np.array([[[0.0, 0.1, 0.3], [0.0, -1.0, 1.0]]]), 640, 384, ys)
 
 
 if __name__ == "__main__":
