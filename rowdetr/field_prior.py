@@ -30,6 +30,7 @@ a one-dimensional search) and uses it to decide, never to reshape a row:
 
 Positions are in pixels of the W×H image the curves are normalized to; evidence is read at its own
 resolution. Every new or extended row is fitted with `fit_row`, so it keeps the chord-length λ.
+The arithmetic runs compiled in `rowdetr.prior_kernels`; this module decides what happens to the rows.
 """
 
 from __future__ import annotations
@@ -183,10 +184,11 @@ def fit_field(x: np.ndarray, ys: np.ndarray, height: int, settings: FieldPriorSe
     rows far off the law left out of the next fit, until nothing changes (a few rounds at most).
     """
     x, ys = np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(ys, dtype=np.float64)
-    spacing = kernels.initial_spacing(x[kernels.left_to_right(x, ys)], ys, height)
+    extended = kernels.straight_extrapolation(x, ys)  # where rows do not overlap, they are compared by these
+    spacing = kernels.initial_spacing(x[kernels.left_to_right(x, extended)], ys, height)
     if spacing.size == 0:
         return None
-    index, trusted = kernels.initial_indices(x, ys, spacing)
+    index, trusted = kernels.initial_indices(x, extended, spacing)
     weights = trusted.astype(float) if trusted.sum() >= settings.min_rows else np.ones(len(x))
     for _ in range(_FIT_ROUNDS):
         model = _solve(x, ys, index, weights, spacing, height)
@@ -203,6 +205,11 @@ def fit_field(x: np.ndarray, ys: np.ndarray, height: int, settings: FieldPriorSe
         spacing = np.maximum(np.abs(np.median(model.spacing(index[weights > 0][:, None], ys[None, :]), axis=0)), 1e-3)
     on_law = np.nan_to_num(offset, nan=np.inf) <= settings.law_share
     return FieldFit(model=model, index=index, offset=offset, on_law=on_law)
+
+
+def _like(values: np.ndarray, paths: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """values broadcast to the paths' original `shape`, as the (P, n) float64 array `paths` is."""
+    return np.ascontiguousarray(np.broadcast_to(values, shape), dtype=np.float64).reshape(paths.shape)
 
 
 class _Reader:
@@ -223,8 +230,7 @@ class _Reader:
         paths = np.ascontiguousarray(xs, dtype=np.float64).reshape(-1, shape[-1])
         if not np.isfinite(paths).any():
             return np.full(shape, np.nan)
-        along = lambda values: np.ascontiguousarray(np.broadcast_to(values, shape), dtype=np.float64)  # noqa: E731
-        gx, gy = kernels.reading_points(paths, along(ys).reshape(paths.shape), along(spacing).reshape(paths.shape),
+        gx, gy = kernels.reading_points(paths, _like(ys, paths, shape), _like(spacing, paths, shape),
                                         _ACROSS, self.settings.window_share, self.settings.min_window_px,
                                         float(self.scale[0]), float(self.scale[1]), _SAMPLE_SIDE)
         samples = self.evidence.sample(gx, gy).astype(np.float32, copy=False).ravel()

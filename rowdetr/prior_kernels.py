@@ -50,7 +50,7 @@ def _normalized(ys: np.ndarray, height: int) -> np.ndarray:
 
 
 @_jit
-def _straight_extrapolation(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
+def straight_extrapolation(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """Each row's crossings with its gaps and ends filled by its own least-squares line x = p + q·y."""
     out = x.copy()
     for r in range(x.shape[0]):
@@ -72,9 +72,9 @@ def _straight_extrapolation(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
 
 
 @_jit
-def left_to_right(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """Row order across the field: by how many other rows each lies right of, where they overlap (else extended)."""
-    extended = _straight_extrapolation(x, ys)
+def left_to_right(x: np.ndarray, extended: np.ndarray) -> np.ndarray:
+    """Row order across the field: by how many other rows each lies right of, where they overlap (else by
+    their `straight_extrapolation`)."""
     rows, levels = x.shape
     right_of = np.zeros(rows, dtype=np.int64)
     for j in range(rows):
@@ -138,15 +138,15 @@ def initial_spacing(x: np.ndarray, ys: np.ndarray, height: int) -> np.ndarray:
 
 
 @_jit
-def initial_indices(x: np.ndarray, ys: np.ndarray, spacing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def initial_indices(x: np.ndarray, extended: np.ndarray, spacing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Integer indices of the rows x (R, n), and which of them to trust in the first fit.
 
     The gap between two rows, in spacings, is near a whole number when both stand on the lattice.
     The anchor is the row with the most such gaps to the others (a ghost has few); from it, indices
     are chained outwards, each row counted from the nearest trusted row before it. A row whose gap
     is far from a whole number gets the nearest index but is not trusted, and is not chained from.
+    Where two rows share no image row, their `straight_extrapolation`s `extended` are compared.
     """
-    extended = _straight_extrapolation(x, ys)
     rows, levels = x.shape
     ratio = np.empty((rows, rows))
     both = np.empty(levels)
@@ -460,8 +460,9 @@ def warm_up() -> None:
     ys = np.linspace(0.0, 383.0, 48)
     x = np.stack([100.0 + 40.0 * i + 0.1 * i * ys for i in range(5)])
     x[0, :10] = np.nan
-    spacing = initial_spacing(x[left_to_right(x, ys)], ys, 384)
-    index, trusted = initial_indices(x, ys, spacing)
+    extended = straight_extrapolation(x, ys)
+    spacing = initial_spacing(x[left_to_right(x, extended)], ys, 384)
+    index, trusted = initial_indices(x, extended, spacing)
     _, _, _, gamma, origin, _, _ = solve_law(x, ys, index, trusted.astype(np.float64), spacing, 384)
     nearest_indices(np.zeros(48), np.ones(48), gamma, origin, x, index)
     gx, _ = reading_points(x, np.broadcast_to(ys, x.shape).copy(), x, np.linspace(-1.0, 1.0, 5), 0.15, 1.5,
