@@ -51,7 +51,7 @@ from rowdetr.inference import (
 )
 from rowdetr.vegetation import plant_evidence
 
-MODEL_VERSION = "classical-1"
+MODEL_VERSION = "classical-2"
 NO_INTERMEDIATES = "the classical detector has no network intermediates"
 
 WORK_WIDTH = 640  # working resolution: a far row's plants are still a few pixels wide

@@ -215,6 +215,20 @@ def fit_row(points_px: np.ndarray, width: int, height: int, degree: int = DEFAUL
                   order=order)
 
 
+def fit_rows(points_px: np.ndarray, width: int, height: int, degree: int = DEFAULT_DEGREE) -> list[np.ndarray | None]:
+    """The coefficients (2, degree + 1) `fit_row` gives each of several rows of as many points (R, n, 2), fitted
+    in one compiled call; None for a row it refuses (`fit_row` says why).
+
+    For code that fits many machine-made rows at once (refinement): one call, not one per row.
+    """
+    points = np.ascontiguousarray(points_px, dtype=np.float64)
+    if points.ndim != 3 or points.shape[2] != 2:
+        raise RowGeometryError(f"points must have shape (rows, n, 2), got {points.shape}")
+    statuses, coeffs = row_kernels.fit_rows(points, float(width), float(height), OUTSIDE_MARGIN, DUPLICATE_TOLERANCE,
+                                            int(degree))
+    return [c if status == row_kernels.FITTED else None for status, c in zip(statuses, coeffs, strict=True)]
+
+
 def curve_from_coeffs(coeffs: np.ndarray, width: int, height: int) -> RowCurve:
     """Wrap stored coefficients (2, k+1), checking their shape and values."""
     coeffs = np.asarray(coeffs, dtype=np.float64)

@@ -18,11 +18,12 @@ really lies:
    reweighted least squares (Tukey's biweight), so a gap in the plants (no target) is bridged by
    its neighbours and a weed off the line is outvoted; a row with too little support is left as
    it was;
-4. the displaced samples are refitted with `fit_row`, so the result is again U(λ), V(λ) in the
-   chord-length parameter, and its evidence score is the mean evidence along the refined row.
+4. the displaced samples are refitted as `fit_row` fits a row (all rows in one call, `fit_rows`), so
+   the result is again U(λ), V(λ) in the chord-length parameter, and its evidence score is the mean
+   evidence along the refined row.
 
 Steps 1–3 are loops over a few rows of a few dozen samples, compiled in `rowdetr.refine_kernels`; this
-module reads the evidence (OpenCV) and fits the results.
+module reads and smooths the evidence (OpenCV) and fits the results.
 """
 
 from __future__ import annotations
@@ -30,10 +31,11 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from rowdetr import refine_kernels as kernels
-from rowdetr.geometry import RowGeometryError, fit_row
+from rowdetr.geometry import fit_rows
 from rowdetr.vegetation import PlantEvidence
 
 _BAND_REACH = 1.2  # the band spans ±this × the bound, so a peak at the bound is still a peak
@@ -86,8 +88,20 @@ def _bands(evidence: PlantEvidence, points: np.ndarray, normals: np.ndarray, bou
     x, y = kernels.band_coordinates(points, normals, bounds, units)
     band = evidence.sample(x, y).reshape(*bounds.shape, settings.band_steps)
     step = units[1] - units[0]
-    return units, kernels.smooth_band(band, _gaussian_kernel(settings.along_sigma),
-                                      _gaussian_kernel(settings.across_sigma / step))
+    return units, _smoothed(band, _gaussian_kernel(settings.along_sigma),
+                            _gaussian_kernel(settings.across_sigma / step))
+
+
+def _smoothed(band: np.ndarray, along: np.ndarray, across: np.ndarray) -> np.ndarray:
+    """The band (R, n, m) smoothed with the kernel `along` each row and `across` it, edges extended with their
+    nearest value (scipy's `mode="nearest"`). OpenCV filters the rows' bands stacked so that each filter runs
+    only within one row's band: across on (R·n, m), along on the rows side by side, (n, R·m)."""
+    rows, count, steps = band.shape
+    one = np.ones(1)
+    stacked = cv2.sepFilter2D(band.reshape(rows * count, steps), -1, across, one, borderType=cv2.BORDER_REPLICATE)
+    side_by_side = stacked.reshape(rows, count, steps).transpose(1, 0, 2).reshape(count, rows * steps)
+    smoothed = cv2.sepFilter2D(side_by_side, -1, one, along, borderType=cv2.BORDER_REPLICATE)
+    return np.ascontiguousarray(smoothed.reshape(count, rows, steps).transpose(1, 0, 2))
 
 
 def refine_curves(evidence: PlantEvidence, curves: list[np.ndarray], size: tuple[int, int],
@@ -126,22 +140,19 @@ def refine_curves(evidence: PlantEvidence, curves: list[np.ndarray], size: tuple
             units, band, points, normals, bounds, applied, terms, settings.min_peak, settings.min_support,
             settings.min_span, settings.min_scale_px)
         moved |= active
-    return [_refit(prior, sample_points, size, evidence, was_moved, score, shift, settings.degree)
-            for prior, sample_points, was_moved, score, shift
-            in zip(priors, points, moved, evidence_along, np.median(np.abs(applied), axis=1), strict=True)]
-
-
-def _refit(prior: np.ndarray, points: np.ndarray, size: tuple[int, int], evidence: PlantEvidence, moved: bool,
-           score: float, shift: float, degree: int | None) -> RefinedCurve:
-    """The moved samples fitted again as U(λ), V(λ) in the original image's pixels."""
-    if not moved:
-        return RefinedCurve(coeffs=prior, evidence=float(score), moved=False, shift_px=0.0)
-    scale = _scale(size, evidence)
-    try:
-        fit = fit_row((points + 0.5) / scale - 0.5, size[0], size[1], degree=degree or prior.shape[1] - 1)
-    except RowGeometryError:  # moved far outside the image: keep the prior
-        return RefinedCurve(coeffs=prior, evidence=float(score), moved=False, shift_px=0.0)
-    return RefinedCurve(coeffs=fit.coeffs, evidence=float(score), moved=True, shift_px=float(shift / scale[0]))
+    # the moved samples fitted again as U(λ), V(λ) in the original image's pixels; a row moved far outside
+    # the image cannot be fitted and keeps its prior
+    fits = iter(fit_rows((points[moved] + 0.5) / scale - 0.5, size[0], size[1], settings.degree or priors.shape[2] - 1))
+    results = []
+    for prior, was_moved, score, shift in zip(priors, moved, evidence_along, kernels.median_magnitudes(applied),
+                                              strict=True):
+        coeffs = next(fits) if was_moved else None
+        if coeffs is None:
+            results.append(RefinedCurve(coeffs=prior, evidence=float(score), moved=False, shift_px=0.0))
+        else:
+            results.append(RefinedCurve(coeffs=coeffs, evidence=float(score), moved=True,
+                                        shift_px=float(shift / scale[0])))
+    return results
 
 
 __all__ = ["RefineSettings", "RefinedCurve", "refine_curves"]

@@ -1,11 +1,11 @@
-"""Refinement's arithmetic, compiled with numba: sampling the rows, their bounds and normals, smoothing
-the evidence band, finding each sample's peak and fitting the displacements robustly.
+"""Refinement's arithmetic, compiled with numba: sampling the rows, their bounds and normals, finding each
+sample's peak in the evidence band and fitting the displacements robustly.
 
-`rowdetr.refine` says what each step means and does the one step that is OpenCV's (reading the
-evidence along the band). These are loops over a few rows of a few dozen samples each: written as
-numpy array operations, refinement spent most of its time in the overhead of a few hundred small
+`rowdetr.refine` says what each step means and does the steps that are OpenCV's (reading the evidence
+along the band and smoothing it). These are loops over a few rows of a few dozen samples each: written
+as numpy array operations, refinement spent most of its time in the overhead of a few hundred small
 calls an image. The rules are those of the array version (numpy's `interp`, `gradient` and
-`linalg.solve`, scipy's `nearest` edges and its order of a symmetric kernel's sum), so results match it to rounding.
+`linalg.solve`), so results match it to rounding.
 
 Compiled once per machine and cached beside this file, as `rowdetr.row_kernels` is; the server loads
 them at start (`warm_up`), so that no labeler's first pre-label waits for a compiler.
@@ -128,44 +128,6 @@ def band_coordinates(points: np.ndarray, row_normals: np.ndarray, bounds: np.nda
 
 
 @_jit
-def smooth_band(band: np.ndarray, along: np.ndarray, across: np.ndarray) -> np.ndarray:
-    """The band (R, n, m) smoothed with the symmetric kernel `along` each row and then `across` it, as
-    scipy's `gaussian_filter` with `mode="nearest"` does in float32 (edges extended with their nearest
-    value, each sum in double, from the kernel's ends inwards)."""
-    rows, count, steps = band.shape
-    first = np.empty_like(band)
-    total = np.empty(steps)
-    reach, centre = len(along) // 2, len(along) // 2
-    for r in range(rows):
-        for i in range(count):
-            for j in range(steps):
-                total[j] = band[r, i, j] * along[centre]
-            for k in range(reach, 0, -1):
-                below, above = band[r, max(i - k, 0)], band[r, min(i + k, count - 1)]
-                for j in range(steps):  # contiguous: the compiler vectorizes it
-                    total[j] += (below[j] + above[j]) * along[centre + k]
-            for j in range(steps):
-                first[r, i, j] = total[j]
-    result = np.empty_like(band)
-    reach, centre = len(across) // 2, len(across) // 2
-    padded = np.empty(steps + 2 * reach)  # the line with its ends repeated `reach` times
-    for r in range(rows):
-        for i in range(count):
-            line = first[r, i]
-            padded[:reach], padded[reach + steps:] = line[0], line[steps - 1]
-            for j in range(steps):
-                padded[reach + j] = line[j]
-            for j in range(steps):
-                total[j] = padded[reach + j] * across[centre]
-            for k in range(reach, 0, -1):
-                for j in range(steps):
-                    total[j] += (padded[reach + j - k] + padded[reach + j + k]) * across[centre + k]
-            for j in range(steps):
-                result[r, i, j] = total[j]
-    return result
-
-
-@_jit
 def peaks(units: np.ndarray, band: np.ndarray, low: np.ndarray, high: np.ndarray
           ) -> tuple[np.ndarray, np.ndarray]:
     """Per sample the sub-step position (in bounds) of the strongest response within [low, high], by a
@@ -278,6 +240,15 @@ def move_rows(units: np.ndarray, band: np.ndarray, points: np.ndarray, row_norma
     return moved_points, moved, active, along
 
 
+@_jit
+def median_magnitudes(values: np.ndarray) -> np.ndarray:
+    """(R,) median of |values| along each row of (R, n), as numpy's `median` takes it."""
+    medians = np.empty(values.shape[0])
+    for r in range(values.shape[0]):
+        medians[r] = np.median(np.abs(values[r]))
+    return medians
+
+
 def warm_up() -> None:
     """Compile every kernel for the types `rowdetr.refine` calls them with, and the evidence rule's that
     refinement reads through (or load them from the cache)."""
@@ -290,9 +261,9 @@ def warm_up() -> None:
     row_normals = normals(points)
     units = np.linspace(-1.2, 1.2, 33)
     band_coordinates(points, row_normals, bounds, units)
-    kernel = np.array([0.25, 0.5, 0.25])
-    band = smooth_band(np.random.default_rng(0).random((2, 48, 33), dtype=np.float32), kernel, kernel)
-    move_rows(units, band, points, row_normals, bounds, np.zeros(bounds.shape), 3, 0.15, 0.2, 0.5, 1.0)
+    band = np.random.default_rng(0).random((2, 48, 33), dtype=np.float32)
+    moved = move_rows(units, band, points, row_normals, bounds, np.zeros(bounds.shape), 3, 0.15, 0.2, 0.5, 1.0)[1]
+    median_magnitudes(moved)
 
 
 if __name__ == "__main__":

@@ -84,24 +84,27 @@ def distinct_points(normalized: np.ndarray, tolerance: float) -> tuple[np.ndarra
 
 @_jit
 def pairwise_distances(points: np.ndarray) -> np.ndarray:
-    """(n, n) Euclidean distances between the rows of `points` (n, 2)."""
+    """(n, n) Euclidean distances between the rows of `points` (n, 2); each pair is computed once (the square
+    of −d is the square of d, so the matrix is exactly symmetric either way)."""
     n = points.shape[0]
     distances = np.empty((n, n))
     for i in range(n):
-        for j in range(n):
+        distances[i, i] = 0.0
+        for j in range(i + 1, n):
             du = points[i, 0] - points[j, 0]
             dv = points[i, 1] - points[j, 1]
-            distances[i, j] = math.sqrt(du * du + dv * dv)
+            distances[i, j] = distances[j, i] = math.sqrt(du * du + dv * dv)
     return distances
 
 
 @_jit
 def diameter_start(distances: np.ndarray) -> int:
-    """The point where the greedy walk starts: the first of the two points farthest apart."""
+    """The point where the greedy walk starts: the first of the two points farthest apart. The distances are
+    symmetric, so the first farthest pair in row order lies on or above the diagonal."""
     n = distances.shape[0]
     start, farthest = 0, -1.0
     for i in range(n):
-        for j in range(n):
+        for j in range(i, n):
             if distances[i, j] > farthest:
                 start, farthest = i, distances[i, j]
     return start
@@ -277,6 +280,18 @@ def fit_row(points_px: np.ndarray, width: float, height: float, margin: float, t
 
 
 @_jit
+def fit_rows(points_px: np.ndarray, width: float, height: float, margin: float, tolerance: float, degree: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """`fit_row` of several rows of as many points each (R, n, 2), in one call from Python: each row's status
+    (R,) and coefficients (R, 2, degree + 1), zeros where it was refused."""
+    statuses = np.empty(points_px.shape[0], dtype=np.int64)
+    coeffs = np.zeros((points_px.shape[0], 2, degree + 1))
+    for r in range(points_px.shape[0]):
+        statuses[r], _, _, _, coeffs[r], _ = fit_row(points_px[r], width, height, margin, tolerance, degree, False)
+    return statuses, coeffs
+
+
+@_jit
 def resample(coeffs: np.ndarray, width: float, height: float, dense_lambdas: np.ndarray, step_px: float,
              max_points: int) -> np.ndarray:
     """Pixel points (count, 2) about `step_px` apart along the curve: sampled at `dense_lambdas`, then
@@ -309,6 +324,7 @@ def warm_up() -> None:
     """Compile every kernel for the types `rowdetr.geometry` calls them with (or load them from the cache)."""
     points_px = np.array([[64.0, 345.6], [128.0, 192.0], [224.0, 38.4]])
     coeffs = fit_row(points_px, 640.0, 384.0, 0.25, 1e-9, 2, False)[4]
+    fit_rows(np.stack((points_px, points_px)), 640.0, 384.0, 0.25, 1e-9, 2)
     resample(coeffs, 640.0, 384.0, np.linspace(0.0, 1.0, 8), 10.0, 200)
     distances = pairwise_distances(points_px / 640.0)
     greedy_path(distances)

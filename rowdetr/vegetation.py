@@ -51,10 +51,11 @@ class EvidenceRule:
 
     def strength(self, rgb: np.ndarray) -> np.ndarray:
         """Evidence in [0, 1] (float32) of RGB pixels (..., 3): relative index level times the greenness gate."""
-        values, greenness = _chromatic_indices(rgb, INDEX_WEIGHTS[self.index], INDEX_WEIGHTS["exg"])
-        relative = (values - self.soil_level) * (1.0 / max(self.plant_level - self.soil_level, 1e-6))
-        gate = (greenness - (self.soil_green + GREEN_MARGIN)) * (1.0 / GREEN_RAMP)
-        return np.clip(relative, 0.0, 1.0) * np.clip(gate, 0.0, 1.0)
+        evidence = _strength(np.ascontiguousarray(rgb, dtype=np.uint8).reshape(-1, 3),
+                             np.array((INDEX_WEIGHTS[self.index], INDEX_WEIGHTS["exg"])), self.soil_level,
+                             1.0 / max(self.plant_level - self.soil_level, 1e-6), self.soil_green + GREEN_MARGIN,
+                             1.0 / GREEN_RAMP)
+        return evidence.reshape(rgb.shape[:-1])
 
 
 class PlantEvidence:
@@ -90,38 +91,56 @@ class PlantEvidence:
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _chromatic(pixels: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """(K, N) float32: Σ weight·channel / Σ channels of RGB uint8 pixels (N, 3), for each set of weights
-    (K, 3); dark pixels count as grey, since their chromatic coordinates are noise."""
-    values = np.empty((weights.shape[0], pixels.shape[0]), dtype=np.float32)
-    for i in range(pixels.shape[0]):
-        r, g, b = np.float32(pixels[i, 0]), np.float32(pixels[i, 1]), np.float32(pixels[i, 2])
-        total = r + g + b
-        inverse = np.float32(1.0) / max(total, np.float32(1.0))
-        for k in range(weights.shape[0]):
-            w = weights[k]
-            if total < DARK_SUM:
-                values[k, i] = np.float32((w[0] + w[1] + w[2]) / 3.0)
-            else:
-                values[k, i] = (np.float32(w[0]) * r + np.float32(w[1]) * g + np.float32(w[2]) * b) * inverse
+    (K, 3); dark pixels count as grey, since their chromatic coordinates are noise. The pixels' channels
+    and sums are read once, then each index is one loop the compiler vectorizes."""
+    count = pixels.shape[0]
+    red, green, blue = np.empty(count, np.float32), np.empty(count, np.float32), np.empty(count, np.float32)
+    inverse, dark = np.empty(count, dtype=np.float32), np.empty(count, dtype=np.bool_)
+    for i in range(count):
+        red[i], green[i], blue[i] = np.float32(pixels[i, 0]), np.float32(pixels[i, 1]), np.float32(pixels[i, 2])
+        total = red[i] + green[i] + blue[i]
+        inverse[i] = np.float32(1.0) / max(total, np.float32(1.0))
+        dark[i] = total < DARK_SUM
+    values = np.empty((weights.shape[0], count), dtype=np.float32)
+    for k in range(weights.shape[0]):
+        w_red, w_green, w_blue = np.float32(weights[k, 0]), np.float32(weights[k, 1]), np.float32(weights[k, 2])
+        grey = np.float32((weights[k, 0] + weights[k, 1] + weights[k, 2]) / 3.0)
+        for i in range(count):
+            values[k, i] = grey if dark[i] else (w_red * red[i] + w_green * green[i] + w_blue * blue[i]) * inverse[i]
     return values
 
 
-def _chromatic_indices(rgb: np.ndarray, *weights: tuple[float, float, float]) -> list[np.ndarray]:
-    """`_chromatic` of RGB uint8 pixels (..., 3), one array of the pixels' shape per set of weights."""
-    values = _chromatic(np.ascontiguousarray(rgb, dtype=np.uint8).reshape(-1, 3), np.array(weights))
-    return [plane.reshape(rgb.shape[:-1]) for plane in values]
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _strength(pixels: np.ndarray, weights: np.ndarray, soil_level: float, inverse_span: float, green_floor: float,
+              inverse_ramp: float) -> np.ndarray:
+    """(N,) float32 evidence of RGB uint8 pixels (N, 3) under the index `weights[0]` and the greenness gate of
+    `weights[1]`, in one pass; in float32 throughout, as numpy computes it on float32 arrays."""
+    values = _chromatic(pixels, weights)
+    soil, span = np.float32(soil_level), np.float32(inverse_span)
+    floor, ramp = np.float32(green_floor), np.float32(inverse_ramp)
+    zero, one = np.float32(0.0), np.float32(1.0)
+    evidence = np.empty(pixels.shape[0], dtype=np.float32)
+    for i in range(pixels.shape[0]):
+        relative = (values[0, i] - soil) * span
+        gate = (values[1, i] - floor) * ramp
+        evidence[i] = min(max(relative, zero), one) * min(max(gate, zero), one)
+    return evidence
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _otsu(values: np.ndarray, bins: int) -> tuple[float, float]:
     """(threshold, η) of Otsu's split of `values` over `bins` equal bins: η is the between-class share of
     the variance."""
-    low, high = values.min(), values.max()
+    low, high = values[0], values[0]
+    for v in values:
+        low, high = min(low, v), max(high, v)
     if high - low < 1e-6:
         return float(low), 0.0
     width = (high - low) / bins
-    counts = np.zeros(bins)
+    inverse = 1.0 / width
+    counts = np.zeros(bins, dtype=np.int64)
     for v in values:
-        counts[min(int((v - low) * (1.0 / width)), bins - 1)] += 1
+        counts[min(int((v - low) * inverse), bins - 1)] += 1
     p = counts / len(values)
     centres = low + width * (np.arange(bins) + 0.5)
     mu_total = np.sum(p * centres)
@@ -150,10 +169,14 @@ def _rule_statistics(rgb: np.ndarray, weights: np.ndarray, green: np.ndarray, bi
         threshold, separability = _otsu(values[k], bins)
         if separability > best_separability:
             best, best_threshold, best_separability = k, threshold, separability
-    chosen = values[best]
-    below, above = chosen[chosen < best_threshold], chosen[chosen >= best_threshold]
-    soil = below.astype(np.float64).mean() if below.size else best_threshold
-    plant = above.astype(np.float64).mean() if above.size else best_threshold
+    below_sum, below_count, above_sum, above_count = 0.0, 0, 0.0, 0
+    for v in values[best]:
+        if v < best_threshold:
+            below_sum, below_count = below_sum + v, below_count + 1
+        else:
+            above_sum, above_count = above_sum + v, above_count + 1
+    soil = below_sum / below_count if below_count else best_threshold
+    plant = above_sum / above_count if above_count else best_threshold
     return best, best_separability, soil, plant, float(np.percentile(greenness, soil_percentile))
 
 
@@ -164,14 +187,24 @@ def evidence_rule(rgb: np.ndarray, index: str | None = None) -> EvidenceRule:
     """
     if index is not None and index not in INDEX_WEIGHTS:
         raise ValueError(f"unknown vegetation index {index!r}; known: {', '.join(INDEX_WEIGHTS)}")
-    scale = SELECTION_SIDE / max(rgb.shape[:2])
-    small = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else rgb
     names = list(INDEX_WEIGHTS) if index is None else [index]
     best, separability, soil, plant, soil_green = _rule_statistics(
-        np.ascontiguousarray(small), np.array([INDEX_WEIGHTS[n] for n in names]), np.array(INDEX_WEIGHTS["exg"]),
-        HISTOGRAM_BINS, SOIL_PERCENTILE)
+        np.ascontiguousarray(_selection_copy(rgb)), np.array([INDEX_WEIGHTS[n] for n in names]),
+        np.array(INDEX_WEIGHTS["exg"]), HISTOGRAM_BINS, SOIL_PERCENTILE)
     return EvidenceRule(index=names[best], separability=separability, soil_level=soil, plant_level=plant,
                         soil_green=soil_green)
+
+
+def _selection_copy(rgb: np.ndarray) -> np.ndarray:
+    """The photo area-averaged to `SELECTION_SIDE` px long. It is halved first (each pixel the mean of a 2×2
+    block, an odd last line left out) while it is more than twice that: OpenCV's halving is its fast area
+    average, its general one costs several times more per pixel."""
+    small = rgb
+    while max(small.shape[:2]) > 2 * SELECTION_SIDE:
+        height, width = small.shape[0] // 2, small.shape[1] // 2
+        small = cv2.resize(small[: 2 * height, : 2 * width], (width, height), interpolation=cv2.INTER_AREA)
+    scale = SELECTION_SIDE / max(small.shape[:2])
+    return cv2.resize(small, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else small
 
 
 def plant_evidence(rgb: np.ndarray, index: str | None = None) -> PlantEvidence:

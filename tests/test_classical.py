@@ -78,7 +78,7 @@ def test_predict_cli_writes_what_eval_reads(tmp_path, capsys):
     write_dataset("easy", 6, 100, (640, 384), tmp_path / "data", progress=False)
     out = tmp_path / "out"
     assert main(["predict", str(tmp_path / "data" / "images"), "--out", str(out), "--model", "classical"]) == 0
-    assert "(classical-1)" in capsys.readouterr().out
+    assert "(classical-2)" in capsys.readouterr().out
     assert len(list((out / "labels").glob("*.json"))) == 6
     assert len(list((out / "overlays").glob("*.jpg"))) == 6
     report = evaluate_folders(tmp_path / "data" / "labels", out / "labels")

@@ -87,7 +87,7 @@ def test_predictor_with_classical_marks_its_version_and_keeps_the_rows_on_the_pl
     predictor = Predictor.from_checkpoint(default_checkpoint(), with_classical=True)
     assert predictor.refine  # the merge reads the evidence refinement keeps
     prediction = predictor.predict(image)
-    assert prediction.model_version.endswith("+refine1+classical1")
+    assert prediction.model_version.endswith("+refine2+classical1")
     found = sorted(bottom_x(row.coeffs) for row in prediction.rows)
     for index in (1, 2, 3):  # the central rows are there, on their plants
         assert min(abs(x - truth_x(index)) for x in found) < 4
@@ -126,7 +126,7 @@ def test_rowdetr_serve_with_classical_pre_labels_with_the_merged_rows(tmp_path):
     live = LiveServer(tmp_path / "data", "--with-classical").start()
     try:
         with live.client() as client:
-            assert client.get("/api/health").json()["model_version"].endswith("+refine1+classical1")
+            assert client.get("/api/health").json()["model_version"].endswith("+refine2+classical1")
             pid = client.post("/api/projects", json={"name": "fields"}).json()["id"]
             files = [("files", ("f.png", encode_image(image), "image/png"))]
             iid = client.post(f"/api/projects/{pid}/images", files=files).json()[0]["id"]

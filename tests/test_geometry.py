@@ -11,6 +11,7 @@ from rowdetr.geometry import (
     RowGeometryError,
     curve_from_coeffs,
     fit_row,
+    fit_rows,
     polyline_x_at_y,
     polyval,
 )
@@ -263,3 +264,26 @@ def test_the_greedy_shortcut_only_claims_orders_the_walk_would_take(points, alon
     distances = pairwise_distances(array)
     if greedy_walks_given_order(distances):
         np.testing.assert_array_equal(greedy_path(distances), np.arange(len(array)))
+
+
+def test_fitting_many_rows_at_once_gives_each_row_its_own_fit_or_none():
+    """Refinement fits all its rows in one call: the same coefficients `fit_row` gives each, and None for a
+    row `fit_row` refuses (here: far outside the image, all in one point, NaN)."""
+    lam = np.linspace(0, 1, 48)[:, None]
+    rows = [np.column_stack([100 + 60 * lam + 40 * lam**2, 380 - 340 * lam]),
+            np.column_stack([500 - 80 * lam, 370 - 300 * lam]),
+            np.column_stack([5000 + 0 * lam, 100 + 0 * lam]),
+            np.full((48, 2), 200.0),
+            np.column_stack([300 - 10 * lam, 380 - 200 * lam])]
+    rows[4][7, 0] = float("nan")
+    for degree in (1, 2, 3):
+        fits = fit_rows(np.stack(rows), W, H, degree=degree)
+        assert len(fits) == len(rows)
+        for points, fitted in zip(rows, fits, strict=True):
+            try:
+                expected = fit_row(points, W, H, degree=degree).coeffs
+            except RowGeometryError:
+                assert fitted is None
+            else:
+                np.testing.assert_array_equal(fitted, expected)
+        assert sum(fitted is None for fitted in fits) == 3

@@ -40,7 +40,7 @@ def versions(admin) -> list[str]:
 
 
 def base_version(prediction_version: str) -> str:
-    """A prediction's model_version is the registry's, marked with the server's post-processes (+refine1)."""
+    """A prediction's model_version is the registry's, marked with the server's post-processes (+refine2)."""
     return prediction_version.split("+")[0]
 
 

@@ -77,7 +77,7 @@ def test_the_server_refines_pre_labels_by_default_and_not_with_no_refine(tmp_pat
             live.stop()
         answers[flags] = version, rows
     (refined_version, refined_rows), (plain_version, plain_rows) = answers[()], answers[("--no-refine",)]
-    assert refined_version == plain_version + "+refine1"
+    assert refined_version == plain_version + "+refine2"
     assert refined_rows, "the network found rows"
     assert [r for r in refined_rows if r["evidence"] is None] == []
     assert [r["evidence"] for r in plain_rows if r["evidence"] is not None] == []

@@ -1,10 +1,11 @@
 """The plant evidence's rule: which vegetation index a photo gets, and where its soil and plants lie on it."""
 
+import cv2
 import numpy as np
 import pytest
 
 from rowdetr.data.synthetic import generate
-from rowdetr.vegetation import INDEX_WEIGHTS, evidence_rule, plant_evidence
+from rowdetr.vegetation import INDEX_WEIGHTS, SELECTION_SIDE, _selection_copy, evidence_rule, plant_evidence
 
 PLANT, SOIL = (20, 160, 30), (120, 100, 80)
 
@@ -43,3 +44,20 @@ def test_each_photo_gets_the_index_that_separates_it_best(preset: str) -> None:
 def test_an_unknown_index_is_refused_by_name() -> None:
     with pytest.raises(ValueError, match="unknown vegetation index 'ndvi'"):
         evidence_rule(two_colours(0.5), index="ndvi")
+
+
+@pytest.mark.parametrize("size", [(1280, 720), (1283, 721), (2000, 1500)])
+def test_a_photo_and_a_smaller_copy_of_it_get_the_same_rule(size: tuple[int, int]) -> None:
+    """The rule is learnt on a copy `SELECTION_SIDE` px long, whatever the photo's size: a photo and its
+    half-size copy are the same field, and get the same index and levels."""
+    photo = generate("heldout", 3_000_002, size).image
+    half = cv2.resize(photo, (size[0] // 2, size[1] // 2), interpolation=cv2.INTER_AREA)
+    large, small = evidence_rule(photo), evidence_rule(half)
+    assert large.index == small.index
+    for level in ("separability", "soil_level", "plant_level", "soil_green"):
+        assert getattr(large, level) == pytest.approx(getattr(small, level), abs=0.01), level
+    assert max(_selection_copy(photo).shape[:2]) == SELECTION_SIDE
+    assert _selection_copy(photo).shape[1] / _selection_copy(photo).shape[0] == pytest.approx(size[0] / size[1],
+                                                                                            rel=0.02)
+    tiny = photo[:60, :100]
+    assert _selection_copy(tiny) is tiny  # smaller than the copy: read as it is
