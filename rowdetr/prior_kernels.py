@@ -148,18 +148,17 @@ def initial_indices(x: np.ndarray, extended: np.ndarray, spacing: np.ndarray) ->
     Where two rows share no image row, their `straight_extrapolation`s `extended` are compared.
     """
     rows, levels = x.shape
-    ratio = np.empty((rows, rows))
+    ratio = np.zeros((rows, rows))
     both = np.empty(levels)
     for j in range(rows):
-        for k in range(rows):
+        for k in range(j + 1, rows):  # the gap from k to j is exactly minus the gap from j to k, and so is its median
             for n in range(levels):
                 finite = np.isfinite(x[j, n]) and np.isfinite(x[k, n])
                 both[n] = (x[k, n] - x[j, n]) / spacing[n] if finite else np.nan
             measured = _median_known(both)
-            if np.isfinite(measured):
-                ratio[j, k] = measured
-            else:
-                ratio[j, k] = np.median((extended[k] - extended[j]) / spacing)
+            if not np.isfinite(measured):
+                measured = np.median((extended[k] - extended[j]) / spacing)
+            ratio[j, k], ratio[k, j] = measured, -measured
     whole = np.abs(ratio - np.rint(ratio)) <= _DOUBTFUL_GAP
     support = whole.sum(axis=1) + 1e-3 * np.isfinite(x).sum(axis=1) / levels
     anchor = int(np.argmax(support))
