@@ -175,6 +175,11 @@ def solve_polynomial_in_unit_interval(coeffs: np.ndarray, targets: np.ndarray) -
     return roots
 
 
+def _check_degree(degree: int) -> None:
+    if isinstance(degree, bool) or not isinstance(degree, int | np.integer) or degree < 1:
+        raise RowGeometryError(f"degree must be an integer >= 1, got {degree!r}")
+
+
 def fit_row(points_px: np.ndarray, width: int, height: int, degree: int = DEFAULT_DEGREE, *,
             lower_degree: bool = False) -> RowFit:
     """Fit U(λ), V(λ) of `degree` to a row's pixel points by least squares.
@@ -185,8 +190,7 @@ def fit_row(points_px: np.ndarray, width: int, height: int, degree: int = DEFAUL
     allow and the coefficients get zero leading terms, so they still have degree + 1 columns (a
     labeler's two-click straight row is a valid degree-2 row).
     """
-    if isinstance(degree, bool) or not isinstance(degree, int | np.integer) or degree < 1:
-        raise RowGeometryError(f"degree must be an integer >= 1, got {degree!r}")
+    _check_degree(degree)
     if not (isinstance(width, int | np.integer) and isinstance(height, int | np.integer)):
         raise RowGeometryError(f"width and height must be integers, got {width!r} and {height!r}")
     if width <= 0 or height <= 0:
@@ -221,6 +225,7 @@ def fit_rows(points_px: np.ndarray, width: int, height: int, degree: int = DEFAU
 
     For code that fits many machine-made rows at once (refinement): one call, not one per row.
     """
+    _check_degree(degree)
     points = np.ascontiguousarray(points_px, dtype=np.float64)
     if points.ndim != 3 or points.shape[2] != 2:
         raise RowGeometryError(f"points must have shape (rows, n, 2), got {points.shape}")

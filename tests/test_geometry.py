@@ -287,3 +287,5 @@ def test_fitting_many_rows_at_once_gives_each_row_its_own_fit_or_none():
             else:
                 np.testing.assert_array_equal(fitted, expected)
         assert sum(fitted is None for fitted in fits) == 3
+    with pytest.raises(RowGeometryError, match="degree must be an integer >= 1"):
+        fit_rows(np.stack(rows), W, H, degree=0)

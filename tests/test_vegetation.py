@@ -56,8 +56,8 @@ def test_a_photo_and_a_smaller_copy_of_it_get_the_same_rule(size: tuple[int, int
     assert large.index == small.index
     for level in ("separability", "soil_level", "plant_level", "soil_green"):
         assert getattr(large, level) == pytest.approx(getattr(small, level), abs=0.01), level
-    assert max(_selection_copy(photo).shape[:2]) == SELECTION_SIDE
-    assert _selection_copy(photo).shape[1] / _selection_copy(photo).shape[0] == pytest.approx(size[0] / size[1],
-                                                                                            rel=0.02)
+    copy = _selection_copy(photo)
+    assert max(copy.shape[:2]) == SELECTION_SIDE
+    assert copy.shape[1] / copy.shape[0] == pytest.approx(size[0] / size[1], rel=0.02)
     tiny = photo[:60, :100]
     assert _selection_copy(tiny) is tiny  # smaller than the copy: read as it is
