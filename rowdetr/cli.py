@@ -64,7 +64,8 @@ def run_train(args: argparse.Namespace) -> None:
     overrides = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "workers": args.workers,
                  "checkpoint_minutes": args.checkpoint_minutes, "freeze": args.freeze,
                  "freeze_epochs": args.freeze_epochs, "mix": args.mix, "max_minutes": args.max_minutes,
-                 "val_fraction": args.val_fraction, "val_every_minutes": args.val_every_minutes}
+                 "val_fraction": args.val_fraction, "val_every_minutes": args.val_every_minutes,
+                 "input_size": args.input_size}
     for key, value in overrides.items():
         if value is not None:
             setattr(config, key, value)
@@ -316,6 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--val-fraction", type=float, metavar="F",
                          help="without --val: hold out this share of the labeled images for validation "
                               "(seeded; listed in OUT/split.json), best.pt by its metrics")
+    trainer.add_argument("--input-size", type=_size, metavar="WxH",
+                         help="train the model at this input size instead of its preset's or --init checkpoint's "
+                              "(multiples of 32), e.g. --init rowdetr/weights/demo.pt --input-size 448x256")
     trainer.add_argument("--skip-bad", action="store_true", help="skip bad samples (counted in the log)")
     trainer.add_argument("--backbone-weights", help="ImageNet state_dict file (torchvision/timm names)")
     trainer.set_defaults(handler=run_train)

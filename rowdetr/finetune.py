@@ -1,14 +1,18 @@
-"""What a fine-tune adds to training: frozen parts, a synthetic mix, a held-out split, checked settings.
+"""What a fine-tune adds to training: frozen parts, a synthetic mix, a held-out split, a new input size,
+checked settings.
 
 Fine-tuning a shipped model on a few tens of labeled photos risks two things: the new images pull
 the whole network towards themselves and it forgets the fields it knew, and there are too few images
 to set some aside by hand. So a fine-tune can hold the backbone (or everything but the output heads)
 fixed for its first epochs, mix a fresh batch of synthetic images of a known preset into every
-epoch, and hold out a seeded share of the labeled images to pick the best checkpoint by.
+epoch, and hold out a seeded share of the labeled images to pick the best checkpoint by. And it can
+train the model at another input size: a model trained small sees a large photo's plants at a fraction
+of their pixels, and none of its weights depends on the size.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
@@ -22,6 +26,8 @@ import torch
 from rowdetr.data.augment import AugmentConfig
 from rowdetr.data.dataset import RowDataset, SampleRecord
 from rowdetr.data.synthetic import PRESETS, generate
+from rowdetr.model import RowDetrConfig
+from rowdetr.model.config import check_image_size
 
 if TYPE_CHECKING:
     from rowdetr.train import TrainConfig
@@ -97,6 +103,25 @@ def check_settings(config: TrainConfig) -> None:
         raise SettingError("val_every_minutes", config.val_every_minutes, "must be 0 (every epoch) or more")
     if config.val_fraction is not None and not 0 < config.val_fraction < 1:
         raise SettingError("val_fraction", config.val_fraction, "must lie strictly between 0 and 1")
+    if config.input_size is not None:
+        size = config.input_size
+        if len(size) != 2 or not all(isinstance(side, int) for side in size):
+            raise SettingError("input_size", size, "give the width and the height in pixels, e.g. 448x256")
+        try:
+            check_image_size(*size, what="the input size")
+        except ValueError as error:
+            raise SettingError("input_size", f"{size[0]}x{size[1]}", str(error)) from None
+
+
+def at_input_size(model_config: RowDetrConfig, size: tuple[int, int] | None, resumed: bool) -> RowDetrConfig:
+    """The model's config at the input size a run asks for (None: as it is); a resumed run keeps its own."""
+    current = (model_config.input_width, model_config.input_height)
+    if size is None or tuple(size) == current:
+        return model_config
+    if resumed:
+        raise SettingError("input_size", f"{size[0]}x{size[1]}",
+                           f"the run being resumed trains at {current[0]}x{current[1]}; resume it at that size")
+    return dataclasses.replace(model_config, input_width=size[0], input_height=size[1])
 
 
 @dataclass

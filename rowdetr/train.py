@@ -43,6 +43,7 @@ from rowdetr.finetune import (
     PartFreeze,
     SettingError,
     SyntheticMix,
+    at_input_size,
     check_settings,
     parse_mix,
     split_validation,
@@ -83,6 +84,9 @@ class TrainConfig:
     max_minutes: float | None = None  # stop cleanly after this long (checked between batches); the schedule fits it
     val_every_minutes: float = 0.0  # validate (and plot) at most this often, and always at the end; 0: every epoch
     val_fraction: float | None = None  # without a validation folder: hold out this share of the labeled images
+    # the model's input (W, H) instead of its preset's or its --init checkpoint's: every weight fits any size,
+    # so a fine-tune can move a model to a resolution that sees the plants better
+    input_size: tuple[int, int] | None = None
 
     def model_config(self) -> RowDetrConfig:
         options = dict(self.model)
@@ -281,6 +285,7 @@ def train(
         model_config = load_checkpoint(resume, device).config
     else:
         model_config = config.model_config()
+    model_config = at_input_size(model_config, config.input_size, resumed=resume is not None)
 
     scan = scan_dataset(data_dir, model_config.degree, skip_bad)
     log(f"training images: {len(scan.samples)} (skipped {len(scan.skipped)} bad)")

@@ -1,10 +1,12 @@
-"""Fine-tuning on the command line: frozen parts, a synthetic mix, a time budget, a held-out split, bad values.
+"""Fine-tuning on the command line: frozen parts, a synthetic mix, a time budget, a held-out split, a new input
+size, bad values.
 
 Each run is a tiny model (or the demo model) on a few small synthetic images for a few steps.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -14,8 +16,9 @@ import torch
 from rowdetr.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
 from rowdetr.cli import main
 from rowdetr.data.dataset import scan_dataset
-from rowdetr.data.synthetic import write_dataset
+from rowdetr.data.synthetic import generate, write_dataset
 from rowdetr.finetune import MixSpec, SyntheticMix
+from rowdetr.inference import Predictor
 from rowdetr.model import build_model, tiny_config
 from rowdetr.train import validate
 from rowdetr.weights import DEMO_CHECKPOINT
@@ -214,6 +217,8 @@ def test_the_best_checkpoint_is_the_one_that_did_best_on_the_held_out_split(tmp_
         (["--freeze-epochs", "2"], "--freeze-epochs 2: needs --freeze backbone or all-but-heads"),
         (["--max-minutes", "0"], "--max-minutes 0.0: must be more than 0"),
         (["--val-every-minutes", "-1"], "--val-every-minutes -1.0: must be 0 (every epoch) or more"),
+        (["--input-size", "200x96"], "--input-size 200x96: the input size is 200x96 (W x H): both sides must be "
+                                     "positive multiples of 32"),
     ],
 )
 def test_bad_fine_tuning_values_are_refused_before_anything_is_written(start, labeled, tmp_path, capsys, extra,
@@ -225,3 +230,28 @@ def test_bad_fine_tuning_values_are_refused_before_anything_is_written(start, la
     assert message in err
     assert err.startswith("rowdetr train: error: ")
     assert not out.exists(), "nothing trained, nothing written"
+
+
+def test_a_fine_tune_at_a_new_input_size_keeps_the_weights_and_predicts_at_that_size(start, labeled, tmp_path,
+                                                                                     capsys):
+    """--input-size moves a model to another resolution: its weights as they were, the new size in its checkpoint,
+    images resized to that size before the network; a run resumed at another size is refused."""
+    out = tmp_path / "run"
+    assert main(finetune_args(start, labeled, out, "--epochs", "1", "--lr", "0", "--input-size", "224x128")) == 0
+
+    before, after = load_checkpoint(start), load_checkpoint(out / "last.pt")
+    assert (after.config.input_width, after.config.input_height) == (224, 128)
+    assert dataclasses.replace(after.config, input_width=160, input_height=96) == before.config, "only the size"
+    weights = before.model.state_dict()
+    changed = [k for k, v in after.model.state_dict().items()
+               if k.endswith(".weight") and not torch.allclose(v, weights[k], rtol=0, atol=1e-6)]
+    assert changed == [], "with lr 0 the weights are the checkpoint's (to the rounding of its average)"
+    predictor = Predictor.from_checkpoint(out / "last.pt")
+    assert predictor.prepare(generate("easy", 5, (320, 192)).image).pixels.shape[:2] == (128, 224)
+    assert predictor.predict(generate("easy", 5, (320, 192)).image, threshold=0.0).rows, "it predicts at that size"
+
+    resumed = ["train", "--preset", "tiny", "--data", str(labeled), "--out", str(out), "--resume", str(out / "last.pt"),
+               "--epochs", "2", "--batch-size", "2", "--workers", "0", "--input-size", "160x96"]
+    assert main(resumed) == 2
+    assert "--input-size 160x96: the run being resumed trains at 224x128" in capsys.readouterr().err
+    assert [h["epoch"] for h in json.loads((out / "history.json").read_text())] == [1], "nothing trained"
