@@ -1,11 +1,12 @@
 """How far a runtime is from the machine: the network's GFLOP per image against the cores' measured peak.
 
 The peak is what a large matrix product reaches on this machine at the benchmark's thread count, in each
-precision the runtimes use: fp32 and bf16 through torch, int8 through ONNX Runtime's integer matrix product
-(the kernels its quantized convolutions share). A network's work is counted by torch's own
-`FlopCounterMode` (convolutions and matrix products: the sampling steps of deformable attention and of the
-PolySampler add memory traffic, not FLOPs), so `achieved GFLOP/s / peak` says how much of the machine a
-runtime uses and what is left to win.
+precision the runtimes use: fp32 the faster of torch's product and ONNX Runtime's (torch's MKL takes a
+slower path on AMD CPUs than ONNX Runtime's own kernels, which the fp32 runtimes reach), bf16 through
+torch, int8 through ONNX Runtime's integer matrix product (the kernels its quantized convolutions share).
+A network's work is counted by torch's own `FlopCounterMode` (convolutions and matrix products: the
+sampling steps of deformable attention and of the PolySampler add memory traffic, not FLOPs), so
+`achieved GFLOP/s / peak` says how much of the machine a runtime uses and what is left to win.
 """
 
 from __future__ import annotations
@@ -74,8 +75,9 @@ def torch_peak(dtype, threads: int, runs: int) -> float:
     return 2 * PEAK_SIZE**3 / (torch_product_ms(dtype, PEAK_SIZE, runs) / 1000) / 1e9
 
 
-def int8_peak(threads: int, runs: int) -> float:
-    """ONNX Runtime's uint8 × int8 matrix product (MatMulInteger), the product its QDQ convolutions run on."""
+def ort_peak(precision: str, threads: int, runs: int) -> float:
+    """ONNX Runtime's matrix product in "fp32" (MatMul) or "int8" (uint8 × int8 MatMulInteger, the product its
+    QDQ convolutions run on)."""
     import numpy as np
     import onnx
     import onnxruntime as ort
@@ -83,19 +85,24 @@ def int8_peak(threads: int, runs: int) -> float:
 
     from rowdetr.onnx_predictor import session_options
 
+    rng = np.random.default_rng(0)
+    if precision == "int8":
+        op, a_type, b_type, out_type = "MatMulInteger", TensorProto.UINT8, TensorProto.INT8, TensorProto.INT32
+        feeds = {"a": rng.integers(0, 255, (PEAK_SIZE, PEAK_SIZE), dtype=np.uint8),
+                 "b": rng.integers(-127, 127, (PEAK_SIZE, PEAK_SIZE), dtype=np.int8)}
+    else:
+        op, a_type, b_type, out_type = "MatMul", TensorProto.FLOAT, TensorProto.FLOAT, TensorProto.FLOAT
+        feeds = {name: rng.standard_normal((PEAK_SIZE, PEAK_SIZE), dtype=np.float32) for name in ("a", "b")}
     graph = helper.make_graph(
-        [helper.make_node("MatMulInteger", ["a", "b"], ["c"])], "peak",
-        [helper.make_tensor_value_info("a", TensorProto.UINT8, [PEAK_SIZE, PEAK_SIZE]),
-         helper.make_tensor_value_info("b", TensorProto.INT8, [PEAK_SIZE, PEAK_SIZE])],
-        [helper.make_tensor_value_info("c", TensorProto.INT32, [PEAK_SIZE, PEAK_SIZE])])
+        [helper.make_node(op, ["a", "b"], ["c"])], "peak",
+        [helper.make_tensor_value_info("a", a_type, [PEAK_SIZE, PEAK_SIZE]),
+         helper.make_tensor_value_info("b", b_type, [PEAK_SIZE, PEAK_SIZE])],
+        [helper.make_tensor_value_info("c", out_type, [PEAK_SIZE, PEAK_SIZE])])
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
     with tempfile.TemporaryDirectory(prefix="bench-peak-") as scratch:
         path = Path(scratch) / "matmul.onnx"
         onnx.save(model, path)
         session = ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
-    rng = np.random.default_rng(0)
-    feeds = {"a": rng.integers(0, 255, (PEAK_SIZE, PEAK_SIZE), dtype=np.uint8),
-             "b": rng.integers(-127, 127, (PEAK_SIZE, PEAK_SIZE), dtype=np.int8)}
     ms = median_ms(lambda: session.run(None, feeds), runs)
     return 2 * PEAK_SIZE**3 / (ms / 1000) / 1e9
 
@@ -103,6 +110,6 @@ def int8_peak(threads: int, runs: int) -> float:
 def measure_peaks(threads: int, runs: int = 10) -> Peaks:
     import torch
 
-    return Peaks(fp32=torch_peak(torch.float32, threads, runs), bf16=torch_peak(torch.bfloat16, threads, runs),
-                 int8=int8_peak(threads, runs))
+    fp32 = max(torch_peak(torch.float32, threads, runs), ort_peak("fp32", threads, runs))
+    return Peaks(fp32=fp32, bf16=torch_peak(torch.bfloat16, threads, runs), int8=ort_peak("int8", threads, runs))
 
