@@ -246,9 +246,9 @@ def test_a_fine_tune_at_a_new_input_size_keeps_the_weights_and_predicts_at_that_
     changed = [k for k, v in after.model.state_dict().items()
                if k.endswith(".weight") and not torch.allclose(v, weights[k], rtol=0, atol=1e-6)]
     assert changed == [], "with lr 0 the weights are the checkpoint's (to the rounding of its average)"
-    predictor = Predictor.from_checkpoint(out / "last.pt")
-    assert predictor.prepare(generate("easy", 5, (320, 192)).image).pixels.shape[:2] == (128, 224)
-    assert predictor.predict(generate("easy", 5, (320, 192)).image, threshold=0.0).rows, "it predicts at that size"
+    predictor, image = Predictor.from_checkpoint(out / "last.pt"), generate("easy", 5, (320, 192)).image
+    assert predictor.prepare(image).pixels.shape[:2] == (128, 224)
+    assert predictor.predict(image, threshold=0.0).rows, "it predicts at that size"
 
     resumed = ["train", "--preset", "tiny", "--data", str(labeled), "--out", str(out), "--resume", str(out / "last.pt"),
                "--epochs", "2", "--batch-size", "2", "--workers", "0", "--input-size", "160x96"]
