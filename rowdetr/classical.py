@@ -12,7 +12,7 @@ the same `Prediction` and `PredictedRow`), so every tool can offer it as a basel
    running out through a side of the image still gives a sharp peak in the band's column profile.
    The point is the one whose shear makes the profiles most concentrated; the lines through the
    tracks it yields then give it again, more exactly (see `find_vanishing_points`).
-4. The dominant row spacing is the first strong peak of the autocorrelation of the lower bands'
+4. The dominant row spacing is the first strong peak of the autocorrelation of the lowest planted bands'
    profile, rescaled along the rays; perspective shrinks it linearly towards the vanishing point.
    Each band's profile is smoothed in proportion to the spacing and its peaks kept half a spacing
    apart; where rows come closer than a few pixels, following them stops.
@@ -21,10 +21,13 @@ the same `Prediction` and `PredictedRow`), so every tool can offer it as a basel
    without a peak are a gap in the plants, not the end of the row.
 6. Each track with enough support is fitted robustly as x(y), carried on to the bottom edge (and to
    the horizon if it was still alive where rows became too close to separate), and converted to
-   the λ-polynomial with `rowdetr.geometry.fit_row`.
+   the λ-polynomial with `rowdetr.geometry.fit_row`. Where the bottom of the image is bare soil for
+   more than a gap, the rows start ahead of the camera: they are followed from where their plants
+   begin and carried down only to there.
 
-A row's score is the share of the bands it crosses in which its track had a peak, times its mean
-peak evidence (the band's average plant evidence at the peak, full from `FULL_EVIDENCE` up), in [0, 1].
+A row's score is the share of the bands it crosses (from the lowest planted one) in which its track had
+a peak, times its mean peak evidence (the band's average plant evidence at the peak, full from
+`FULL_EVIDENCE` up), in [0, 1].
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ from rowdetr.inference import (
 )
 from rowdetr.vegetation import plant_evidence
 
-MODEL_VERSION = "classical-2"
+MODEL_VERSION = "classical-3"
 NO_INTERMEDIATES = "the classical detector has no network intermediates"
 
 WORK_WIDTH = 640  # working resolution: a far row's plants are still a few pixels wide
@@ -74,6 +77,8 @@ MAX_RAY_SLOPE = 6.0  # |dx/dy| of a ray beyond this is a row lying nearly flat: 
 SPACING_BANDS = 8  # the spacing comes from at least these bottom bands ...
 MIN_SPACING_SCALE = 0.4  # ... and from every band up to where perspective shrank the rows to this scale
 ACF_MIN_PEAK = 0.05
+PLANTED_SHARE = 0.2  # a band with less than this share of the richest band's evidence holds no row's plants
+BARE_SHARE = 0.02  # more than a gap of bands at the bottom below this share is bare: the rows start ahead
 MIN_SPACING_PX = 5.0  # rows closer than this (working pixels) cannot be told apart: following stops
 SMOOTH_FRACTION = 0.08  # profile smoothing: σ as a share of the local spacing
 PEAK_SEPARATION = 0.5  # peaks at least this share of the local spacing apart
@@ -293,29 +298,41 @@ def best_rows(strength: np.ndarray, bands: Bands) -> list[FittedRow]:
     best: list[FittedRow] = []
     for vanishing in find_vanishing_points(strength, bands):
         followed = follow_rows(strength, bands, vanishing)
-        if followed is not None and (refined := vanishing_from_tracks(followed[0], bands.image_height)) is not None:
+        if followed is not None and (refined := vanishing_from_tracks(followed.tracks, bands.image_height)) is not None:
             followed = follow_rows(strength, bands, refined) or followed
         if followed is None:
             continue
-        tracks, below, spacing, vanishing = followed
-        rows = [row for track in tracks if (row := fit_track(track, below, spacing, vanishing, strength.shape[1]))]
-        rows = drop_duplicates(rows, spacing, below)
+        rows = [row for track in followed.tracks if (row := fit_track(track, followed, strength.shape[1]))]
+        rows = drop_duplicates(rows, followed.spacing, followed.bands)
         if sum(row.score for row in rows) > sum(row.score for row in best):
             best = rows
     return best
 
 
-def follow_rows(strength: np.ndarray, bands: Bands, vanishing: VanishingPoint
-                ) -> tuple[list[Track], Bands, np.ndarray, VanishingPoint] | None:
+@dataclass(frozen=True)
+class FollowedField:
+    """The rows followed under one vanishing point: the bands below it, their spacing, and where plants begin."""
+
+    tracks: list[Track]
+    bands: Bands
+    spacing: np.ndarray  # working pixels, per band
+    vanishing: VanishingPoint
+    first_planted: int  # the lowest band with plants; above 0 where the rows start ahead of the camera
+    bottom: float  # where the rows begin: the bottom edge, or above it where the ground below is bare
+
+
+def follow_rows(strength: np.ndarray, bands: Bands, vanishing: VanishingPoint) -> FollowedField | None:
     """The tracks under one vanishing point, with the bands below it and their spacing; None if no rows."""
     bands = bands.below(vanishing)
     if bands.count < MIN_PEAKS:
         return None
     profiles = band_profiles(strength, bands, vanishing)
-    spacing = band_spacing(profiles, bands, vanishing)
+    first, bare = planted_bands(profiles)
+    spacing = band_spacing(profiles, bands, vanishing, first)
     if spacing is None:
         return None
-    return track_rows(profiles, bands, spacing, vanishing), bands, spacing, vanishing
+    bottom = float(bands.top[bare] + bands.height - 1)  # the bottom edge where no band is bare
+    return FollowedField(track_rows(profiles, bands, spacing, vanishing), bands, spacing, vanishing, first, bottom)
 
 
 def find_vanishing_points(strength: np.ndarray, bands: Bands) -> list[VanishingPoint]:
@@ -436,13 +453,15 @@ def band_profiles(strength: np.ndarray, bands: Bands, vanishing: VanishingPoint)
     return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)[::-1]
 
 
-def band_spacing(profiles: np.ndarray, bands: Bands, vanishing: VanishingPoint) -> np.ndarray | None:
+def band_spacing(profiles: np.ndarray, bands: Bands, vanishing: VanishingPoint, first: int = 0
+                 ) -> np.ndarray | None:
     """The row spacing (working pixels) at each band; None when the profiles show no periodic rows.
 
-    The lower bands' profiles are rescaled along the rays to the bottom band's scale, where parallel
-    rows keep one spacing, and averaged: higher bands see more of the field, so even a close-up with
-    two rows across the bottom gets several. The first strong peak of the average's autocorrelation
-    is the spacing; that estimate falls off with the lag, which keeps chance matches at long lags low.
+    The lowest planted bands' profiles (from band `first` up) are rescaled along the rays to the bottom
+    band's scale, where parallel rows keep one spacing, and averaged: higher bands see more of the field,
+    so even a close-up with two rows across the bottom gets several. The first strong peak of the
+    average's autocorrelation is the spacing; that estimate falls off with the lag, which keeps chance
+    matches at long lags low.
     """
     width = profiles.shape[1]
     centres = bands.centre
@@ -450,8 +469,8 @@ def band_spacing(profiles: np.ndarray, bands: Bands, vanishing: VanishingPoint) 
     grid = np.arange(width, dtype=np.float64)
     u = np.arange(-width, 2 * width, dtype=np.float64)  # positions at the bottom band's scale
     total, seen = np.zeros_like(u), np.zeros_like(u)
-    for k in range(bands.count):
-        if k >= SPACING_BANDS and scale[k] < MIN_SPACING_SCALE:
+    for k in range(first, bands.count):
+        if k >= first + SPACING_BANDS and scale[k] < MIN_SPACING_SCALE * scale[first]:
             break
         x = vanishing.x + (u - vanishing.x) * scale[k]
         inside = (x >= 0) & (x <= width - 1)
@@ -471,6 +490,17 @@ def band_spacing(profiles: np.ndarray, bands: Bands, vanishing: VanishingPoint) 
         return None
     first_strong = lags[autocorrelation[lags] >= 0.5 * autocorrelation[lags].max()][0]
     return float(first_strong) * scale
+
+
+def planted_bands(profiles: np.ndarray) -> tuple[int, int]:
+    """The lowest band whose mean evidence is a fair share of the richest band's, and the number of bare
+    bands at the bottom, more than a gap in the plants: there the rows start ahead of the camera."""
+    means = np.nan_to_num(profiles).mean(axis=1)
+    if not np.any(means > 0):
+        return 0, 0
+    share = means / means.max()
+    bare = int(np.argmax(share >= BARE_SHARE))
+    return int(np.argmax(share >= PLANTED_SHARE)), bare if bare > MAX_GAP_BANDS else 0
 
 
 def band_peaks(profile: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -515,29 +545,31 @@ def track_rows(profiles: np.ndarray, bands: Bands, spacing: np.ndarray, vanishin
     return ended + alive
 
 
-def fit_track(track: Track, bands: Bands, spacing: np.ndarray, vanishing: VanishingPoint, width: int
-              ) -> FittedRow | None:
+def fit_track(track: Track, field: FollowedField, width: int) -> FittedRow | None:
     """The track's row along a robust fit x(y) and its score; None if the track is too weak.
 
     Coverage is the share of the bands the fitted row crosses inside the image, among all the bands
-    followed, in which the track had a peak: a short stray track scores low however regular its few
-    peaks are, and so does a row that the plants show only in part.
+    followed from where the field's plants begin, in which the track had a peak: a short stray track
+    scores low however regular its few peaks are, and so does a row that the plants show only in part.
     """
     if len(track.xs) < MIN_PEAKS:
         return None
+    bands, spacing, vanishing = field.bands, field.spacing, field.vanishing
     ys, xs = np.array(track.ys), np.array(track.xs)
     model = RowModel.fit(ys, xs, spacing[bands.at(ys)],
                          may_bend=track.last_band - track.first_band + 1 >= bands.count / 3)
     followed = int(np.argmax(spacing < MIN_SPACING_PX)) if np.any(spacing < MIN_SPACING_PX) else bands.count
     crossing = model.x_at(bands.centre[:followed])
     inside = np.flatnonzero((crossing >= 0) & (crossing <= width - 1))
+    inside = inside[inside >= min(field.first_planted, track.first_band)]
     expected = int(inside[-1]) - int(inside[0]) + 1 if len(inside) else len(track.xs)
     coverage = min(1.0, len(track.xs) / expected)
     if coverage < MIN_COVERAGE:
         return None
-    # Down to the bottom edge (where the row comes from, or from a side, which the caller's clipping
-    # finds) and, if the rows only became too close to separate, on to the horizon.
-    bottom, top = bands.image_height - 1.0, float(ys.min()) - (bands.height - 1) / 2.0
+    # Down to where the field's rows begin: the bottom edge (where the row comes from, or from a side,
+    # which the caller's clipping finds) unless they start ahead of the camera; and, if the rows only
+    # became too close to separate, on to the horizon.
+    bottom, top = field.bottom, float(ys.min()) - (bands.height - 1) / 2.0
     if track.reached_limit:
         top = 0.0 if vanishing.y is None else max(0.0, vanishing.y + HORIZON_MARGIN_PX)
     sample_y = np.linspace(bottom, top, max(8, int(abs(bottom - top) / SAMPLE_STEP_PX)))

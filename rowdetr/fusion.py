@@ -7,7 +7,7 @@ photo's plant evidence backs:
 
 1. the row spacing is the median gap between neighbouring network rows near the image bottom;
 2. a network row with a classical row within `pair_share` of a spacing of it (the mean horizontal gap
-   over the lower half of the image, where rows are far apart) takes that row's course when more plant
+   over the lower half of the image rows both reach, where rows are far apart) takes that row's course when more plant
    evidence lies along it; it keeps its own score and query;
 3. a classical row farther than `fill_share` of a spacing from every network row, and lying between the
    outermost network rows, joins them: a row the network skipped inside the field it found. Beyond the
@@ -25,7 +25,7 @@ from rowdetr.geometry import RowGeometryError, fit_row
 from rowdetr.inference import FUSION_VERSION, row_polyline
 from rowdetr.vegetation import PlantEvidence
 
-_LOWER_HALF_SAMPLES = 20  # image rows, over the lower half, at which two rows' gap is measured
+_SAMPLES = 40  # image rows, top to bottom, at which a row's x is read
 
 
 @dataclass(frozen=True)
@@ -38,23 +38,28 @@ class FusionSettings:
 @dataclass(frozen=True)
 class _Line:
     polyline: np.ndarray  # (n, 2) pixels of the original image, clipped to it
-    xs: np.ndarray  # x at each of the lower half's sample rows, NaN where the row does not reach
+    xs: np.ndarray  # x at each of the `_SAMPLES` image rows, top to bottom, NaN where the row does not reach
 
     @classmethod
     def of(cls, polyline: np.ndarray, height: int) -> _Line:
-        ys = np.linspace(0.5 * height, height - 1.0, _LOWER_HALF_SAMPLES)
+        ys = np.linspace(0.0, height - 1.0, _SAMPLES)
         order = np.argsort(polyline[:, 1])
         xs = np.interp(ys, polyline[order, 1], polyline[order, 0], left=np.nan, right=np.nan)
         return cls(polyline=polyline, xs=xs)
 
     def gap(self, other: _Line) -> float:
-        """Mean horizontal distance in pixels over the lower half; infinite where they share too little of it."""
-        both = np.isfinite(self.xs) & np.isfinite(other.xs)
-        return float(np.mean(np.abs(self.xs[both] - other.xs[both]))) if both.sum() >= 3 else np.inf
+        """Mean horizontal distance in pixels over the lower half of the image rows both reach (where rows are
+        farthest apart: a row that starts ahead of the camera is compared where it is); infinite where they
+        share too little."""
+        both = np.flatnonzero(np.isfinite(self.xs) & np.isfinite(other.xs))
+        lower = both[len(both) // 2:]
+        return float(np.mean(np.abs(self.xs[lower] - other.xs[lower]))) if len(lower) >= 3 else np.inf
 
     @property
     def centre(self) -> float:
-        return float(np.nanmean(self.xs)) if np.isfinite(self.xs).any() else np.nan
+        """Mean x over the lower half of the image rows it reaches."""
+        reached = np.flatnonzero(np.isfinite(self.xs))
+        return float(np.mean(self.xs[reached[len(reached) // 2:]])) if len(reached) else np.nan
 
 
 def evidence_along(evidence: PlantEvidence, polyline: np.ndarray, size: tuple[int, int], samples: int) -> float:
@@ -76,7 +81,7 @@ def classical_rows(evidence: PlantEvidence, size: tuple[int, int]) -> list[tuple
 
 def _row_spacing(lines: list[_Line]) -> float | None:
     """Median gap between neighbouring rows near the image bottom (at 0.85 of its height)."""
-    at = round(0.7 * (_LOWER_HALF_SAMPLES - 1))
+    at = round(0.85 * (_SAMPLES - 1))
     bottom = np.sort([line.xs[at] for line in lines if np.isfinite(line.xs[at])])
     return float(np.median(np.diff(bottom))) if len(bottom) >= 2 else None
 

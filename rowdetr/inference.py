@@ -42,7 +42,7 @@ JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # C4 DHT, 
 JPEG_STANDALONE_MARKERS = frozenset([0x01, *range(0xD0, 0xD8)])  # TEM and RSTn carry no length
 REFINE_MIN_SIDE = 1024  # refinement reads a photo at full size up to this short side, reduced to it beyond
 REFINE_VERSION = "refine2"  # appended to the model version of refined predictions (caches tell them apart)
-FUSION_VERSION = "classical1"  # and this when they are merged with the classical detector's (`rowdetr.fusion`)
+FUSION_VERSION = "classical2"  # and this when they are merged with the classical detector's (`rowdetr.fusion`)
 REDUCED_FLAGS = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
 

@@ -17,7 +17,7 @@ from live_server import LiveServer
 from rowdetr.classical import MODEL_VERSION, ClassicalDetector
 from rowdetr.cli import main
 from rowdetr.data.labels import ImageLabels, RowLabel, rows_from_polylines
-from rowdetr.data.synthetic import generate, get_preset, write_dataset
+from rowdetr.data.synthetic import SynthPreset, generate, get_preset, write_dataset
 from rowdetr.evaluation import evaluate_folders
 from rowdetr.inference import encode_image
 from rowdetr.metrics import EvalImage, crda, eval_image, tusimple_rowdetr
@@ -31,7 +31,7 @@ def detector() -> ClassicalDetector:
     return load_predictor("classical")
 
 
-def scored(detector: ClassicalDetector, preset: str, seed: int, size: tuple[int, int] = (640, 384),
+def scored(detector: ClassicalDetector, preset: str | SynthPreset, seed: int, size: tuple[int, int] = (640, 384),
            jpeg: bool = False) -> EvalImage:
     sample = generate(preset, seed, size)
     height, width = sample.image.shape[:2]
@@ -61,6 +61,19 @@ def test_rows_of_a_large_jpeg_are_in_its_own_pixels(detector):
     assert tusimple_rowdetr(images).recall >= 0.6
 
 
+def test_rows_that_start_ahead_of_the_camera_are_found_and_stop_where_their_plants_begin(detector):
+    """A field whose rows start a few metres ahead (a field's end, an emergence gap): bare soil fills the
+    bottom of the image. The rows are still found, and are not drawn on over the bare soil to the bottom edge."""
+    ahead = replace(get_preset("easy"), row_start_prob=1.0, row_start_frac=(0.25, 0.35), row_start_ragged_m=(0.0, 0.0))
+    images = [scored(detector, ahead, seed) for seed in range(100, 112)]
+    for image in images:
+        truth_bottom = max(row.y_range[1] for row in image.gt)
+        assert truth_bottom < 0.75 * image.height, image.img_id  # the bottom quarter at least is bare
+        assert max(row.y_range[1] for row in image.pred) <= truth_bottom + 0.1 * image.height, image.img_id
+    assert tusimple_rowdetr(images).recall >= 0.85
+    assert crda(images).crda >= 0.85
+
+
 def test_bare_soil_gives_no_rows(detector):
     """Soil with straw residue and cloud shadows but no plant at all: nothing to pre-label."""
     bare = replace(get_preset("mixed"), missing_plant_prob=(1.0, 1.0), weed_prob=0.0, residue_prob=1.0,
@@ -78,7 +91,7 @@ def test_predict_cli_writes_what_eval_reads(tmp_path, capsys):
     write_dataset("easy", 6, 100, (640, 384), tmp_path / "data", progress=False)
     out = tmp_path / "out"
     assert main(["predict", str(tmp_path / "data" / "images"), "--out", str(out), "--model", "classical"]) == 0
-    assert "(classical-2)" in capsys.readouterr().out
+    assert f"({MODEL_VERSION})" in capsys.readouterr().out
     assert len(list((out / "labels").glob("*.json"))) == 6
     assert len(list((out / "overlays").glob("*.jpg"))) == 6
     report = evaluate_folders(tmp_path / "data" / "labels", out / "labels")

@@ -57,6 +57,23 @@ def test_a_row_beside_its_plants_takes_the_classical_row_on_them():
     assert abs(bottom_x(out_curves[2]) - truth_x(2)) < 3
 
 
+def test_rows_that_start_ahead_of_the_camera_are_paired_where_their_plants_are():
+    """The plants begin at 0.4 of the height (bare soil below): the network's row beside them, drawn to the
+    bottom edge, takes the classical row's course on the plants, which also stops where the plants begin."""
+    start = 0.4 * HEIGHT
+    image = render([0, 1, 2, 3, 4], plants_until={index: start for index in range(5)})
+    off = 0.3 * SPACING * 0.5
+    curves = [curve(0), curve(1), shifted(2, off), curve(3), curve(4)]
+    out_curves, _, queries = merged(image, curves)
+    assert queries == [0, 1, 2, 3, 4]
+    at = np.array([0.25 * HEIGHT])
+    truth = float(np.interp(at[0], row_points(2)[::-1, 1], row_points(2)[::-1, 0]))
+    assert abs(RowCurve(curves[2], WIDTH, HEIGHT).x_at_y(at)[0, 0] - truth) > 8
+    assert abs(RowCurve(out_curves[2], WIDTH, HEIGHT).x_at_y(at)[0, 0] - truth) < 3
+    lowest = RowCurve(out_curves[2], WIDTH, HEIGHT).sample_px(50)[:, 1].max()
+    assert lowest < start + 0.1 * HEIGHT  # not drawn on over the bare soil
+
+
 def test_rows_on_their_plants_stay_where_the_network_put_them():
     image = render([0, 1, 2, 3, 4])
     curves = [curve(i) for i in range(5)]
@@ -87,7 +104,7 @@ def test_predictor_with_classical_marks_its_version_and_keeps_the_rows_on_the_pl
     predictor = Predictor.from_checkpoint(default_checkpoint(), with_classical=True)
     assert predictor.refine  # the merge reads the evidence refinement keeps
     prediction = predictor.predict(image)
-    assert prediction.model_version.endswith("+refine2+classical1")
+    assert prediction.model_version.endswith("+refine2+classical2")
     found = sorted(bottom_x(row.coeffs) for row in prediction.rows)
     for index in (1, 2, 3):  # the central rows are there, on their plants
         assert min(abs(x - truth_x(index)) for x in found) < 4
@@ -126,7 +143,7 @@ def test_rowdetr_serve_with_classical_pre_labels_with_the_merged_rows(tmp_path):
     live = LiveServer(tmp_path / "data", "--with-classical").start()
     try:
         with live.client() as client:
-            assert client.get("/api/health").json()["model_version"].endswith("+refine2+classical1")
+            assert client.get("/api/health").json()["model_version"].endswith("+refine2+classical2")
             pid = client.post("/api/projects", json={"name": "fields"}).json()["id"]
             files = [("files", ("f.png", encode_image(image), "image/png"))]
             iid = client.post(f"/api/projects/{pid}/images", files=files).json()[0]["id"]
