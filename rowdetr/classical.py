@@ -318,6 +318,7 @@ class FollowedField:
     spacing: np.ndarray  # working pixels, per band
     vanishing: VanishingPoint
     first_planted: int  # the lowest band with plants; above 0 where the rows start ahead of the camera
+    profiles: np.ndarray  # (bands, W) each band's evidence profile along the rays
     bottom: float  # where the rows begin: the bottom edge, or above it where the ground below is bare
 
 
@@ -332,7 +333,8 @@ def follow_rows(strength: np.ndarray, bands: Bands, vanishing: VanishingPoint) -
     if spacing is None:
         return None
     bottom = float(bands.top[bare] + bands.height - 1)  # the bottom edge where no band is bare
-    return FollowedField(track_rows(profiles, bands, spacing, vanishing), bands, spacing, vanishing, first, bottom)
+    return FollowedField(track_rows(profiles, bands, spacing, vanishing), bands, spacing, vanishing, first, profiles,
+                         bottom)
 
 
 def find_vanishing_points(strength: np.ndarray, bands: Bands) -> list[VanishingPoint]:
@@ -561,7 +563,8 @@ def fit_track(track: Track, field: FollowedField, width: int) -> FittedRow | Non
     followed = int(np.argmax(spacing < MIN_SPACING_PX)) if np.any(spacing < MIN_SPACING_PX) else bands.count
     crossing = model.x_at(bands.centre[:followed])
     inside = np.flatnonzero((crossing >= 0) & (crossing <= width - 1))
-    inside = inside[inside >= min(field.first_planted, track.first_band)]
+    start = row_start(track, field, crossing)
+    inside = inside[inside >= start]
     expected = int(inside[-1]) - int(inside[0]) + 1 if len(inside) else len(track.xs)
     coverage = min(1.0, len(track.xs) / expected)
     if coverage < MIN_COVERAGE:
@@ -575,6 +578,17 @@ def fit_track(track: Track, field: FollowedField, width: int) -> FittedRow | Non
     sample_y = np.linspace(bottom, top, max(8, int(abs(bottom - top) / SAMPLE_STEP_PX)))
     evidence = np.minimum(np.array(track.evidence) / FULL_EVIDENCE, 1.0)
     return FittedRow(model.x_at(sample_y), sample_y, float(np.clip(coverage * evidence.mean(), 0.0, 1.0)))
+
+
+def row_start(track: Track, field: FollowedField, crossing: np.ndarray) -> int:
+    """The band a row's plants begin in: its first peak where the bands below it are bare along the row (it
+    starts later than its neighbours), else the field's lowest planted band."""
+    start = min(field.first_planted, track.first_band)
+    below = np.arange(start, track.first_band)
+    columns = np.rint(crossing[below]).astype(np.int64)
+    inside = (columns >= 0) & (columns < field.profiles.shape[1])
+    along = np.nan_to_num(field.profiles[below[inside], columns[inside]])
+    return track.first_band if len(along) and along.max() < PEAK_PROMINENCE else start
 
 
 def _tukey_fit(ys: np.ndarray, xs: np.ndarray, spacing: np.ndarray, degree: int, iterations: int = 5

@@ -19,9 +19,11 @@ from rowdetr.cli import main
 from rowdetr.data.labels import ImageLabels, RowLabel, rows_from_polylines
 from rowdetr.data.synthetic import SynthPreset, generate, get_preset, write_dataset
 from rowdetr.evaluation import evaluate_folders
+from rowdetr.geometry import RowCurve
 from rowdetr.inference import encode_image
 from rowdetr.metrics import EvalImage, crda, eval_image, tusimple_rowdetr
 from rowdetr.predictors import load_predictor
+from tests.fields import HEIGHT, WIDTH, render, row_points
 
 FLOORS = {"easy": (0.82, 0.79), "curved": (0.74, 0.59)}  # (paper's F1, CRDA) over seeds 100..111
 
@@ -72,6 +74,18 @@ def test_rows_that_start_ahead_of_the_camera_are_found_and_stop_where_their_plan
         assert max(row.y_range[1] for row in image.pred) <= truth_bottom + 0.1 * image.height, image.img_id
     assert tusimple_rowdetr(images).recall >= 0.85
     assert crda(images).crda >= 0.85
+
+
+def test_a_row_whose_plants_begin_further_ahead_than_its_neighbours_is_found(detector):
+    """Hand-drawn field: rows 1 and 3 have plants only over the upper third (sown later, or not emerged
+    near the camera); rows 0, 2 and 4 from the bottom up. All five are found, each on its own plants."""
+    image = render([0, 1, 2, 3, 4], plants_until={1: HEIGHT / 3, 3: HEIGHT / 3})
+    rows = detector.predict(image).rows
+    at = np.array([0.2 * HEIGHT])
+    found = [float(RowCurve(row.coeffs, WIDTH, HEIGHT).x_at_y(at)[0, 0]) for row in rows]
+    for index in range(5):
+        truth = float(np.interp(at[0], row_points(index)[::-1, 1], row_points(index)[::-1, 0]))
+        assert min(abs(x - truth) for x in found) < 4, index
 
 
 def test_bare_soil_gives_no_rows(detector):
