@@ -95,6 +95,8 @@ CURVE_GAIN = 0.7  # a row bends only where a parabola leaves less than this shar
 SAMPLE_STEP_PX = 6.0  # the fit goes to the λ-polynomial as points this far apart in y
 HORIZON_MARGIN_PX = 1.0  # a row carried on to the horizon stops this far below it
 FULL_EVIDENCE = 0.5  # a peak whose band averages this much plant evidence is as sure as a peak gets
+FAINT_EVIDENCE = 0.2  # ... or, where the rows are faint on clean soil, this much: twice a peak's least prominence
+CLEAN_SOIL = 0.05  # soil is clean where three in four points of the band profiles average less evidence
 DUPLICATE_FRACTION = 0.3  # two fitted rows closer than this share of the spacing are one
 
 
@@ -319,6 +321,7 @@ class FollowedField:
     vanishing: VanishingPoint
     first_planted: int  # the lowest band with plants; above 0 where the rows start ahead of the camera
     profiles: np.ndarray  # (bands, W) each band's evidence profile along the rays
+    full_evidence: float  # a peak this strong is as sure as a peak gets in this photo
     bottom: float  # where the rows begin: the bottom edge, or above it where the ground below is bare
 
 
@@ -333,8 +336,8 @@ def follow_rows(strength: np.ndarray, bands: Bands, vanishing: VanishingPoint) -
     if spacing is None:
         return None
     bottom = float(bands.top[bare] + bands.height - 1)  # the bottom edge where no band is bare
-    return FollowedField(track_rows(profiles, bands, spacing, vanishing), bands, spacing, vanishing, first, profiles,
-                         bottom)
+    tracks = track_rows(profiles, bands, spacing, vanishing)
+    return FollowedField(tracks, bands, spacing, vanishing, first, profiles, full_evidence(tracks, profiles), bottom)
 
 
 def find_vanishing_points(strength: np.ndarray, bands: Bands) -> list[VanishingPoint]:
@@ -479,6 +482,8 @@ def band_spacing(profiles: np.ndarray, bands: Bands, vanishing: VanishingPoint, 
         total[inside] += np.interp(x[inside], grid, np.nan_to_num(profiles[k]))
         seen[inside] += 1
     valid = seen > 0
+    if not np.any(valid):
+        return None
     centred = np.where(valid, total / np.maximum(seen, 1), 0.0)
     centred[valid] -= centred[valid].mean()
     if not np.any(centred):
@@ -576,8 +581,17 @@ def fit_track(track: Track, field: FollowedField, width: int) -> FittedRow | Non
     if track.reached_limit:
         top = 0.0 if vanishing.y is None else max(0.0, vanishing.y + HORIZON_MARGIN_PX)
     sample_y = np.linspace(bottom, top, max(8, int(abs(bottom - top) / SAMPLE_STEP_PX)))
-    evidence = np.minimum(np.array(track.evidence) / FULL_EVIDENCE, 1.0)
+    evidence = np.minimum(np.array(track.evidence) / field.full_evidence, 1.0)
     return FittedRow(model.x_at(sample_y), sample_y, float(np.clip(coverage * evidence.mean(), 0.0, 1.0)))
+
+
+def full_evidence(tracks: list[Track], profiles: np.ndarray) -> float:
+    """`FULL_EVIDENCE`, or less where the rows are faint on clean soil (small seedlings): the median peak of the
+    long tracks, but at least `FAINT_EVIDENCE`. Soil strewn with residue or weeds keeps the full level."""
+    peaks = [e for track in tracks if len(track.xs) >= MIN_PEAKS for e in track.evidence]
+    if not peaks or np.percentile(np.nan_to_num(profiles), 75) >= CLEAN_SOIL:
+        return FULL_EVIDENCE
+    return float(np.clip(np.median(peaks), FAINT_EVIDENCE, FULL_EVIDENCE))
 
 
 def row_start(track: Track, field: FollowedField, crossing: np.ndarray) -> int:

@@ -23,7 +23,7 @@ from rowdetr.geometry import RowCurve
 from rowdetr.inference import encode_image
 from rowdetr.metrics import EvalImage, crda, eval_image, tusimple_rowdetr
 from rowdetr.predictors import load_predictor
-from tests.fields import HEIGHT, WIDTH, render, row_points
+from tests.fields import HEIGHT, WIDTH, plant_row, render, row_points, soil
 
 FLOORS = {"easy": (0.82, 0.79), "curved": (0.74, 0.59)}  # (paper's F1, CRDA) over seeds 100..111
 
@@ -86,6 +86,20 @@ def test_a_row_whose_plants_begin_further_ahead_than_its_neighbours_is_found(det
     for index in range(5):
         truth = float(np.interp(at[0], row_points(index)[::-1, 1], row_points(index)[::-1, 0]))
         assert min(abs(x - truth) for x in found) < 4, index
+
+
+def test_rows_of_small_seedlings_on_clean_soil_score_above_the_threshold(detector):
+    """Seedlings 4 px across, one every 10 px of row: each band's mean evidence is faint, but on clean soil the
+    rows are plain to see, so all five are pre-labelled (scored at least the default threshold)."""
+    image = soil(WIDTH, HEIGHT)
+    for index in range(5):
+        plant_row(image, row_points(index), radius=2.0, step=10, seed=index)
+    rows = detector.predict(encode_image(image, ".jpg")).rows  # as a photo comes; the default threshold, 0.5
+    at = np.array([0.5 * HEIGHT])
+    found = [float(RowCurve(row.coeffs, WIDTH, HEIGHT).x_at_y(at)[0, 0]) for row in rows]
+    for index in range(5):
+        truth = float(np.interp(at[0], row_points(index)[::-1, 1], row_points(index)[::-1, 0]))
+        assert found and min(abs(x - truth) for x in found) < 4, index
 
 
 def test_bare_soil_gives_no_rows(detector):
