@@ -7,8 +7,8 @@ photo's plant evidence backs:
 
 1. the row spacing is the median gap between neighbouring network rows near the image bottom;
 2. a network row with a classical row within `pair_share` of a spacing of it (the mean horizontal gap
-   over the lower half of the image rows both reach, where rows are far apart) takes that row's course when more plant
-   evidence lies along it; it keeps its own score and query;
+   over the lower half of the image rows both reach, where rows are far apart) takes that row's course
+   when more plant evidence lies along it; it keeps its own score and query;
 3. a classical row farther than `fill_share` of a spacing from every network row, and lying between the
    outermost network rows, joins them: a row the network skipped inside the field it found. Beyond the
    outermost network rows the classical detector's extra rows are mostly edge ghosts, so none is taken.
