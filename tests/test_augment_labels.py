@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rowdetr.data.augment import AugmentConfig, affine, hflip, random_affine_matrix
+from rowdetr.data.augment import AugmentConfig, affine, hflip, random_affine_matrix, zoom_crop
 from rowdetr.data.dataset import RowDataset, scan_dataset
 from rowdetr.data.labels import ImageLabels, rows_from_polylines, write_labels
 from rowdetr.geometry import RowCurve, polyline_x_at_y
@@ -134,6 +134,20 @@ def test_random_affine_matrices_keep_labels_on_rows():
         assert_labels_on_rows(image, clipped, tolerance_px=0.1, expected_rows=len(clipped))
 
 
+@pytest.mark.parametrize("factor", [1.0, 1.4, 2.0])
+def test_a_zoom_crop_moves_the_labels_with_the_pixels(factor):
+    config = AugmentConfig(zoom=1.0, zoom_range=(factor, factor))
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        image, labels = zoom_crop(IMAGE, ROWS, rng, config)
+        assert image.shape == (round(H / factor), round(W / factor), 3)
+        # rows the window cuts to a corner leave too few whole cross-sections to compare on
+        clipped = [label for label in labels
+                   if len(centre_offsets(image, label_crossings(label, image.shape[0]))) > 10]
+        assert clipped, "every row left the window"
+        assert_labels_on_rows(image, clipped, tolerance_px=0.05, expected_rows=len(clipped))
+
+
 @pytest.fixture(scope="module", params=[(320, 192), (400, 216)], ids=["2x", "2.5x2.25"])
 def rendered_set(request, tmp_path_factory) -> Path:
     """A data set of one PNG larger than the tiny model's input (160x96), and its labels."""
@@ -169,3 +183,17 @@ def test_the_data_sets_flip_and_affine_move_the_targets_with_the_pixels(rendered
     image, targets = dataset_sample(rendered_set, augment=geometric_only, epoch=epoch)
     assert_labels_on_rows(image, targets, tolerance_px=0.1, expected_rows=len(targets))
     assert len(targets) >= 3
+
+
+def test_the_data_sets_zoom_crops_the_photo_at_its_own_resolution(rendered_set):
+    """A zoom of source ÷ input is a window of the photo's own pixels, not an enlarged blur of them."""
+    source = cv2.cvtColor(cv2.imread(str(rendered_set / "images" / "r.png")), cv2.COLOR_BGR2RGB)
+    factor = source.shape[1] / W
+    zoom_only = AugmentConfig(flip=0, affine=0, color=0, blur=0, noise=0, erase=0, zoom=1.0,
+                              zoom_range=(factor, factor))
+    image, targets = dataset_sample(rendered_set, augment=zoom_only, epoch=0)
+    windows = cv2.matchTemplate(source, image, cv2.TM_SQDIFF)
+    if source.shape[0] / H == factor:
+        assert windows.min() < 1e-3, "the zoomed image is not a window of the photo's own pixels"
+    assert_labels_on_rows(image, targets, tolerance_px=0.1, expected_rows=len(targets))
+    assert len(targets) >= 2

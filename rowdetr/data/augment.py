@@ -29,11 +29,15 @@ class AugmentConfig:
     blur: float = 0.25
     noise: float = 0.3
     erase: float = 0.3
+    # a crop of the photo at its own resolution, before it is resized to the model's input: a narrower
+    # lens (and a shifted principal point) than the generator's, without the blur of enlarging
+    zoom: float = 0.0
+    zoom_range: tuple[float, float] = (1.0, 1.0)
     min_row_points: int = 3
 
     @classmethod
     def off(cls) -> AugmentConfig:
-        return cls(flip=0, affine=0, color=0, blur=0, noise=0, erase=0)
+        return cls(flip=0, affine=0, color=0, blur=0, noise=0, erase=0, zoom=0)
 
 
 Rows = list[np.ndarray]
@@ -57,6 +61,22 @@ def affine(image: np.ndarray, rows: Rows, matrix: np.ndarray) -> tuple[np.ndarra
         if clipped is not None:
             moved.append(clipped)
     return warped, moved
+
+
+def zoom_crop(image: np.ndarray, rows: Rows, rng: np.random.Generator,
+              config: AugmentConfig) -> tuple[np.ndarray, Rows]:
+    """A window 1/z of the image's width and height at a random place, z drawn from `zoom_range`:
+    what a lens z times narrower would see. Rows are shifted and clipped to the window."""
+    height, width = image.shape[:2]
+    factor = rng.uniform(*config.zoom_range)
+    crop_w, crop_h = max(1, round(width / factor)), max(1, round(height / factor))
+    left, top = int(rng.integers(0, width - crop_w + 1)), int(rng.integers(0, height - crop_h + 1))
+    moved: Rows = []
+    for row in rows:
+        clipped = clip_polyline(row - [left, top], crop_w, crop_h)
+        if clipped is not None:
+            moved.append(clipped)
+    return np.ascontiguousarray(image[top : top + crop_h, left : left + crop_w]), moved
 
 
 def random_affine_matrix(rng: np.random.Generator, width: int, height: int, config: AugmentConfig) -> np.ndarray:

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from rowdetr.data.augment import AugmentConfig, augment
+from rowdetr.data.augment import AugmentConfig, augment, zoom_crop
 from rowdetr.data.labels import ImageLabels, LabelFileError, read_labels
 from rowdetr.geometry import RowGeometryError, fit_row
 
@@ -150,6 +150,10 @@ class RowDataset(Dataset):
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
         image, rows = self.load(index)
+        rng = np.random.default_rng((self.seed, self.epoch, index))
+        zoom = self.augment_config.zoom if self.augment_config is not None else 0.0
+        if zoom > 0 and rng.random() < zoom:
+            image, rows = zoom_crop(image, rows, rng, self.augment_config)
         # Resize first: augmenting at the model's (smaller) input size is several times cheaper.
         width, height = self.input_size
         source_h, source_w = image.shape[:2]
@@ -158,7 +162,6 @@ class RowDataset(Dataset):
             # Pixel centres sit at integers (as in hflip and cv2.resize), so x maps to (x + ½)·s − ½.
             rows = [(r + 0.5) * [width / source_w, height / source_h] - 0.5 for r in rows]
         if self.augment_config is not None:
-            rng = np.random.default_rng((self.seed, self.epoch, index))
             image, rows = augment(image, rows, rng, self.augment_config)
         tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float() / 255.0
         return tensor, fit_targets(rows, width, height, self.degree)
