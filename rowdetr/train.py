@@ -98,6 +98,14 @@ class TrainConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown training setting(s) {unknown}; known: {sorted(known)}")
+        augmentations = {f.name for f in dataclasses.fields(AugmentConfig)}
+        unknown = sorted(set(data.get("augment", {})) - augmentations)
+        if unknown:
+            raise ValueError(f"[augment]: unknown augmentation(s) {unknown}; known: {sorted(augmentations)}")
+        try:
+            AugmentConfig(**data.get("augment", {}))
+        except ValueError as error:
+            raise ValueError(f"[augment] {error}") from None
         return cls(**data)
 
 

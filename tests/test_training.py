@@ -208,6 +208,23 @@ def test_unknown_training_setting_in_a_config_file_is_named(small_set, tmp_path,
     shutil.rmtree(tmp_path / "o", ignore_errors=True)
 
 
+@pytest.mark.parametrize(("table", "message"), [
+    ("zom = 0.5", "[augment]: unknown augmentation(s) ['zom']"),
+    ("zoom = 1.5", "[augment] zoom = 1.5: the share of images zoomed, from 0 to 1"),
+    ("zoom = 0.5\nzoom_range = [0.5, 2.0]", "[augment] zoom_range = [0.5, 2.0]: two factors, 1 <= first <= second"),
+    ("zoom = 0.5\nzoom_range = [2.0, 1.5]", "[augment] zoom_range = [2.0, 1.5]"),
+])
+def test_a_bad_augmentation_in_a_config_file_is_refused_before_training(small_set, tmp_path, capsys, table,
+                                                                         message):
+    config = tmp_path / "train.toml"
+    config.write_text(f'preset = "tiny"\nepochs = 1\n\n[augment]\n{table}\n')
+    args = ["train", "--config", str(config), "--data", str(small_set), "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"{config}: {message}" in err
+    assert not (tmp_path / "o").exists(), "nothing trained, nothing written"
+
+
 def test_the_field_preset_trains_a_model_that_ships_under_25_mb(tmp_path):
     """More queries and pixels than the demo model, for fields of many narrow rows, within the shipping size."""
     from rowdetr.checkpoint import save_checkpoint

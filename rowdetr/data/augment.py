@@ -35,6 +35,14 @@ class AugmentConfig:
     zoom_range: tuple[float, float] = (1.0, 1.0)
     min_row_points: int = 3
 
+    def __post_init__(self) -> None:
+        if not 0 <= self.zoom <= 1:
+            raise ValueError(f"zoom = {self.zoom!r}: the share of images zoomed, from 0 to 1")
+        low, high = self.zoom_range
+        if not 1 <= low <= high:
+            raise ValueError(f"zoom_range = {list(self.zoom_range)!r}: two factors, 1 <= first <= second "
+                             "(a window of the photo 1/z of its size)")
+
     @classmethod
     def off(cls) -> AugmentConfig:
         return cls(flip=0, affine=0, color=0, blur=0, noise=0, erase=0, zoom=0)
