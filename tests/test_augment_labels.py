@@ -193,7 +193,7 @@ def test_the_data_sets_zoom_crops_the_photo_at_its_own_resolution(rendered_set):
                               zoom_range=(factor, factor))
     image, targets = dataset_sample(rendered_set, augment=zoom_only, epoch=0)
     windows = cv2.matchTemplate(source, image, cv2.TM_SQDIFF)
-    if source.shape[0] / H == factor:
+    if source.shape[0] / H == factor:  # a window of whole pixels only where both sides shrink alike
         assert windows.min() < 1e-3, "the zoomed image is not a window of the photo's own pixels"
     assert_labels_on_rows(image, targets, tolerance_px=0.1, expected_rows=len(targets))
     assert len(targets) >= 2

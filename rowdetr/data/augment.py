@@ -45,7 +45,7 @@ class AugmentConfig:
 
     @classmethod
     def off(cls) -> AugmentConfig:
-        return cls(flip=0, affine=0, color=0, blur=0, noise=0, erase=0, zoom=0)
+        return cls(flip=0, affine=0, color=0, blur=0, noise=0, erase=0)
 
 
 Rows = list[np.ndarray]
