@@ -2,8 +2,9 @@
 
 Each runtime computes what the exported graph computes, uint8 RGB images in, curves and scores out, so the
 figures compare like with like: eager fp32 torch, torch with channels-last activations, torch under CPU
-bf16 autocast, ONNX Runtime fp32 and ONNX Runtime int8 (`rowdetr.quantize`). The calls take turns run by
-run (`interleaved_median_ms`), so a busy machine slows all of them alike. Random networks (the `resnet18`
+bf16 autocast, ONNX Runtime fp32 and ONNX Runtime int8 (`rowdetr.quantize`). The runtimes take turns,
+`RUNS_PER_TURN` timed runs each after an untimed one (`interleaved_median_ms`), so a busy machine slows all
+of them alike and each is timed as a loop of its own runs it. Random networks (the `resnet18`
 rows) are quantized on a few calibration images: their int8 timing is real, their rows mean nothing.
 Where the CPU has no native bf16 (bench/peak.py finds its matrix product emulated), bf16 autocast is not
 timed: a full-size network would take minutes a pass, and the table says why the row is empty.
@@ -32,6 +33,7 @@ EVALUATED_AS = {EAGER: "torch fp32", CHANNELS_LAST: "torch channels-last", BF16:
 MODELS = ("demo", "resnet18-fast", "resnet18")
 TARGET_MS = {"demo": 4.0, "resnet18-fast": 35.0, "resnet18": 60.0}  # batch 1, per image, the targets
 THROUGHPUT_TARGET = 2.5  # pre-labeling with int8 against eager fp32, both at the largest batch measured
+RUNS_PER_TURN = 5  # a runtime's runs in a row: a robot's loop runs one network, not five in turn
 BENCH_CALIBRATION = 8  # images: the int8 file's speed does not depend on how well it was calibrated
 HEADER = ("model", "batch", "runtime", "speed-up", "ms / image", "GFLOP/s", "of peak", "Δ F1 (points)",
           "Δ LPD (% W)")
@@ -130,7 +132,8 @@ def measure_runtimes(name: str, runs: int, threads: int, batches: list[int]) -> 
         with torch.inference_mode():
             gflop = network_gflop(fused, normalize_images(planar))
             medians = dict(zip(timed, interleaved_median_ms(
-                [call for runtime, call in zip(RUNTIMES, calls, strict=True) if runtime in timed], runs, warmup=2),
+                [call for runtime, call in zip(RUNTIMES, calls, strict=True) if runtime in timed], runs, warmup=2,
+                block=RUNS_PER_TURN),
                 strict=True))
         timings += [RuntimeTiming(name, version, batch, runtime,
                                   medians[runtime] / batch if runtime in medians else None, gflop)

@@ -19,18 +19,26 @@ def median_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
     return statistics.median(times)
 
 
-def interleaved_median_ms(fns: list[Callable[[], object]], runs: int, warmup: int = 3) -> list[float]:
-    """Median wall time of each of `fns` in milliseconds, the calls taking turns run by run, so that a
-    drift in the machine's speed reaches every one of them alike."""
+def interleaved_median_ms(fns: list[Callable[[], object]], runs: int, warmup: int = 3, block: int = 1) -> list[float]:
+    """Median wall time of each of `fns` in milliseconds, the calls taking turns, so that a drift in the
+    machine's speed reaches every one of them alike.
+
+    With `block` > 1 each turn is one untimed call and then `block` timed ones in a row, `runs` timed calls in
+    all: each is then timed as a loop that runs only it would run it, not with the caches, and the cores, the
+    previous call leaves behind (a runtime's threads may still be spinning when the next one starts).
+    """
     for _ in range(warmup):
         for fn in fns:
             fn()
     times: list[list[float]] = [[] for _ in fns]
-    for _ in range(runs):
+    for _ in range(max(1, runs // block)):
         for fn, own in zip(fns, times, strict=True):
-            began = time.perf_counter()
-            fn()
-            own.append((time.perf_counter() - began) * 1000)
+            if block > 1:
+                fn()
+            for _ in range(block):
+                began = time.perf_counter()
+                fn()
+                own.append((time.perf_counter() - began) * 1000)
     return [statistics.median(own) for own in times]
 
 

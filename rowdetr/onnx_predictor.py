@@ -40,9 +40,11 @@ def session_options(threads: int | None) -> ort.SessionOptions:
         options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1  # the graph is one chain of operators: nothing to run beside another
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    # Idle threads sleep instead of spinning: a spinning pool takes the cores from whatever runs next in this
-    # process (torch, refinement, the server), and a forward pass here is not slower for it.
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    # Threads spin between the operators of a pass, so a small network's many short operators do not each wait
+    # for a thread to wake, and stop when the pass ends: a pool still spinning after it would take the cores from
+    # whatever runs next in this process (refinement, torch, the server's requests).
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1")
+    options.add_session_config_entry("session.force_spinning_stop", "1")
     options.log_severity_level = 3  # errors only: its warnings name graph details a user cannot act on
     return options
 

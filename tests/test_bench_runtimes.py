@@ -33,3 +33,15 @@ def test_throughput_is_int8_against_eager_at_the_largest_batch_both_ran():
 
 def test_a_model_without_an_int8_run_gets_no_throughput_line():
     assert runtimes.throughput_lines([timing("demo", 8, EAGER, 16.0), timing("demo", 8, ORT_INT8, None)]) == []
+
+
+def test_each_runtime_is_timed_in_turns_of_runs_in_a_row_after_an_untimed_one():
+    """A runtime's timed runs follow its own untimed run, never another runtime's, so what one leaves behind
+    (cold caches, threads still busy) is not charged to the next; the turns still alternate against drift."""
+    from timing import interleaved_median_ms
+
+    calls: list[str] = []
+    medians = interleaved_median_ms([lambda: calls.append("a"), lambda: calls.append("b")], runs=4, warmup=1,
+                                    block=2)
+    assert calls == ["a", "b"] + ["a"] * 3 + ["b"] * 3 + ["a"] * 3 + ["b"] * 3
+    assert len(medians) == 2
