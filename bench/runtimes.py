@@ -4,7 +4,7 @@ Each runtime computes what the exported graph computes, uint8 RGB images in, cur
 figures compare like with like: eager fp32 torch, torch with channels-last activations, torch under CPU
 bf16 autocast, ONNX Runtime fp32 and ONNX Runtime int8 (`rowdetr.quantize`). The runtimes take turns,
 `RUNS_PER_TURN` timed runs each after an untimed one (`interleaved_median_ms`), so a busy machine slows all
-of them alike and each is timed as a loop of its own runs it. Random networks (the `resnet18`
+of them alike and each is timed as it runs in a loop of its own. Random networks (the `resnet18`
 rows) are quantized on a few calibration images: their int8 timing is real, their rows mean nothing.
 Where the CPU has no native bf16 (bench/peak.py finds its matrix product emulated), bf16 autocast is not
 timed: a full-size network would take minutes a pass, and the table says why the row is empty.

@@ -23,9 +23,9 @@ def interleaved_median_ms(fns: list[Callable[[], object]], runs: int, warmup: in
     """Median wall time of each of `fns` in milliseconds, the calls taking turns, so that a drift in the
     machine's speed reaches every one of them alike.
 
-    With `block` > 1 each turn is one untimed call and then `block` timed ones in a row, `runs` timed calls in
-    all: each is then timed as a loop that runs only it would run it, not with the caches, and the cores, the
-    previous call leaves behind (a runtime's threads may still be spinning when the next one starts).
+    With `block` > 1 each turn is one untimed call and then `block` timed ones in a row (`runs` timed calls in
+    all when `block` divides it): each is timed as it runs in a loop of its own, not with the cold caches and
+    busy cores the previous one leaves behind (torch's threads spin for a while after a call).
     """
     for _ in range(warmup):
         for fn in fns:
