@@ -24,8 +24,8 @@ def interleaved_median_ms(fns: list[Callable[[], object]], runs: int, warmup: in
     machine's speed reaches every one of them alike.
 
     With `block` > 1 each turn is one untimed call and then `block` timed ones in a row (`runs` timed calls in
-    all when `block` divides it): each is timed as it runs in a loop of its own, not with the cold caches and
-    busy cores the previous one leaves behind (torch's threads spin for a while after a call).
+    all when `block` divides it): each is timed as it runs in a loop of its own, not with the cold caches, and
+    any threads still busy, that the previous one leaves behind.
     """
     for _ in range(warmup):
         for fn in fns:
