@@ -8,6 +8,7 @@ sampled, and, on each image row it crosses, at the centre of the bright line's c
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import cv2
@@ -189,8 +190,7 @@ def test_the_data_sets_zoom_crops_the_photo_at_its_own_resolution(rendered_set):
     """A zoom of source ÷ input is a window of the photo's own pixels, not an enlarged blur of them."""
     source = cv2.cvtColor(cv2.imread(str(rendered_set / "images" / "r.png")), cv2.COLOR_BGR2RGB)
     factor = source.shape[1] / W
-    zoom_only = AugmentConfig(flip=0, affine=0, color=0, blur=0, noise=0, erase=0, zoom=1.0,
-                              zoom_range=(factor, factor))
+    zoom_only = dataclasses.replace(AugmentConfig.off(), zoom=1.0, zoom_range=(factor, factor))
     image, targets = dataset_sample(rendered_set, augment=zoom_only, epoch=0)
     windows = cv2.matchTemplate(source, image, cv2.TM_SQDIFF)
     if source.shape[0] / H == factor:  # a window of whole pixels only where both sides shrink alike
