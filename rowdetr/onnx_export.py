@@ -28,7 +28,7 @@ from torch import Tensor, nn
 
 from rowdetr.checkpoint import load_checkpoint, weights_digest
 from rowdetr.inspect.viewer_assets import cache_root
-from rowdetr.model import RowDetr, RowDetrConfig, normalize_images
+from rowdetr.model import IMAGENET_MEAN, IMAGENET_STD, RowDetr, RowDetrConfig
 from rowdetr.model.fusion import fuse_for_inference
 
 OPSET = 18  # GridSample needs 16; 18 is the exporter's own default
@@ -41,15 +41,26 @@ QUANTIZATION_KEY = "rowdetr.quantization"  # only in a file `rowdetr quantize` w
 
 
 class ExportedNetwork(nn.Module):
-    """The network as the exported graph computes it: uint8 images in, the last layer's curves and scores out."""
+    """The network as the exported graph computes it: uint8 images in, the last layer's curves and scores out.
 
-    def __init__(self, model: RowDetr):
+    The images are normalized as they come, channels last, against the mean and deviation repeated along an
+    image row: the same arithmetic as `normalize_images`, but ONNX Runtime broadcasts a constant as long as the
+    row quickly, where one of three channels, the innermost axis, costs it several times the whole first
+    convolution (its layout passes move the normalization channels last whichever way the graph has it).
+    """
+
+    def __init__(self, model: RowDetr, width: int):
         super().__init__()
         self.model = model
+        self.register_buffer("row_mean", torch.tensor(IMAGENET_MEAN).repeat(width), persistent=False)
+        self.register_buffer("row_std", torch.tensor(IMAGENET_STD).repeat(width), persistent=False)
 
     def forward(self, images: Tensor) -> tuple[Tensor, Tensor]:
         """images (B, H, W, 3) RGB uint8 -> curves (B, M, 2, k+1), scores (B, M)."""
-        output = self.model(normalize_images(images.permute(0, 3, 1, 2)))
+        batch, height, width, channels = images.shape
+        rows = images.to(torch.float32).reshape(batch, height, width * channels)
+        normalized = ((rows / 255.0 - self.row_mean) / self.row_std).reshape(batch, height, width, channels)
+        output = self.model(normalized.permute(0, 3, 1, 2))
         return output.curves, output.scores
 
 
@@ -71,7 +82,7 @@ def export_model(model: RowDetr, config: RowDetrConfig, model_version: str, out:
     """
     out = Path(out)
     digest = weights_digest(model.state_dict())
-    network = ExportedNetwork(fuse_for_inference(model)).eval()
+    network = ExportedNetwork(fuse_for_inference(model), config.input_width).eval()
     example = torch.zeros(2, config.input_height, config.input_width, 3, dtype=torch.uint8)
     batch = torch.export.Dim("batch", min=1, max=4096)
     exporter_log = logging.getLogger("torch.onnx")

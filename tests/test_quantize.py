@@ -78,6 +78,10 @@ def test_the_file_is_qdq_int8_convolutions_with_per_channel_weights(demo_int8, d
         assert scale.shape == (quantized.dims[0],)
         assert producers[conv.input[0]].op_type == "DequantizeLinear"  # and a quantized input
     assert len(convolutions) >= 10
+    # a convolution's ReLU is folded into its quantized output: no activation is dequantized only to be rectified
+    # and quantized again for the next convolution
+    assert not [node for node in graph.graph.node
+                if node.op_type == "Relu" and producers[node.input[0]].op_type == "DequantizeLinear"]
     assert demo_int8.stat().st_size < 0.6 * demo_fp32.stat().st_size
     metadata = {entry.key: entry.value for entry in graph.metadata_props}
     fp32_metadata = {entry.key: entry.value for entry in onnx.load(demo_fp32).metadata_props}
