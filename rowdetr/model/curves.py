@@ -11,7 +11,9 @@ def evaluate_curves(curves: Tensor, lam: Tensor) -> Tensor:
     k = curves.shape[-1] - 1
     powers = torch.arange(k, -1, -1, device=lam.device, dtype=lam.dtype)  # (k+1,): k .. 0
     basis = lam[:, None] ** powers  # (S, k+1)
-    return (curves @ basis.T).transpose(-1, -2)  # (..., S, 2)
+    # the basis times the curves' transpose, not the transpose of their product: a runtime folds the transpose
+    # into the product (ONNX Runtime's FusedMatMul) instead of copying the small result element by element
+    return basis @ curves.transpose(-1, -2)  # (..., S, 2)
 
 
 def line_curves(start: Tensor, end: Tensor, degree: int) -> Tensor:

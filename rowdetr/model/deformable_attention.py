@@ -79,10 +79,13 @@ class MSDeformableAttention(nn.Module):
         offsets = self.sampling_offsets(query).view(B, Q, H, L, P, 2)
         weights = self.attention_weights(query).view(B, Q, H, L * P).softmax(-1).view(B, Q, H, L, P)
 
-        # (L, 2): (w_l, h_l) per level, to turn cell offsets into normalized offsets
+        # (L*P*2,): (w_l, h_l) of each offset's level, to turn cell offsets into normalized offsets; divided along
+        # the flattened last axes, where a runtime broadcasts quickly, rather than across the levels' axis
         wh = torch.tensor([[w, h] for h, w in spatial_shapes], dtype=query.dtype, device=query.device)
+        wh = wh[:, None, :].expand(L, P, 2).reshape(L * P * 2)
         ref = reference_points.repeat_interleave(K, dim=2)  # (B, Q, P, 2): point p = r*K + j uses ref r
-        locations = ref[:, :, None, None] + offsets / wh[None, None, None, :, None, :]  # (B, Q, H, L, P, 2)
+        normalized = (offsets.reshape(B, Q, H, L * P * 2) / wh).view(B, Q, H, L, P, 2)
+        locations = ref[:, :, None, None] + normalized  # (B, Q, H, L, P, 2)
 
         grids = 2.0 * locations - 1.0  # grid_sample's [-1, 1] coordinates
         sampled = []
