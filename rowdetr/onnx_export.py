@@ -43,10 +43,10 @@ QUANTIZATION_KEY = "rowdetr.quantization"  # only in a file `rowdetr quantize` w
 class ExportedNetwork(nn.Module):
     """The network as the exported graph computes it: uint8 images in, the last layer's curves and scores out.
 
-    The images are normalized as they come, channels last, against the mean and deviation repeated along an
-    image row: the same arithmetic as `normalize_images`, but ONNX Runtime broadcasts a constant as long as the
-    row quickly, where one of three channels, the innermost axis, costs it several times the whole first
-    convolution (its layout passes move the normalization channels last whichever way the graph has it).
+    The images are normalized channels last, as they come, against the mean and deviation repeated along an
+    image row: `normalize_images`' arithmetic in its order. ONNX Runtime's layout passes move the normalization
+    channels last whichever way the graph has it, and there a 3-element constant on the innermost axis is a
+    broadcast it computes slowly; a constant as long as the row is not.
     """
 
     def __init__(self, model: RowDetr, width: int):

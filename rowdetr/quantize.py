@@ -2,11 +2,10 @@
 
 Static quantization (`onnxruntime.quantization.quantize_static`) in the QDQ format: each convolution's input
 and weights pass through QuantizeLinear/DequantizeLinear pairs, which ONNX Runtime's CPU kernels fuse into
-int8 convolutions. Only convolutions and the ReLU and max pooling after them (`QUANTIZED_OPERATORS`): the
-convolutions are nearly all of the work, and with their ReLU and pooling quantized too a backbone's activations
-stay int8 from one convolution to the next instead of being dequantized, rectified and quantized again between
-them; the encoder's and decoder's matrix products, sampling offsets and heads gain no speed in int8 and lose
-accuracy.
+int8 convolutions. Only the convolutions, which do nearly all of the work, and the ReLU and max pooling after
+them (`QUANTIZED_OPERATORS`), so that activations stay int8 from one convolution to the next rather than being
+dequantized to be rectified; the encoder's and decoder's matrix products, sampling offsets and heads gain no
+speed in int8 and lose accuracy.
 The activations' ranges are calibrated on synthetic `mixed` fields drawn from seeds no training, validation
 or evaluation set uses (`CALIBRATION_SEED`), resized to the model's input as the predictor resizes a photo.
 Weights are int8 per output channel with a 7-bit range (`reduce_range`): CPUs without VNNI multiply uint8 by
