@@ -71,7 +71,7 @@ def main() -> None:
         "full": lambda: prepare_image(decode_image(data), input_size),
         "reduced": lambda: prepare_image(data, input_size),
         "refined": lambda: prepare_image(data, input_size, refine=True),
-        "int8": lambda: int8.run(None, {"images": pixels}),
+        "int8": lambda: int8.run_network(pixels),
     }, args.runs)
     megapixels = args.width * args.height / 1e6
     settings = f"{cv2.getNumThreads()} OpenCV threads, OpenCV {cv2.__version__}, ONNX Runtime {args.threads} threads"

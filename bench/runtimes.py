@@ -14,7 +14,9 @@ the peak a large matrix product reaches in that runtime's precision (bench/peak.
 
 from __future__ import annotations
 
+import atexit
 import copy
+import shutil
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -80,25 +82,25 @@ def field_batch(batch: int, config):
 
 
 def onnx_sessions(name: str, raw, config, version: str, threads: int) -> list:
-    """ONNX Runtime sessions of the network exported in fp32 and quantized to int8, in that order. The demo
-    checkpoint's files go to the library's cache folder (`$ROWDETR_CACHE_DIR`), so a rerun starts at once."""
-    import onnxruntime as ort
-
+    """ONNX Runtime predictors of the network exported in fp32 and quantized to int8, in that order, timed
+    through `run_network` as the predictor runs it (a batch split between its lanes). The demo checkpoint's
+    files go to the library's cache folder (`$ROWDETR_CACHE_DIR`), so a rerun starts at once."""
     from rowdetr.onnx_export import cached_export, export_model
-    from rowdetr.onnx_predictor import session_options
+    from rowdetr.onnx_predictor import OnnxPredictor
     from rowdetr.quantize import cached_quantized, quantize_file
     from rowdetr.weights import default_checkpoint
 
     def sessions(paths: list[Path]) -> list:
-        return [ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
-                for path in paths]
+        return [OnnxPredictor.load(path, threads, int8=index == 1) for index, path in enumerate(paths)]
 
     if name == "demo":
         return sessions([cached_export(default_checkpoint()),
                          cached_quantized(default_checkpoint(), BENCH_CALIBRATION)])
-    with tempfile.TemporaryDirectory(prefix="bench-runtimes-") as scratch:
-        fp32_path = export_model(copy.deepcopy(raw), config, version, Path(scratch) / "fp32.onnx").path
-        return sessions([fp32_path, quantize_file(fp32_path, Path(scratch) / "int8.onnx", BENCH_CALIBRATION).path])
+    # the files stay until the process ends: a predictor's lanes load theirs on its first batch
+    scratch = Path(tempfile.mkdtemp(prefix="bench-runtimes-"))
+    atexit.register(shutil.rmtree, scratch, ignore_errors=True)
+    fp32_path = export_model(copy.deepcopy(raw), config, version, scratch / "fp32.onnx").path
+    return sessions([fp32_path, quantize_file(fp32_path, scratch / "int8.onnx", BENCH_CALIBRATION).path])
 
 
 def measure_runtimes(name: str, runs: int, threads: int, batches: list[int]) -> list[RuntimeTiming]:
@@ -127,7 +129,7 @@ def measure_runtimes(name: str, runs: int, threads: int, batches: list[int]) -> 
             lambda planar=planar: fused(normalize_images(planar)),
             lambda interleaved=interleaved: channels_last(normalize_images(interleaved)),
             bf16_forward,
-            *(lambda session=session, pixels=pixels: session.run(None, {"images": pixels}) for session in sessions)]
+            *(lambda session=session, pixels=pixels: session.run_network(pixels) for session in sessions)]
         timed = [runtime for runtime in RUNTIMES if time_bf16 or runtime != BF16]
         with torch.inference_mode():
             gflop = network_gflop(fused, normalize_images(planar))

@@ -11,6 +11,8 @@ the torch runtime.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +26,7 @@ from rowdetr.onnx_export import INPUT_NAME, OUTPUT_NAMES, ExportedModel, cached_
 from rowdetr.predictors import ONNX, ONNX_INT8
 
 INT8_VERSION = "int8"  # the model version's mark on rows of the quantized network
+MAX_LANES = 8  # single-thread sessions a batch is split between, at most (each holds the network)
 NO_ONNX_INTERMEDIATES = ("the ONNX runtime computes rows and scores only: the network's intermediates need "
                          "--runtime torch")
 
@@ -50,12 +53,20 @@ def session_options(threads: int | None) -> ort.SessionOptions:
 
 
 class OnnxPredictor(Predictor):
-    """A `Predictor` whose network is an ONNX Runtime session (CPU execution provider), fp32 or int8."""
+    """A `Predictor` whose network is an ONNX Runtime session (CPU execution provider), fp32 or int8.
+
+    One image runs on the session's threads. A batch is split between single-thread sessions of the same file,
+    one per thread, which run their parts side by side (`lanes`): a small network's short operators keep two
+    threads of one session waiting on each other more than they share work, so a batch goes faster as parts.
+    Lanes are made as batches first need them, so a predictor that only ever sees single images holds none.
+    """
 
     def __init__(self, session: ort.InferenceSession, exported: ExportedModel, refine: bool = False,
                  field_prior: bool = False, with_classical: bool = False):
         self.session = session
         self.exported = exported
+        self._lanes: list[ort.InferenceSession] = []
+        self._lane_pool: ThreadPoolExecutor | None = None
         self.runtime = ONNX if exported.quantization is None else ONNX_INT8
         self._set_postprocess(exported.config, exported.model_version, refine, field_prior, with_classical)
         self.device = torch.device("cpu")
@@ -101,13 +112,42 @@ class OnnxPredictor(Predictor):
         """The session's intra-op thread count (0: ONNX Runtime chose it)."""
         return self.session.get_session_options().intra_op_num_threads
 
+    @property
+    def lanes(self) -> int:
+        """How many single-thread sessions share a batch at most: one per thread of the session, up to
+        `MAX_LANES` (each holds its own copy of the network); 1: batches run whole."""
+        return min(self.threads or os.cpu_count() or 1, MAX_LANES)
+
+    def _batch_lanes(self, count: int) -> list[ort.InferenceSession]:
+        """`count` lanes, made as a batch first needs them."""
+        while len(self._lanes) < count:
+            self._lanes.append(ort.InferenceSession(str(self.exported.path), session_options(1),
+                                                    providers=["CPUExecutionProvider"]))
+        if self._lane_pool is None:
+            self._lane_pool = ThreadPoolExecutor(self.lanes, thread_name_prefix="onnx-lane")
+        return self._lanes[:count]
+
+    def run_network(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The network alone on (B, H, W, 3) RGB uint8 images at its input size: curves (B, M, 2, k+1) and
+        scores (B, M); a batch of two or more is split between the lanes."""
+        if len(batch) < 2 or self.lanes < 2:
+            curves, scores = self.session.run(list(OUTPUT_NAMES), {INPUT_NAME: batch})
+            return curves, scores
+        lanes = self._batch_lanes(min(self.lanes, len(batch)))
+        parts = np.array_split(batch, len(lanes))
+        pool = self._lane_pool
+        assert pool is not None
+        runs = [pool.submit(lane.run, list(OUTPUT_NAMES), {INPUT_NAME: part})
+                for lane, part in zip(lanes, parts, strict=True)]
+        outputs = [run.result() for run in runs]
+        return np.concatenate([curves for curves, _ in outputs]), np.concatenate([scores for _, scores in outputs])
+
     def _forward(self, images: list[ModelImage], intermediates: bool
                  ) -> tuple[torch.Tensor, torch.Tensor, RowDetrOutput | None]:
         if intermediates:
             raise ValueError(NO_ONNX_INTERMEDIATES)
-        batch = np.stack([image.pixels for image in images])  # (B, H, W, 3) RGB uint8
-        curves, scores = self.session.run(list(OUTPUT_NAMES), {INPUT_NAME: batch})
+        curves, scores = self.run_network(np.stack([image.pixels for image in images]))
         return torch.from_numpy(curves), torch.from_numpy(scores), None
 
 
-__all__ = ["INT8_VERSION", "NO_ONNX_INTERMEDIATES", "OnnxPredictor", "is_onnx_file", "session_options"]
+__all__ = ["INT8_VERSION", "MAX_LANES", "NO_ONNX_INTERMEDIATES", "OnnxPredictor", "is_onnx_file", "session_options"]

@@ -147,12 +147,17 @@ def test_random_fast_model_is_exported_on_first_use_and_matches_torch(fast_check
 
 
 def test_batch_of_three_gives_each_image_its_batch_of_one_result(demo_onnx):
+    """A batch is split between one single-thread session per thread (2 and 1 images here), in order."""
     exported = load_predictor(demo_onnx, runtime="onnx", threads=2)
+    assert exported.lanes == 2
     images = field_images(3, first_seed=6000)
     alone = [exported.predict(image, threshold=0.05) for image in images]
     together = exported.predict_batch(images, threshold=0.05, batch_size=3)
     assert all(len(p.rows) > 0 for p in alone)
     assert_same_predictions(alone, together)
+    whole = load_predictor(demo_onnx, runtime="onnx", threads=1)  # one thread: the batch runs as one
+    assert whole.lanes == 1
+    assert_same_predictions(alone, whole.predict_batch(images, threshold=0.05, batch_size=3))
 
 
 def test_runtimes_that_cannot_run_are_refused_by_name(demo_onnx, tmp_path):
