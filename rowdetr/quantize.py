@@ -5,7 +5,8 @@ and weights pass through QuantizeLinear/DequantizeLinear pairs, which ONNX Runti
 int8 convolutions. Only the convolutions, which do nearly all of the work, and the ReLU and max pooling after
 them (`QUANTIZED_OPERATORS`), so that activations stay int8 from one convolution to the next rather than being
 dequantized to be rectified; the encoder's and decoder's matrix products, sampling offsets and heads gain no
-speed in int8 and lose accuracy.
+speed in int8 and lose accuracy. The decoder's value projections are convolutions too, but they stay fp32
+(`sampled_convolutions`): deformable attention reads their maps between cells, where int8 steps move the rows.
 The activations' ranges are calibrated on synthetic `mixed` fields drawn from seeds no training, validation
 or evaluation set uses (`CALIBRATION_SEED`), resized to the model's input as the predictor resizes a photo.
 Weights are int8 per output channel with a 7-bit range (`reduce_range`): CPUs without VNNI multiply uint8 by
@@ -42,6 +43,7 @@ DEFAULT_CALIBRATION = 64  # images: `rowdetr quantize`'s default, and what a cac
 CALIBRATION_SIZE = (640, 384)  # the fields are drawn at the evaluation's size, then resized to the model's input
 QUANTIZED_OPERATORS = ["Conv", "Relu", "MaxPool"]
 SETTINGS = {"format": "QDQ", "operators": "+".join(QUANTIZED_OPERATORS), "activations": "uint8",
+            "fp32": "convolutions sampled by grid_sample",
             "weights": "int8 per channel, 7-bit range",
             "calibration": f"min-max on synthetic {CALIBRATION_PRESET} fields from seed {CALIBRATION_SEED}"}
 
@@ -89,6 +91,21 @@ def file_metadata(path: Path | str) -> ExportedModel:
     return read_metadata(path, {entry.key: entry.value for entry in model.metadata_props})
 
 
+def sampled_convolutions(model: onnx.ModelProto) -> list[str]:
+    """The names of the convolutions whose outputs, reshaped, GridSample reads: the value projections."""
+    producers = {output: node for node in model.graph.node for output in node.output}
+    names = []
+    for node in model.graph.node:
+        if node.op_type != "GridSample":
+            continue
+        source = producers.get(node.input[0])
+        while source is not None and source.op_type in ("Reshape", "Transpose"):
+            source = producers.get(source.input[0])
+        if source is not None and source.op_type == "Conv":
+            names.append(source.name)
+    return names
+
+
 @contextmanager
 def quiet_root_log() -> Iterator[None]:
     """The quantizer advises, on the root log, to pre-process the graph: with BatchNorm folded at export and
@@ -115,11 +132,12 @@ def quantize_file(source: Path | str, out: Path | str, calibration: int = DEFAUL
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as scratch:
         written = Path(scratch) / "int8.onnx"
         fields = SyntheticFields(calibration, (config.input_width, config.input_height))
+        fp32_convolutions = sampled_convolutions(onnx.load(str(source)))
         with quiet_root_log():
-                quantize_static(str(source), str(written), fields, quant_format=QuantFormat.QDQ,
-                            op_types_to_quantize=QUANTIZED_OPERATORS, per_channel=True, reduce_range=True,
-                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                            calibrate_method=CalibrationMethod.MinMax)
+            quantize_static(str(source), str(written), fields, quant_format=QuantFormat.QDQ,
+                            op_types_to_quantize=QUANTIZED_OPERATORS, nodes_to_exclude=fp32_convolutions,
+                            per_channel=True, reduce_range=True, activation_type=QuantType.QUInt8,
+                            weight_type=QuantType.QInt8, calibrate_method=CalibrationMethod.MinMax)
         model = onnx.load(str(written))
         metadata = {entry.key: entry.value for entry in onnx.load(str(source), load_external_data=False)
                     .metadata_props}

@@ -232,10 +232,8 @@ def test_deformable_attention_zero_offsets_sample_at_reference_points():
         v = ((torch.arange(h) + 0.5) / h)[:, None].expand(h, w)
         u = ((torch.arange(w) + 0.5) / w)[None, :].expand(h, w)
         maps.append((a[:, None, None] * u + b[:, None, None] * v + c[:, None, None])[None].expand(B, d, h, w))
-    value, flat_shapes, _ = flatten_maps(maps)
-    assert flat_shapes == shapes
     ref = 0.15 + 0.7 * torch.rand(B, Q, R, 2)  # inside every map's interior (>= half a cell from edges)
-    out, locations, weights = attn(torch.randn(B, Q, d), ref, value, shapes)
+    out, locations, weights = attn(torch.randn(B, Q, d), ref, maps)
     assert locations.shape == (B, Q, H, 3, R * K, 2)
     assert weights.shape == (B, Q, H, 3, R * K)
     expected_loc = ref.repeat_interleave(K, dim=2)[:, :, None, None].expand_as(locations)
@@ -280,7 +278,7 @@ def test_dn_groups_do_not_see_each_other():
             tgt = torch.cat([dn_tgt, sel.features], 1)
             curves = torch.cat([dn_curves, sel.curves], 1)
             level = torch.cat([dn.level, sel.level], 1)
-            dec = model.decoder(tgt, curves, level, maps, memory, shapes, mask)
+            dec = model.decoder(tgt, curves, level, maps, mask)
             return torch.cat([dec.layer_curves[-1].flatten(2), dec.layer_logits[-1][..., None]], dim=-1)
 
         base = run(dn.features, dn.curves, dn.attn_mask)

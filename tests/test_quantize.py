@@ -21,7 +21,7 @@ from rowdetr.cli import main as rowdetr_main
 from rowdetr.data.labels import read_labels
 from rowdetr.data.synthetic import generate
 from rowdetr.inference import REFINE_VERSION, Prediction, Predictor, encode_image
-from rowdetr.onnx_export import export_checkpoint
+from rowdetr.onnx_export import export_checkpoint, read_metadata
 from rowdetr.predictors import load_predictor, runtime_of
 from rowdetr.quantize import CALIBRATION_SEED, DEFAULT_CALIBRATION
 from rowdetr.weights import default_checkpoint
@@ -68,9 +68,19 @@ def test_the_file_is_qdq_int8_convolutions_with_per_channel_weights(demo_int8, d
     operators = [node.op_type for node in graph.graph.node]
     assert "QuantizeLinear" in operators and "DequantizeLinear" in operators
     weights = {tensor.name: tensor for tensor in graph.graph.initializer}
-    convolutions = [node for node in graph.graph.node if node.op_type == "Conv"]
     producers = {output: node for node in graph.graph.node for output in node.output}
-    for conv in convolutions:  # every convolution reads int8 weights, one scale per output channel
+    # the value projections, whose maps deformable attention samples between cells, stay fp32: one per decoder
+    # layer and feature level, each read by a GridSample
+    exported = read_metadata(demo_fp32, {entry.key: entry.value for entry in onnx.load(demo_fp32).metadata_props})
+    sampled = [node for node in graph.graph.node if node.op_type == "Conv" and node.input[1] in weights]
+    assert len(sampled) == exported.config.decoder_layers * exported.config.num_levels
+    for conv in sampled:
+        assert weights[conv.input[1]].data_type == onnx.TensorProto.FLOAT
+        readers = [node for node in graph.graph.node if conv.output[0] in node.input]
+        assert [node.op_type for node in readers] == ["Reshape"]
+        assert any(node.op_type == "GridSample" and readers[0].output[0] in node.input for node in graph.graph.node)
+    convolutions = [node for node in graph.graph.node if node.op_type == "Conv" and node not in sampled]
+    for conv in convolutions:  # every other convolution reads int8 weights, one scale per output channel
         dequantize = producers[conv.input[1]]
         assert dequantize.op_type == "DequantizeLinear"
         quantized, scale = weights[dequantize.input[0]], numpy_helper.to_array(weights[dequantize.input[1]])

@@ -47,16 +47,15 @@ class DecoderLayer(nn.Module):
         self.dropout4 = nn.Dropout(p)
         self.norm3 = nn.LayerNorm(d)
 
-    def forward(self, tgt: Tensor, query_pos: Tensor, reference_points: Tensor, memory: Tensor,
-                shapes: list[tuple[int, int]], attn_mask: Tensor | None = None
-                ) -> tuple[Tensor, Tensor, Tensor]:
-        """tgt, query_pos (B, Q, d); reference_points (B, Q, R, 2); memory (B, N, d).
+    def forward(self, tgt: Tensor, query_pos: Tensor, reference_points: Tensor, maps: list[Tensor],
+                attn_mask: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """tgt, query_pos (B, Q, d); reference_points (B, Q, R, 2); maps L x (B, d, h_l, w_l).
 
         Returns tgt (B, Q, d), sampling locations (B, Q, H, L, P, 2), attention weights (B, Q, H, L, P).
         """
         q = k = tgt + query_pos
         tgt = self.norm1(tgt + self.dropout1(self.self_attn(q, k, tgt, attn_mask)))
-        cross, locations, weights = self.cross_attn(tgt + query_pos, reference_points, memory, shapes)
+        cross, locations, weights = self.cross_attn(tgt + query_pos, reference_points, maps)
         tgt = self.norm2(tgt + self.dropout2(cross))
         ffn = self.linear2(self.dropout3(F.relu(self.linear1(tgt))))
         return self.norm3(tgt + self.dropout4(ffn)), locations, weights
@@ -95,12 +94,11 @@ class RowDecoder(nn.Module):
         for head in self.score_heads:
             nn.init.constant_(head.bias, classification_bias())
 
-    def forward(self, tgt: Tensor, curves: Tensor, level: Tensor, maps: list[Tensor], memory: Tensor,
-                shapes: list[tuple[int, int]], attn_mask: Tensor | None = None,
-                return_intermediates: bool = False) -> DecoderOutput:
+    def forward(self, tgt: Tensor, curves: Tensor, level: Tensor, maps: list[Tensor],
+                attn_mask: Tensor | None = None, return_intermediates: bool = False) -> DecoderOutput:
         """tgt (B, Q, d) content queries; curves (B, Q, 2, k+1) initial curves; level (B, Q) long;
-        maps L x (B, d, h_l, w_l) and memory (B, N, d) the same encoder features (maps for the
-        PolySampler, flattened for deformable attention); attn_mask (Q, Q) bool, True = blocked."""
+        maps L x (B, d, h_l, w_l) the encoder features (for the PolySampler and deformable attention);
+        attn_mask (Q, Q) bool, True = blocked."""
         B, Q = tgt.shape[:2]
         out = DecoderOutput(layer_curves=[], layer_logits=[])
         if return_intermediates:
@@ -110,8 +108,7 @@ class RowDecoder(nn.Module):
         for i, layer in enumerate(self.layers):
             query_pos = self.query_pos_head(current.flatten(2))  # (B, Q, d)
             sampled = self.samplers[i](current, level, maps)
-            tgt, locations, weights = layer(tgt, query_pos, sampled.reference_points, memory, shapes,
-                                            attn_mask)
+            tgt, locations, weights = layer(tgt, query_pos, sampled.reference_points, maps, attn_mask)
             delta = self.curve_heads[i](tgt).view(B, Q, 2, self.num_coeffs)  # (B, Q, 2, k+1)
             refined = current + delta  # (B, Q, 2, k+1)
             out.layer_curves.append(refined)

@@ -60,12 +60,12 @@ class MSDeformableAttention(nn.Module):
         nn.init.xavier_uniform_(self.output_proj.weight)
         nn.init.zeros_(self.output_proj.bias)
 
-    def forward(self, query: Tensor, reference_points: Tensor, value: Tensor,
-                spatial_shapes: list[tuple[int, int]]) -> tuple[Tensor, Tensor, Tensor]:
+    def forward(self, query: Tensor, reference_points: Tensor, maps: list[Tensor]
+                ) -> tuple[Tensor, Tensor, Tensor]:
         """Attend from each query to P points per head and level around its reference points.
 
         query: (B, Q, d) (content + position); reference_points: (B, Q, R, 2) normalized (u, v);
-        value: (B, N, d) the flattened maps, N = sum h_l * w_l; spatial_shapes: [(h_l, w_l)].
+        maps: L x (B, d, h_l, w_l) the encoder's feature maps.
         Returns output (B, Q, d), sampling locations (B, Q, H, L, P, 2) normalized (u, v), and
         attention weights (B, Q, H, L, P) (each head's L*P weights sum to 1).
         """
@@ -75,7 +75,7 @@ class MSDeformableAttention(nn.Module):
         if reference_points.shape[2] != R:
             raise ValueError(f"expected {R} reference points per query, got {reference_points.shape[2]}")
 
-        value = self.value_proj(value)  # (B, N, d)
+        spatial_shapes = [(m.shape[2], m.shape[3]) for m in maps]
         offsets = self.sampling_offsets(query).view(B, Q, H, L, P, 2)
         weights = self.attention_weights(query).view(B, Q, H, L * P).softmax(-1).view(B, Q, H, L, P)
 
@@ -88,12 +88,13 @@ class MSDeformableAttention(nn.Module):
         locations = ref[:, :, None, None] + normalized  # (B, Q, H, L, P, 2)
 
         grids = 2.0 * locations - 1.0  # grid_sample's [-1, 1] coordinates
+        # value_proj as a 1x1 convolution of each map: the same weights as on flattened tokens, but the maps
+        # stay in grid_sample's (channels, h, w) layout, with no transposes, and an int8 runtime quantizes it
+        # as a convolution of the encoder's int8 output
+        kernel = self.value_proj.weight[:, :, None, None]  # (d, d, 1, 1)
         sampled = []
-        start = 0
-        for lvl, (h, w) in enumerate(spatial_shapes):
-            v = value[:, start:start + h * w]  # (B, h*w, d)
-            start += h * w
-            v = v.transpose(1, 2).reshape(B * H, hd, h, w)  # (B*H, hd, h, w)
+        for lvl, (feature, (h, w)) in enumerate(zip(maps, spatial_shapes, strict=True)):
+            v = F.conv2d(feature, kernel, self.value_proj.bias).reshape(B * H, hd, h, w)  # (B*H, hd, h, w)
             g = grids[:, :, :, lvl].permute(0, 2, 1, 3, 4).reshape(B * H, Q, P, 2)  # (B*H, Q, P, 2)
             sampled.append(F.grid_sample(v, g, mode="bilinear", padding_mode="zeros",
                                          align_corners=False))  # (B*H, hd, Q, P)

@@ -117,7 +117,7 @@ class RowDetr(nn.Module):
             level = torch.cat([dn.level, sel.level], dim=1)  # (B, Ndn + M)
             mask, num_dn = dn.attn_mask, dn.meta.num_dn_queries
 
-        dec = self.decoder(tgt, curves, level, maps, memory, shapes, mask, return_intermediates)
+        dec = self.decoder(tgt, curves, level, maps, mask, return_intermediates)
 
         def matching(xs: list[Tensor] | None) -> list[Tensor] | None:
             return None if xs is None else [x[:, num_dn:] for x in xs]
