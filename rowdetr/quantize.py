@@ -7,6 +7,8 @@ them (`QUANTIZED_OPERATORS`), so that activations stay int8 from one convolution
 dequantized to be rectified; the encoder's and decoder's matrix products, sampling offsets and heads gain no
 speed in int8 and lose accuracy. The decoder's value projections are convolutions too, but they stay fp32
 (`sampled_convolutions`): deformable attention reads their maps between cells, where int8 steps move the rows.
+Each SiLU between two int8 convolutions runs as ONNX Runtime's one-input QuickGelu (`fuse_silu`), so that its
+int8 input is dequantized once rather than once for its Sigmoid and again for its Mul.
 The activations' ranges are calibrated on synthetic `mixed` fields drawn from seeds no training, validation
 or evaluation set uses (`CALIBRATION_SEED`), resized to the model's input as the predictor resizes a photo.
 Weights are int8 per output channel with a 7-bit range (`reduce_range`): CPUs without VNNI multiply uint8 by
@@ -43,7 +45,7 @@ DEFAULT_CALIBRATION = 64  # images: `rowdetr quantize`'s default, and what a cac
 CALIBRATION_SIZE = (640, 384)  # the fields are drawn at the evaluation's size, then resized to the model's input
 QUANTIZED_OPERATORS = ["Conv", "Relu", "MaxPool"]
 SETTINGS = {"format": "QDQ", "operators": "+".join(QUANTIZED_OPERATORS), "activations": "uint8",
-            "fp32": "convolutions sampled by grid_sample",
+            "fp32": "convolutions sampled by grid_sample", "silu": "QuickGelu",
             "weights": "int8 per channel, 7-bit range",
             "calibration": f"min-max on synthetic {CALIBRATION_PRESET} fields from seed {CALIBRATION_SEED}"}
 
@@ -106,6 +108,34 @@ def sampled_convolutions(model: onnx.ModelProto) -> list[str]:
     return names
 
 
+def fuse_silu(model: onnx.ModelProto) -> int:
+    """Replace each x * Sigmoid(x) with QuickGelu(x, alpha=1), ONNX Runtime's operator for it; how many were.
+
+    ONNX Runtime gives every reader of a dequantized tensor a DequantizeLinear of its own, so a SiLU read from
+    an int8 tensor dequantized it twice. The rows are the same to the bit.
+    """
+    readers: dict[str, list[onnx.NodeProto]] = {}
+    for node in model.graph.node:
+        for name in node.input:
+            readers.setdefault(name, []).append(node)
+    replaced: dict[str, onnx.NodeProto] = {}  # each fused Mul's output -> the QuickGelu in its place
+    fused_sigmoids: set[str] = set()  # their Sigmoids' outputs
+    for node in model.graph.node:
+        users = readers.get(node.output[0], []) if node.op_type == "Sigmoid" else []
+        if len(users) == 1 and users[0].op_type == "Mul" and set(users[0].input) == {node.input[0], node.output[0]}:
+            multiply = users[0]
+            replaced[multiply.output[0]] = onnx.helper.make_node("QuickGelu", [node.input[0]], [multiply.output[0]],
+                                                           name=f"{node.name}_silu", domain="com.microsoft",
+                                                           alpha=1.0)
+            fused_sigmoids.add(node.output[0])
+    nodes = [replaced.get(node.output[0], node) for node in model.graph.node if node.output[0] not in fused_sigmoids]
+    del model.graph.node[:]
+    model.graph.node.extend(nodes)
+    if replaced and not any(opset.domain == "com.microsoft" for opset in model.opset_import):
+        model.opset_import.append(onnx.helper.make_opsetid("com.microsoft", 1))
+    return len(replaced)
+
+
 @contextmanager
 def quiet_root_log() -> Iterator[None]:
     """The quantizer advises, on the root log, to pre-process the graph: with BatchNorm folded at export and
@@ -139,6 +169,7 @@ def quantize_file(source: Path | str, out: Path | str, calibration: int = DEFAUL
                             per_channel=True, reduce_range=True, activation_type=QuantType.QUInt8,
                             weight_type=QuantType.QInt8, calibrate_method=CalibrationMethod.MinMax)
         model = onnx.load(str(written))
+        fuse_silu(model)
         metadata = {entry.key: entry.value for entry in onnx.load(str(source), load_external_data=False)
                     .metadata_props}
         metadata[QUANTIZATION_KEY] = quantization

@@ -92,6 +92,11 @@ def test_the_file_is_qdq_int8_convolutions_with_per_channel_weights(demo_int8, d
     # and quantized again for the next convolution
     assert not [node for node in graph.graph.node
                 if node.op_type == "Relu" and producers[node.input[0]].op_type == "DequantizeLinear"]
+    # each SiLU is one operator reading its dequantized input once, not a Sigmoid and a Mul that each read it
+    readers = {name: [node for node in graph.graph.node if name in node.input] for name in producers}
+    assert [node for node in graph.graph.node if node.op_type == "QuickGelu"]
+    assert not [node for node in graph.graph.node if node.op_type == "Sigmoid" and any(
+        reader.op_type == "Mul" and node.input[0] in reader.input for reader in readers[node.output[0]])]
     assert demo_int8.stat().st_size < 0.6 * demo_fp32.stat().st_size
     metadata = {entry.key: entry.value for entry in graph.metadata_props}
     fp32_metadata = {entry.key: entry.value for entry in onnx.load(demo_fp32).metadata_props}
