@@ -109,7 +109,7 @@ def sampled_convolutions(model: onnx.ModelProto) -> list[str]:
 
 
 def fuse_silu(model: onnx.ModelProto) -> int:
-    """Replace each x * Sigmoid(x) with QuickGelu(x, alpha=1), ONNX Runtime's operator for it; how many were.
+    """Replace each x * Sigmoid(x) with QuickGelu(x, alpha=1), ONNX Runtime's operator for it; return how many.
 
     ONNX Runtime gives every reader of a dequantized tensor a DequantizeLinear of its own, so a SiLU read from
     an int8 tensor dequantized it twice. The rows are the same to the bit.
@@ -123,10 +123,9 @@ def fuse_silu(model: onnx.ModelProto) -> int:
     for node in model.graph.node:
         users = readers.get(node.output[0], []) if node.op_type == "Sigmoid" else []
         if len(users) == 1 and users[0].op_type == "Mul" and set(users[0].input) == {node.input[0], node.output[0]}:
-            multiply = users[0]
-            replaced[multiply.output[0]] = onnx.helper.make_node("QuickGelu", [node.input[0]], [multiply.output[0]],
-                                                           name=f"{node.name}_silu", domain="com.microsoft",
-                                                           alpha=1.0)
+            output = users[0].output[0]
+            replaced[output] = onnx.helper.make_node("QuickGelu", [node.input[0]], [output], name=f"{node.name}_silu",
+                                                     domain="com.microsoft", alpha=1.0)
             fused_sigmoids.add(node.output[0])
     nodes = [replaced.get(node.output[0], node) for node in model.graph.node if node.output[0] not in fused_sigmoids]
     del model.graph.node[:]
