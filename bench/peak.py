@@ -80,10 +80,9 @@ def ort_peak(precision: str, threads: int, runs: int) -> float:
     QDQ convolutions run on)."""
     import numpy as np
     import onnx
-    import onnxruntime as ort
     from onnx import TensorProto, helper
 
-    from rowdetr.onnx_predictor import session_options
+    from rowdetr.onnx_predictor import cpu_session
 
     rng = np.random.default_rng(0)
     if precision == "int8":
@@ -102,7 +101,7 @@ def ort_peak(precision: str, threads: int, runs: int) -> float:
     with tempfile.TemporaryDirectory(prefix="bench-peak-") as scratch:
         path = Path(scratch) / "matmul.onnx"
         onnx.save(model, path)
-        session = ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
+        session = cpu_session(path, threads)
     ms = median_ms(lambda: session.run(None, feeds), runs)
     return 2 * PEAK_SIZE**3 / (ms / 1000) / 1e9
 

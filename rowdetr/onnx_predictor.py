@@ -52,6 +52,11 @@ def session_options(threads: int | None) -> ort.SessionOptions:
     return options
 
 
+def cpu_session(path: Path | str, threads: int | None) -> ort.InferenceSession:
+    """An ONNX Runtime session of the file on the CPU execution provider, with `session_options(threads)`."""
+    return ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
+
+
 class OnnxPredictor(Predictor):
     """A `Predictor` whose network is an ONNX Runtime session (CPU execution provider), fp32 or int8.
 
@@ -85,8 +90,7 @@ class OnnxPredictor(Predictor):
         else:
             onnx_path = cached_export(path)
         try:
-            session = ort.InferenceSession(str(onnx_path), session_options(threads),
-                                           providers=["CPUExecutionProvider"])
+            session = cpu_session(onnx_path, threads)
             exported = read_metadata(onnx_path, session.get_modelmeta().custom_metadata_map)
         except Exception as error:  # noqa: BLE001 - ONNX Runtime's load errors share no base class but Exception
             raise CheckpointError(onnx_path, f"not a network exported by `rowdetr export-onnx` ({error})") from error
@@ -118,14 +122,13 @@ class OnnxPredictor(Predictor):
         `MAX_LANES` (each holds its own copy of the network); 1: batches run whole."""
         return min(self.threads or os.cpu_count() or 1, MAX_LANES)
 
-    def _batch_lanes(self, count: int) -> list[ort.InferenceSession]:
-        """`count` lanes, made as a batch first needs them."""
+    def _batch_lanes(self, count: int) -> tuple[ThreadPoolExecutor, list[ort.InferenceSession]]:
+        """The pool the lanes run in and `count` lanes, made as a batch first needs them."""
         while len(self._lanes) < count:
-            self._lanes.append(ort.InferenceSession(str(self.exported.path), session_options(1),
-                                                    providers=["CPUExecutionProvider"]))
+            self._lanes.append(cpu_session(self.exported.path, 1))
         if self._lane_pool is None:
             self._lane_pool = ThreadPoolExecutor(self.lanes, thread_name_prefix="onnx-lane")
-        return self._lanes[:count]
+        return self._lane_pool, self._lanes[:count]
 
     def run_network(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The network alone on (B, H, W, 3) RGB uint8 images at its input size: curves (B, M, 2, k+1) and
@@ -133,12 +136,9 @@ class OnnxPredictor(Predictor):
         if len(batch) < 2 or self.lanes < 2:
             curves, scores = self.session.run(list(OUTPUT_NAMES), {INPUT_NAME: batch})
             return curves, scores
-        lanes = self._batch_lanes(min(self.lanes, len(batch)))
-        parts = np.array_split(batch, len(lanes))
-        pool = self._lane_pool
-        assert pool is not None
+        pool, lanes = self._batch_lanes(min(self.lanes, len(batch)))
         runs = [pool.submit(lane.run, list(OUTPUT_NAMES), {INPUT_NAME: part})
-                for lane, part in zip(lanes, parts, strict=True)]
+                for lane, part in zip(lanes, np.array_split(batch, len(lanes)), strict=True)]
         outputs = [run.result() for run in runs]
         return np.concatenate([curves for curves, _ in outputs]), np.concatenate([scores for _, scores in outputs])
 
@@ -150,4 +150,5 @@ class OnnxPredictor(Predictor):
         return torch.from_numpy(curves), torch.from_numpy(scores), None
 
 
-__all__ = ["INT8_VERSION", "MAX_LANES", "NO_ONNX_INTERMEDIATES", "OnnxPredictor", "is_onnx_file", "session_options"]
+__all__ = ["INT8_VERSION", "MAX_LANES", "NO_ONNX_INTERMEDIATES", "OnnxPredictor", "cpu_session", "is_onnx_file",
+           "session_options"]
